@@ -1,0 +1,277 @@
+"""The physical chain, one realisation: truth → error factors → IMUs → master and slave INS.
+
+``build(cfg)`` turns a validated :class:`~tacmc.config.ChainConfig` into a :class:`Chain`
+of pure functions closed over the configuration:
+
+* ``draw(key)`` — one realisation's random draws (sway phases, μ, flexure start, sensor
+  constants, platform errors) from its key ``fold_in(base_key, i)``;
+* ``init(real)`` — the carry at t = 0;
+* ``epoch(real, carry, j)`` — advance one filter epoch (``steps_per_epoch`` IMU steps) and
+  return the :class:`EpochOutput` a transfer-alignment filter sees at epoch j, with the
+  truth beside it;
+* ``run(key, record_every)`` — a whole run, recording every ``record_every``-th epoch.
+
+All of them batch with ``jax.vmap`` over keys and scan over time; noise is drawn per
+epoch from ``fold_in(noise_key, j)``, so realisation i is bit-identical in any batch and
+any chunking of the time axis.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from tacmc import (
+    delay,
+    flexure,
+    imu_truth,
+    lever_arm,
+    motion,
+    mounting,
+    platform,
+    sensors,
+    strapdown,
+)
+from tacmc.config import ChainConfig, validate
+from tacmc.rotation import dcm_to_quat, quat_to_dcm
+from tacmc.units import ARCMIN, DEG, MRAD
+
+# Stream tags for fold_in: fixed forever, so adding a stream never changes the others.
+_TAG_MOTION, _TAG_MU, _TAG_FLEX, _TAG_IMU, _TAG_PLATFORM, _TAG_NOISE = range(6)
+
+
+class Realisation(NamedTuple):
+    motion: motion.MotionParams
+    mount: mounting.Mounting
+    flex0: flexure.FlexureState
+    master_errors: sensors.ImuErrors
+    master_imu0: sensors.ImuState
+    slave_errors: sensors.ImuErrors
+    slave_imu0: sensors.ImuState
+    platform_errors: platform.PlatformErrors
+    platform0: platform.PlatformState
+    noise_key: Array
+
+
+class Carry(NamedTuple):
+    k: Array  # IMU step index (int) of the carry's time t_k
+    node: imu_truth.NodeKinematics  # truth at t_k
+    flex: flexure.FlexureState
+    master_imu: sensors.ImuState
+    slave_imu: sensors.ImuState
+    master_ins: strapdown.InsState
+    slave_ins: strapdown.InsState
+    platform: platform.PlatformState
+    line: delay.DelayLine  # master stream [q(4), v(3), Σ Δθ̃_m (3)] at the IMU rate
+    cum_dtheta_m: Array  # (3,) rad, running sum of master measured angle increments
+    prev_delayed_cum: Array  # (3,) rad, delayed cumulative master angle at the last epoch
+
+
+class EpochOutput(NamedTuple):
+    """What the filter sees at a filter epoch, and the truth beside it (SI units)."""
+
+    t: Array  # s
+    master_q: Array  # (4,) q_m^n of the (delayed) master solution
+    master_v: Array  # (3,) m/s, (delayed) master velocity, ENU
+    master_dtheta: Array  # (3,) rad, (delayed) master angle increments summed over the epoch
+    slave_q: Array  # (4,) q_s^n of the slave INS
+    slave_v: Array  # (3,) m/s
+    slave_llh: Array  # (3,)
+    slave_dtheta: Array  # (3,) rad, slave measured angle increments summed over the epoch
+    true_master_c: Array  # (3,3) C_m^n
+    true_master_v: Array  # (3,)
+    true_master_w: Array  # (3,) rad/s ω_im^m at the epoch
+    true_slave_c: Array  # (3,3) C_s^{n_s}
+    true_slave_v: Array  # (3,)
+    true_slave_llh: Array  # (3,)
+    theta: Array  # (3,) rad flexure
+    theta_dot: Array  # (3,) rad/s
+    mu: Array  # (3,) rad
+    delay_s: Array  # s, delay applied to this epoch's master data
+
+
+class Chain(NamedTuple):
+    cfg: ChainConfig
+    h: float  # IMU interval (s)
+    steps_per_epoch: int
+    n_epochs: int
+    draw: Callable
+    init: Callable
+    epoch: Callable
+    run: Callable
+
+
+def _vec(x, unit=1.0):
+    return jnp.asarray(x, dtype=jnp.float64) * unit
+
+
+def build(cfg: ChainConfig) -> Chain:
+    """Validate cfg and close the chain's functions over it."""
+    validate(cfg)
+    mc, ec, sc = cfg.motion, cfg.errors, cfg.sensors
+    h = 1.0 / sc.imu_rate_hz
+    m_steps = int(round(sc.imu_rate_hz / cfg.filter_rate_hz))
+    n_epochs = int(round(cfg.duration_s * cfg.filter_rate_hz))
+    flex_params = flexure.FlexureParams(_vec(ec.flexure_sigma_arcmin, ARCMIN),
+                                        _vec(ec.flexure_tau_s))
+    flex_disc = flexure.discretise(flex_params, h)
+    master_spec = sensors.preset(sc.master_imu)
+    slave_spec = sensors.preset(sc.slave_imu)
+    plat_spec = platform.presets()[cfg.master.platform_grade]
+    is_platform = cfg.master.type == "platform"
+    plat_disc = platform.discretise(mc.lat_deg * DEG, h)
+    r0 = _vec(ec.lever_arm_m)
+    c_s0_m = mounting.nominal(_vec(ec.nominal_mounting_deg, DEG))
+    capacity = delay.capacity_for(ec.max_delay_s, h)
+    n_imu = sensors.n_normals()
+    n_plat = platform.n_output_normals()
+    # per IMU step: flexure (6) | master IMU | slave IMU | platform output
+    n_step = 6 + 2 * n_imu + n_plat
+
+    def draw_motion(key):
+        k_ph, k_f, k_a, k_h = jax.random.split(key, 4)
+        if mc.sway == "sinusoid":
+            amp = _vec(mc.sway_amp_deg, DEG)[:, None]
+            freq = 1.0 / _vec(mc.sway_period_s)[:, None]
+        else:
+            kk = (3, mc.sway_components)
+            lo, hi = mc.sway_freq_range_hz
+            freq = jax.random.uniform(k_f, kk, minval=lo, maxval=hi)
+            lo, hi = mc.sway_amp_range_mrad
+            amp = jax.random.uniform(k_a, kk, minval=lo * MRAD, maxval=hi * MRAD)
+        phase = jax.random.uniform(k_ph, amp.shape, maxval=2 * jnp.pi)
+        heave_phase = jax.random.uniform(k_h, (), maxval=2 * jnp.pi)
+        if not mc.random_phase:
+            phase, heave_phase = jnp.zeros_like(phase), jnp.zeros(())
+        return motion.MotionParams(
+            sway_amp=amp, sway_freq=freq, sway_phase=phase,
+            heave_amp=_vec(mc.heave_amp_m), heave_freq=_vec(1.0 / mc.heave_period_s),
+            heave_phase=heave_phase, speed=_vec(mc.speed_mps),
+            course0=_vec(mc.course_deg, DEG), turn_start=_vec(mc.turn_start_s),
+            turn_duration=_vec(mc.turn_duration_s), turn_angle=_vec(mc.turn_angle_deg, DEG),
+            llh0=jnp.array([mc.lat_deg * DEG, mc.lon_deg * DEG, mc.height_m]))
+
+    def draw(key) -> Realisation:
+        mu = _vec(ec.mu_arcmin, ARCMIN) + _vec(ec.mu_sigma_arcmin, ARCMIN) * jax.random.normal(
+            jax.random.fold_in(key, _TAG_MU), (3,))
+        flex0 = flexure.init(flex_params,
+                             jax.random.normal(jax.random.fold_in(key, _TAG_FLEX), (3, 2)))
+        z_imu = jax.random.normal(jax.random.fold_in(key, _TAG_IMU),
+                                  (2, sensors.n_error_normals() + sensors.n_init_normals()))
+        ne = sensors.n_error_normals()
+        z_plat = jax.random.normal(jax.random.fold_in(key, _TAG_PLATFORM),
+                                   (platform.n_init_normals(),))
+        plat_err, plat0 = platform.draw(plat_spec, z_plat)
+        return Realisation(
+            motion=draw_motion(jax.random.fold_in(key, _TAG_MOTION)),
+            mount=mounting.Mounting(c_s0_m, mu),
+            flex0=flex0,
+            master_errors=sensors.draw_errors(master_spec, z_imu[0, :ne]),
+            master_imu0=sensors.init_state(master_spec, z_imu[0, ne:]),
+            slave_errors=sensors.draw_errors(slave_spec, z_imu[1, :ne]),
+            slave_imu0=sensors.init_state(slave_spec, z_imu[1, ne:]),
+            platform_errors=plat_err, platform0=plat0,
+            noise_key=jax.random.fold_in(key, _TAG_NOISE))
+
+    def init(real: Realisation) -> Carry:
+        node = imu_truth.first_node(real.motion, real.mount, r0, ec.flexure_lever_arm,
+                                    real.flex0.theta, real.flex0.theta_dot)
+        master_ins = strapdown.init(node.c_m_n, node.v_m, node.llh_m)
+        if cfg.slave_init == "truth":
+            slave_ins = strapdown.init(node.c_s_n, node.v_s, node.llh_s)
+        else:  # what transfer alignment starts from: master attitude × nominal mounting
+            c = node.c_m_n @ real.mount.c_s0_m
+            v = lever_arm.slave_velocity_n(node.llh_m, node.c_m_n, node.v_m, node.w_m, r0,
+                                           jnp.zeros(3))
+            slave_ins = strapdown.init(c, v, lever_arm.slave_position(node.llh_m, node.c_m_n, r0))
+        zero3 = jnp.zeros(3)
+        first = jnp.concatenate([dcm_to_quat(node.c_m_n), node.v_m, zero3])
+        return Carry(jnp.zeros((), jnp.int64), node, real.flex0, real.master_imu0,
+                     real.slave_imu0, master_ins, slave_ins, real.platform0,
+                     delay.init(first, capacity), zero3, zero3)
+
+    def imu_step(real: Realisation, c: Carry, z) -> Carry:
+        """One IMU interval: flexure, truth, both IMUs, master then slave INS, delay line."""
+        flex1 = flexure.step(flex_disc, c.flex, z[0:6].reshape(3, 2))
+        inc = imu_truth.interval(real.motion, real.mount, r0, ec.flexure_lever_arm, c.node,
+                                 c.k * h, h, c.flex.theta, c.flex.theta_dot, flex1.theta,
+                                 flex1.theta_dot)
+        z_m, z_s, z_p = z[6:6 + n_imu], z[6 + n_imu:6 + 2 * n_imu], z[6 + 2 * n_imu:]
+        if is_platform:
+            plat = platform.step(plat_disc, real.platform_errors, c.platform)
+            c_ind, v_ind = platform.output(plat_spec, plat, inc.end.c_m_n, inc.end.v_m, z_p)
+            master_imu, master_ins, cum = c.master_imu, c.master_ins, c.cum_dtheta_m
+            sample = jnp.concatenate([dcm_to_quat(c_ind), v_ind, cum])
+            master_llh = inc.end.llh_m  # the platform model carries no position error
+        else:
+            dth_m, dv_m, master_imu = sensors.measure(master_spec, real.master_errors,
+                                                      c.master_imu, inc.dtheta_m, inc.dv_m, h,
+                                                      z_m)
+            master_ins = strapdown.step(c.master_ins, dth_m, dv_m, h)
+            plat = c.platform
+            cum = c.cum_dtheta_m + dth_m
+            sample = jnp.concatenate([master_ins.q, master_ins.v, cum])
+            master_llh = master_ins.llh
+        dth_s, dv_s, slave_imu = sensors.measure(slave_spec, real.slave_errors, c.slave_imu,
+                                                 inc.dtheta_s, inc.dv_s, h, z_s)
+        slave_ins = strapdown.step(c.slave_ins, dth_s, dv_s, h)
+        if cfg.slave_position == "slaved":  # master position + nominal rigid lever arm
+            slave_ins = strapdown.slave_position(
+                slave_ins, lever_arm.slave_position(master_llh, inc.end.c_m_n, r0))
+        return Carry(c.k + 1, inc.end, flex1, master_imu, slave_imu, master_ins, slave_ins,
+                     plat, delay.push(c.line, sample), cum, c.prev_delayed_cum)
+
+    def epoch(real: Realisation, c: Carry, j) -> tuple[Carry, EpochOutput]:
+        """Advance from epoch j to j + 1 and return the output at epoch j + 1."""
+        key = jax.random.fold_in(real.noise_key, j)
+        z = jax.random.normal(key, (m_steps, n_step))
+        jitter = jax.random.normal(jax.random.fold_in(key, 1), ())
+
+        def body(cc, zz):
+            cc2 = imu_step(real, cc[0], zz)
+            return (cc2, cc[1] + cc2.slave_ins.dtheta_prev), None
+
+        (c, slave_sum), _ = jax.lax.scan(body, (c, jnp.zeros(3)), z)
+        d_s = delay.jittered_delay(ec.delay_s, ec.delay_jitter_s, jitter)
+        m = delay.read(c.line, d_s / h)
+        master_q = m[0:4] / jnp.sqrt(m[0:4] @ m[0:4])
+        delayed_cum = m[7:10]
+        out = EpochOutput(
+            t=c.k * h, master_q=master_q, master_v=m[4:7],
+            master_dtheta=delayed_cum - c.prev_delayed_cum,
+            slave_q=c.slave_ins.q, slave_v=c.slave_ins.v, slave_llh=c.slave_ins.llh,
+            slave_dtheta=slave_sum,
+            true_master_c=c.node.c_m_n, true_master_v=c.node.v_m, true_master_w=c.node.w_m,
+            true_slave_c=c.node.c_s_n, true_slave_v=c.node.v_s, true_slave_llh=c.node.llh_s,
+            theta=c.flex.theta, theta_dot=c.flex.theta_dot, mu=real.mount.mu, delay_s=d_s)
+        return c._replace(prev_delayed_cum=delayed_cum), out
+
+    def run(key, record_every: int | None = None):
+        """One realisation over the whole duration; returns (final Carry, EpochOutputs at
+        epochs record_every, 2·record_every, …)."""
+        every = n_epochs if record_every is None else int(record_every)
+        if n_epochs % every:
+            raise ValueError(f"record_every={every} must divide the {n_epochs} epochs")
+        real = draw(key)
+        c0 = init(real)
+
+        def block(c, b):
+            def one(cc, j):
+                return epoch(real, cc, j)
+
+            c, outs = jax.lax.scan(one, c, b * every + jnp.arange(every))
+            return c, jax.tree.map(lambda x: x[-1], outs)
+
+        return jax.lax.scan(block, c0, jnp.arange(n_epochs // every))
+
+    return Chain(cfg, h, m_steps, n_epochs, draw, init, epoch, run)
+
+
+def slave_attitude(out: EpochOutput) -> Array:
+    """C_s^n of the slave INS at an epoch."""
+    return quat_to_dcm(out.slave_q)
+
