@@ -204,7 +204,9 @@ def build(cfg: ChainConfig) -> Chain:
         if is_platform:
             plat = platform.step(plat_disc, real.platform_errors, c.platform)
             c_ind, v_ind = platform.output(plat_spec, plat, inc.end.c_m_n, inc.end.v_m, z_p)
-            master_imu, master_ins, cum = c.master_imu, c.master_ins, c.cum_dtheta_m
+            # no body-rate output: the rate stream is NaN so that any use of it shows
+            master_imu, master_ins = c.master_imu, c.master_ins
+            cum = jnp.full(3, jnp.nan)
             sample = jnp.concatenate([dcm_to_quat(c_ind), v_ind, cum])
             master_llh = inc.end.llh_m  # the platform model carries no position error
         else:

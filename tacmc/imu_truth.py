@@ -140,8 +140,8 @@ def interval(p, mount, r0, flex_lever: bool, start: NodeKinematics, t0, h,
     )
     dv_s = simpson(start.f_s, mid.f_s, end.f_s)
     if flex_lever:
-        d_rdot = lever_arm.offset_rate(r0, mounting.flexure_in_master(mount, theta_dot1 - theta_dot0))
-        dv_s = dv_s + mid.c_s_m.T @ d_rdot
+        d_theta_dot_m = mounting.flexure_in_master(mount, theta_dot1 - theta_dot0)
+        dv_s = dv_s + mid.c_s_m.T @ lever_arm.offset_rate(r0, d_theta_dot_m)
     return Increments(dtheta_m, dv_m, dtheta_s, dv_s, end)
 
 
