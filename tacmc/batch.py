@@ -12,11 +12,13 @@ always sits at lane ``i mod B`` beside the same neighbours: bit-identical in any
 
 from __future__ import annotations
 
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-BLOCK = 16  # realisations per vmapped block (a multiple of the SIMD width)
+BLOCK = int(os.environ.get("TACMC_BLOCK", "16"))  # realisations per vmapped block
 
 
 def realisation_key(base_key, i):

@@ -182,7 +182,9 @@ def build(cfg: ChainConfig) -> Chain:
                                     real.flex0.theta, real.flex0.theta_dot)
         master_ins = strapdown.init(node.c_m_n, node.v_m, node.llh_m)
         if cfg.slave_init == "truth":
-            slave_ins = strapdown.init(node.c_s_n, node.v_s, node.llh_s)
+            st = imu_truth.slave_truth(node, real.mount, r0, ec.flexure_lever_arm,
+                                       real.flex0.theta, real.flex0.theta_dot)
+            slave_ins = strapdown.init(st.c_s_n, st.v, st.llh)
         else:  # what transfer alignment starts from: master attitude × nominal mounting
             c = node.c_m_n @ real.mount.c_s0_m
             v = lever_arm.slave_velocity_n(node.llh_m, node.c_m_n, node.v_m, node.w_m, r0,
@@ -240,6 +242,8 @@ def build(cfg: ChainConfig) -> Chain:
         (c, slave_sum), _ = jax.lax.scan(body, (c, jnp.zeros(3)), z)
         d_s = delay.jittered_delay(ec.delay_s, ec.delay_jitter_s, jitter)
         m = delay.read(c.line, d_s / h)
+        st = imu_truth.slave_truth(c.node, real.mount, r0, ec.flexure_lever_arm, c.flex.theta,
+                                   c.flex.theta_dot)
         master_q = m[0:4] / jnp.sqrt(m[0:4] @ m[0:4])
         delayed_cum = m[7:10]
         out = EpochOutput(
@@ -248,7 +252,7 @@ def build(cfg: ChainConfig) -> Chain:
             slave_q=c.slave_ins.q, slave_v=c.slave_ins.v, slave_llh=c.slave_ins.llh,
             slave_dtheta=slave_sum,
             true_master_c=c.node.c_m_n, true_master_v=c.node.v_m, true_master_w=c.node.w_m,
-            true_slave_c=c.node.c_s_n, true_slave_v=c.node.v_s, true_slave_llh=c.node.llh_s,
+            true_slave_c=st.c_s_n, true_slave_v=st.v, true_slave_llh=st.llh,
             theta=c.flex.theta, theta_dot=c.flex.theta_dot, mu=real.mount.mu, delay_s=d_s)
         return c._replace(prev_delayed_cum=delayed_cum), out
 

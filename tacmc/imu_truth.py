@@ -30,10 +30,11 @@ import jax.numpy as jnp
 from jax import Array
 
 from tacmc import earth, lever_arm, motion, mounting
+from tacmc.rotation import euler_to_dcm
 
 
 class NodeKinematics(NamedTuple):
-    """True kinematics at one instant (master m, slave s)."""
+    """True kinematics at one instant: what the increments need (master m, slave s)."""
 
     c_m_n: Array  # (3,3) C_m^n, master ENU
     v_m: Array  # (3,) m/s, master ground velocity, ENU
@@ -43,23 +44,35 @@ class NodeKinematics(NamedTuple):
     w_s: Array  # (3,) rad/s C_m^s ω_im^m: slave gyro rate except the flexure rate term
     f_s: Array  # (3,) m/s² slave specific force in s axes except the r̈ term
     c_s_m: Array  # (3,3) true C_s^m
-    llh_s: Array  # (3,) slave position
-    v_s: Array  # (3,) m/s, slave ground velocity in the slave's own ENU frame
-    c_s_n: Array  # (3,3) C_s^{n_s}, slave attitude in its own ENU frame
 
 
-def _vee(k):
-    return 0.5 * jnp.stack([k[2, 1] - k[1, 2], k[0, 2] - k[2, 0], k[1, 0] - k[0, 1]])
+class SlaveTruth(NamedTuple):
+    """The slave's true navigation state, in its own ENU frame."""
+
+    llh: Array  # (3,)
+    v: Array  # (3,) m/s ground velocity
+    c_s_n: Array  # (3,3) C_s^{n_s}
+
+
+def body_rate(e, e_dot):
+    """ω_nb^b (rad/s) of C_b^n = R_z(ψ)R_x(θ)R_y(γ) for Euler [θ, γ, ψ] and their rates.
+
+    ω = R_yᵀ(γ)[R_xᵀ(θ) ψ̇ e_z + θ̇ e_x] + γ̇ e_y (docs/conventions.md §3).
+    """
+    sp, cp = jnp.sin(e[0]), jnp.cos(e[0])
+    sr, cr = jnp.sin(e[1]), jnp.cos(e[1])
+    pd, rd, yd = e_dot[0], e_dot[1], e_dot[2]
+    return jnp.stack([cr * pd - sr * cp * yd, rd + sp * yd, sr * pd + cr * cp * yd])
 
 
 def master_rates(p: motion.MotionParams, t, llh):
     """(ω_im^m, f^m, C_m^n, v^n) of the ship at time t (s) and position llh."""
-    (c, v), (c_dot, v_dot) = jax.jvp(
-        lambda s: motion.attitude_velocity(p, s), (t,), (jnp.ones_like(t),)
-    )
+    e, e_dot = jax.jvp(lambda s: motion.euler(p, s), (t,), (jnp.ones_like(t),))
+    v, v_dot = jax.jvp(lambda s: motion.velocity(p, s), (t,), (jnp.ones_like(t),))
+    c = euler_to_dcm(e)
     w_ie = earth.omega_ie_n(llh)
     w_en = earth.omega_en_n(llh, v)
-    w_ib = c.T @ (w_ie + w_en) + _vee(c.T @ c_dot)
+    w_ib = c.T @ (w_ie + w_en) + body_rate(e, e_dot)
     f_n = v_dot + jnp.cross(2.0 * w_ie + w_en, v) - earth.gravity_n(llh)
     return w_ib, c.T @ f_n, c, v
 
@@ -79,23 +92,32 @@ def master_rates_with_derivative(p, t, llh, llh_dot):
     return w, w_dot, f, c, v
 
 
+def lever_arm_of(mount, r0, flex_lever: bool, theta, theta_dot):
+    """(r, ṙ) in master axes (m, m/s) for flexure θ, θ̇."""
+    if not flex_lever:
+        return r0, jnp.zeros(3, dtype=r0.dtype)
+    return (lever_arm.offset(r0, mounting.flexure_in_master(mount, theta)),
+            lever_arm.offset_rate(r0, mounting.flexure_in_master(mount, theta_dot)))
+
+
 def node(p, mount: mounting.Mounting, r0, flex_lever: bool, t, llh, llh_dot, theta, theta_dot):
     """True kinematics of master and slave at time t (s) for flexure θ, θ̇ (slave axes)."""
     w, w_dot, f, c_m_n, v_m = master_rates_with_derivative(p, t, llh, llh_dot)
     c_s_m = mounting.c_s_m(mount, theta)
     c_m_s = c_s_m.T
-    if flex_lever:
-        r = lever_arm.offset(r0, mounting.flexure_in_master(mount, theta))
-        r_dot = lever_arm.offset_rate(r0, mounting.flexure_in_master(mount, theta_dot))
-    else:
-        r, r_dot = r0, jnp.zeros(3)
-    llh_s = lever_arm.slave_position(llh, c_m_n, r)
-    d_g = lever_arm.gravitation_difference_m(llh, llh_s, c_m_n)
+    r, r_dot = lever_arm_of(mount, r0, flex_lever, theta, theta_dot)
+    d_g = c_m_n.T @ (lever_arm.gravitation_gradient_n(llh) @ (c_m_n @ r))
     f_s = c_m_s @ (f + lever_arm.acceleration(w, w_dot, r, r_dot) - d_g)
-    c_nm_ns = lever_arm.frame_rotation(llh, llh_s)
-    v_s = c_nm_ns @ lever_arm.slave_velocity_n(llh, c_m_n, v_m, w, r, r_dot)
-    c_s_n = c_nm_ns @ c_m_n @ c_s_m
-    return NodeKinematics(c_m_n, v_m, llh, w, f, c_m_s @ w, f_s, c_s_m, llh_s, v_s, c_s_n)
+    return NodeKinematics(c_m_n, v_m, llh, w, f, c_m_s @ w, f_s, c_s_m)
+
+
+def slave_truth(n: NodeKinematics, mount, r0, flex_lever: bool, theta, theta_dot) -> SlaveTruth:
+    """The slave's position, velocity and attitude in its own ENU frame, exactly (ECEF)."""
+    r, r_dot = lever_arm_of(mount, r0, flex_lever, theta, theta_dot)
+    llh_s = lever_arm.slave_position(n.llh_m, n.c_m_n, r)
+    c_nm_ns = lever_arm.frame_rotation(n.llh_m, llh_s)
+    v_s = c_nm_ns @ lever_arm.slave_velocity_n(n.llh_m, n.c_m_n, n.v_m, n.w_m, r, r_dot)
+    return SlaveTruth(llh_s, v_s, c_nm_ns @ n.c_m_n @ n.c_s_m)
 
 
 class Increments(NamedTuple):

@@ -16,10 +16,12 @@ the caller as an increment of ṙ.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jax import Array
 
 from tacmc import earth
+from tacmc.rotation import skew
 
 
 def offset(r0, theta_m) -> Array:
@@ -60,6 +62,28 @@ def slave_velocity_n(llh_m, c_m_n, v_m, w_im_m, r, r_dot) -> Array:
     """v_s in the master's ENU frame (m/s): v_m + C_m^n (ω_em^m × r + ṙ)."""
     w_em_m = w_im_m - c_m_n.T @ earth.omega_ie_n(llh_m)
     return v_m + c_m_n @ (jnp.cross(w_em_m, r) + r_dot)
+
+
+def gravitation_gradient_n(llh) -> Array:
+    """Γ^n = ∂G^n/∂d (s⁻², ENU axes at llh): gradient of gravitation of the normal-gravity
+    model for a displacement d from llh, so G(r_s) − G(r_m) = Γ^n d + O(|d|²·3GM/R⁴).
+
+    Gravity −γ(lat, h)·up: columns E, N, U are −γ e_E/(R_N+h),
+    −(∂γ/∂lat)/(R_M+h) e_U − γ e_N/(R_M+h), −(∂γ/∂h) e_U; centrifugal adds [Ω^n×]². The
+    neglected second-order term is ~3e-10 m/s² for a 20 m lever arm.
+    """
+    lat, h = llh[0], llh[2]
+    rm, rn = earth.radii(lat)
+    g, dg = jax.jvp(earth.gravity, (llh,), (jnp.array([1.0, 0.0, 0.0]),))
+    dg_dh = jax.jvp(earth.gravity, (llh,), (jnp.array([0.0, 0.0, 1.0]),))[1]
+    z = jnp.zeros_like(g)
+    grav = jnp.stack([
+        jnp.stack([-g / (rn + h), z, z]),
+        jnp.stack([z, -g / (rm + h), z]),
+        jnp.stack([z, -dg / (rm + h), -dg_dh]),
+    ])
+    w = skew(earth.omega_ie_n(llh))
+    return grav + w @ w
 
 
 def gravitation_difference_m(llh_m, llh_s, c_m_n) -> Array:

@@ -47,8 +47,19 @@ def rot_z(a):
 
 
 def euler_to_dcm(att):
-    """C_b^n from att = [pitch θ, roll γ, yaw ψ] (rad): R_z(ψ) R_x(θ) R_y(γ)."""
-    return rot_z(att[2]) @ rot_x(att[0]) @ rot_y(att[1])
+    """C_b^n from att = [pitch θ, roll γ, yaw ψ] (rad): R_z(ψ) R_x(θ) R_y(γ).
+
+    Written out entry by entry: under vmap this is ~5× faster on CPU than the product of
+    the three stacked rotation matrices (tests/test_conventions.py checks it is the same).
+    """
+    sp, cp = jnp.sin(att[0]), jnp.cos(att[0])
+    sr, cr = jnp.sin(att[1]), jnp.cos(att[1])
+    sy, cy = jnp.sin(att[2]), jnp.cos(att[2])
+    return jnp.stack([
+        cy * cr - sy * sp * sr, -sy * cp, cy * sr + sy * sp * cr,
+        sy * cr + cy * sp * sr, cy * cp, sy * sr - cy * sp * cr,
+        -cp * sr, sp, cp * cr,
+    ]).reshape(3, 3)
 
 
 def dcm_to_euler(c_b_n):

@@ -98,12 +98,15 @@ def test_lever_arm_specific_force_and_rate_against_finite_differences():
 
     t, dt = jnp.array(20.0), 1e-4  # central differences: O(dt²) ≈ 1e-10 here
     n0, nm, np_ = at(t), at(t - dt), at(t + dt)
+    s0, sm, sp = (imu_truth.slave_truth(n, mount, r0, True, *jax.jvp(_smooth_flexure, (tt,),
+                                                                   (1.0,)))
+                  for n, tt in ((n0, t), (nm, t - dt), (np_, t + dt)))
     # finite-difference slave acceleration in its own (moving) ENU frame
-    v_dot = (np_.v_s - nm.v_s) / (2 * dt)
-    llh_s, v_s = n0.llh_s, n0.v_s
+    v_dot = (sp.v - sm.v) / (2 * dt)
+    llh_s, v_s = s0.llh, s0.v
     w_ie, w_en = earth.omega_ie_n(llh_s), earth.omega_en_n(llh_s, v_s)
     f_n = v_dot + jnp.cross(2 * w_ie + w_en, v_s) - earth.gravity_n(llh_s)
-    f_fd = n0.c_s_n.T @ f_n
+    f_fd = s0.c_s_n.T @ f_n
     # the r̈ = θ̈^m × r₀ term is not in node.f_s (the chain integrates it as an increment)
     th_dd = jax.jvp(lambda s: jax.jvp(_smooth_flexure, (s,), (1.0,))[1], (t,), (1.0,))[1]
     f_model = n0.f_s + n0.c_s_m.T @ jnp.cross(mount.c_s0_m @ th_dd, r0)
@@ -111,10 +114,10 @@ def test_lever_arm_specific_force_and_rate_against_finite_differences():
     # lever arm visibly matters: the slave's f differs from the rotated master's by far more
     assert float(jnp.linalg.norm(f_model - n0.c_s_m.T @ n0.f_m)) > 1e-2
     # gyro: ω_is^s = C_n^s(ω_ie + ω_en) + ω_ns^s, ω_ns^s from finite differences of C_s^n
-    c_dot = (np_.c_s_n - nm.c_s_n) / (2 * dt)
-    k = n0.c_s_n.T @ c_dot
+    c_dot = (sp.c_s_n - sm.c_s_n) / (2 * dt)
+    k = s0.c_s_n.T @ c_dot
     w_ns = 0.5 * jnp.array([k[2, 1] - k[1, 2], k[0, 2] - k[2, 0], k[1, 0] - k[0, 1]])
-    w_fd = n0.c_s_n.T @ (w_ie + w_en) + w_ns
+    w_fd = s0.c_s_n.T @ (w_ie + w_en) + w_ns
     th, thd = jax.jvp(_smooth_flexure, (t,), (1.0,))
     w_model = n0.w_s + mounting.relative_rate(th, thd)
     np.testing.assert_allclose(w_model, w_fd, rtol=0, atol=1e-9)
@@ -198,8 +201,10 @@ def test_noisy_chain_runs_finite_and_slave_starts_from_master_times_mounting():
     real = ch.draw(_keys(1)[0])
     c0 = ch.init(real)
     # slave starts at master × nominal mounting: its φ-angle error is +(μ + θ(0)), s axes
-    phi_n = attitude_error(quat_to_dcm(c0.slave_ins.q), c0.node.c_s_n)
-    phi_s = c0.node.c_s_n.T @ phi_n
+    c_s_n = imu_truth.slave_truth(c0.node, real.mount, jnp.array(cfg.errors.lever_arm_m), True,
+                                  real.flex0.theta, real.flex0.theta_dot).c_s_n
+    phi_n = attitude_error(quat_to_dcm(c0.slave_ins.q), c_s_n)
+    phi_s = c_s_n.T @ phi_n
     np.testing.assert_allclose(phi_s, real.mount.mu + real.flex0.theta, rtol=0.02, atol=1e-6)
     _, out = jax.jit(lambda k: ch.run(k, 1))(_keys(1)[0])
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(out))

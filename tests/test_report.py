@@ -1,0 +1,221 @@
+"""Report layer: loading runs (single and Hydra multirun), comparison table, Markdown, plots."""
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from tacmc import report
+from tacmc import results as R
+from tacmc.units import ARCMIN, ARCSEC
+
+GROUPS = ["dv", "mu", "theta_dot"]
+NAMES = R.quantity_names(GROUPS)
+
+
+def _make_run(run_dir, cell, n=6, t=5, scale=1.0, seed=0, n_diverged=1, nees=True):
+    """A synthetic complete run; final errors of mu in arcmin are ``scale * (1..n)``."""
+    rng = np.random.default_rng(seed)
+    q = len(NAMES)
+    t_s = np.linspace(0.0, 40.0, t)
+    err = rng.normal(size=(n, t, q)) * ARCMIN
+    sig = np.full((n, t, q), 0.5 * ARCMIN)
+    diverged = np.zeros(n, dtype=bool)
+    diverged[n - n_diverged :] = True
+    err[diverged] = 1e3  # garbage, must never show up in statistics
+    final = err[:, -1, :].copy()
+    final[:, 3:6] = (scale * np.arange(1, n + 1) * ARCMIN)[:, None]  # mu
+    final[:, 6:9] = (scale * np.arange(1, n + 1) * ARCSEC)[:, None]  # theta_dot, arcsec/s
+    final[:, 0:3] = (scale * np.arange(1, n + 1) * 0.01)[:, None]  # dv, m/s
+    final[diverged] = 1e3
+    conv = np.tile(np.arange(n, dtype=float)[:, None] * 10.0, (1, q))
+    conv[0] = np.nan  # realisation 0 never converged
+    real = R.realisations_table(
+        final, sig[:, -1, :], conv, diverged, np.arange(n), 7 + np.arange(n), NAMES, cell
+    )
+    stats = R.ensemble_stats(err, sig, ~diverged)
+    nees_d = None
+    if nees:
+        nees_d = R.nees_summary(rng.chisquare(3, size=(n, t)), ~diverged, dof=3)
+    ts = R.timeseries_table(t_s, stats, NAMES, cell, nees=nees_d)
+    prov = R.provenance(n, 3.5 + seed, {"config_hash": f"hash{seed}"})
+    R.write_run(run_dir, real, ts, prov)
+    (run_dir / ".hydra").mkdir(exist_ok=True)
+    (run_dir / ".hydra" / "overrides.yaml").write_text(f"- filter={cell['filter']}\n")
+    return real, ts
+
+
+@pytest.fixture
+def multirun(tmp_path):
+    """Fake Hydra multirun layout: multirun/<date>/<time>/<job number>/ ."""
+    root = tmp_path / "multirun" / "2024-05-01" / "12-00-00"
+    root.mkdir(parents=True)
+    (root / "multirun.yaml").write_text("hydra: {}\n")
+    base = {"scenario": "paper", "matching": "vel_att", "lever_arm_compensation": True}
+    _make_run(root / "0", {**base, "filter": "kf"}, scale=1.0, seed=0)
+    _make_run(root / "1", {**base, "filter": "ukf"}, scale=2.0, seed=1)
+    # a killed job: files present but the manifest does not match -> skipped
+    _make_run(root / "2", {**base, "filter": "ekf"}, seed=2)
+    with open(root / "2" / R.TIMESERIES_FILE, "ab") as f:
+        f.write(b"junk")
+    return tmp_path / "multirun"
+
+
+def test_display_units():
+    assert report.display_unit("mu_x") == ("arcmin", ARCMIN)
+    assert report.display_unit("phi_z") == ("arcmin", ARCMIN)
+    assert report.display_unit("theta_y") == ("arcmin", ARCMIN)
+    assert report.display_unit("theta_dot_y") == ("arcsec/s", ARCSEC)
+    assert report.display_unit("dv_x") == ("m/s", 1.0)
+    assert report.display_unit("mu_x", unit="arcsec")[0] == "arcsec"
+    with pytest.raises(ValueError, match="unit"):
+        report.display_unit("mu_x", unit="furlong")
+
+
+def test_load_multirun_skips_incomplete(multirun):
+    with pytest.warns(UserWarning, match="incomplete"):
+        real, ts = report.load(multirun)
+    assert sorted(real["filter"].unique()) == ["kf", "ukf"]
+    assert sorted(ts["filter"].unique()) == ["kf", "ukf"]
+    assert real["run_dir"].nunique() == 2
+    assert len(real) == 2 * 6 * len(NAMES)
+    assert report.varying_columns(real) == ["filter"]
+    assert set(report.cell_columns(real)) == {
+        "scenario",
+        "matching",
+        "lever_arm_compensation",
+        "filter",
+    }
+    # a list of single run dirs works too, and the same run given twice is loaded once
+    run0 = multirun / "2024-05-01" / "12-00-00" / "0"
+    real0, _ = report.load([run0, run0])
+    assert set(real0["filter"]) == {"kf"} and len(real0) == 6 * len(NAMES)
+    with pytest.raises(FileNotFoundError):
+        report.load(multirun / "nope")
+    empty = multirun.parent / "empty"
+    empty.mkdir()
+    with pytest.raises(ValueError, match="no complete run"):
+        report.load(empty)
+
+
+def test_comparison_table_known_values(tmp_path):
+    n = 6
+    real, _ = _make_run(tmp_path / "r", {"filter": "kf", "scenario": "paper"}, n=n)
+    real = real.copy()
+    tab = report.comparison_table(real, ["filter"])
+    assert list(tab.columns) == ["filter", *report.COMPARISON_COLUMNS]
+    assert tab["quantity"].tolist() == NAMES  # state order kept
+    used = np.arange(1, n)  # realisation n-1 diverged: excluded
+    for q, unit in [("mu_x", "arcmin"), ("theta_dot_z", "arcsec/s"), ("dv_y", "m/s")]:
+        row = tab.set_index("quantity").loc[q]
+        k = 0.01 if unit == "m/s" else 1.0
+        assert row["unit"] == unit
+        assert row["rms"] == pytest.approx(k * math.sqrt(np.mean(used**2.0)))
+        assert row["median_abs"] == pytest.approx(k * 3.0)
+        assert row["p95_abs"] == pytest.approx(k * (4 + 0.8 * 1))  # linear: h = 4 * 0.95 = 3.8
+        assert row["diverged"] == 1 and row["n"] == n
+        assert row["n_converged"] == n - 2  # realisation 0 never, n-1 diverged
+        # convergence times of the used realisations: never(=inf), 10, 20, 30, 40 -> 30
+        assert row["conv_median_s"] == pytest.approx(30.0)
+    row = tab.set_index("quantity").loc["mu_y"]
+    assert row["sigma_rms"] == pytest.approx(0.5)
+    # two cells, sorted by the cell key
+    other = real.assign(filter="akf")
+    both = report.comparison_table(pd.concat([real, other]), ["filter"])
+    assert both["filter"].tolist() == ["akf"] * len(NAMES) + ["kf"] * len(NAMES)
+    one = report.comparison_table(real, [])
+    assert list(one.columns) == list(report.COMPARISON_COLUMNS) and len(one) == len(NAMES)
+    with pytest.raises(ValueError, match="nope"):
+        report.comparison_table(real, ["nope"])
+
+
+def test_comparison_table_all_diverged_gives_nan():
+    real = R.realisations_table(
+        np.ones((2, 3)),
+        np.ones((2, 3)),
+        np.ones((2, 3)),
+        [True, True],
+        [0, 1],
+        0,
+        ["mu_x", "mu_y", "mu_z"],
+        {"filter": "kf"},
+    )
+    tab = report.comparison_table(real, ["filter"])
+    assert tab["rms"].isna().all() and (tab["diverged"] == 2).all() and (tab["n"] == 2).all()
+
+
+def test_to_markdown_format():
+    df = pd.DataFrame(
+        {"name": ["a|b", "c"], "x": [1.23456789, math.nan], "n": [3, 4], "ok": [True, False]}
+    )
+    md = report.to_markdown(df)
+    lines = md.strip().split("\n")
+    assert lines[0] == "| name | x | n | ok |"
+    assert lines[1] == "|:---|---:|---:|:---|"
+    assert lines[2] == "| a\\|b | 1.235 | 3 | true |"
+    assert lines[3] == "| c |  | 4 | false |"
+    assert report.to_markdown(pd.DataFrame({"v": [math.inf]}), floatfmt=".2f").split("\n")[2] == (
+        "| inf |"
+    )
+
+
+def test_plot_envelopes_subset(tmp_path):
+    _, ts = _make_run(tmp_path / "r", {"filter": "kf"}, nees=False)
+    out = tmp_path / "plots"
+    paths = report.plot_envelopes(ts, out, ["filter"], quantities=["mu_x", "mu_y", "mu_z"])
+    assert [p.name for p in paths] == ["envelope_mu.png"]
+    assert paths[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError, match="quantities"):
+        report.plot_envelopes(ts, out, ["filter"], quantities=["phi_x"])
+
+
+def test_write_report_over_multirun(multirun, tmp_path):
+    out = tmp_path / "rep"
+    with pytest.warns(UserWarning, match="incomplete"):
+        path = report.write_report(multirun, out)
+    text = path.read_text()
+    assert path == out / "report.md"
+    table_rows = [ln for ln in text.splitlines() if ln.startswith("| ")]
+    assert table_rows[0].startswith("| filter | quantity | unit | rms |")
+    kf = [ln for ln in table_rows if ln.startswith("| kf | mu_x |")]
+    ukf = [ln for ln in table_rows if ln.startswith("| ukf | mu_x |")]
+    assert len(kf) == 1 and len(ukf) == 1
+    assert "| ekf |" not in text  # the incomplete run is not reported
+    # kf final mu errors 1..5 arcmin (6th diverged); ukf twice as large
+    assert f"| kf | mu_x | arcmin | {math.sqrt(11):.4g} |" in kf[0]
+    assert f"| ukf | mu_x | arcmin | {2 * math.sqrt(11):.4g} |" in ukf[0]
+    for group in GROUPS:
+        png = out / f"envelope_{group}.png"
+        assert png.read_bytes()[:4] == b"\x89PNG"
+        assert f"](envelope_{group}.png)" in text
+    assert (out / "nees.png").exists() and "](nees.png)" in text
+    # provenance summary: one row per run with wall time, n, backend, git rev
+    assert "| filter | run | n_realisations | wall_time_s | backend |" in text
+    assert "| kf | 2024-05-01/12-00-00/0 | 6 | 3.5 |" in text
+    assert "| ukf | 2024-05-01/12-00-00/1 | 6 | 4.5 |" in text
+    assert R.git_revision()[:7] in text or "unknown" in text
+    assert [p.name for p in out.iterdir() if p.name.endswith(".tmp")] == []
+
+
+def test_main_cli(multirun, tmp_path, capsys):
+    out = tmp_path / "cli"
+    with pytest.warns(UserWarning):
+        rc = report.main([str(multirun), "--out", str(out), "--by", "filter,matching"])
+    assert rc == 0
+    assert capsys.readouterr().out.strip() == str(out / "report.md")
+    text = (out / "report.md").read_text()
+    assert "| filter | matching | quantity |" in text
+    assert report.main([str(tmp_path / "missing")]) == 1
+    assert "error:" in capsys.readouterr().err
+
+
+def test_single_run_default_out_and_no_varying_column(tmp_path):
+    run = tmp_path / "run"
+    _make_run(run, {"filter": "kf"}, nees=False)
+    assert report.main([str(run)]) == 0
+    text = (run / "report" / "report.md").read_text()
+    assert "one cell" in text
+    assert "| quantity | unit | rms |" in text
+    assert not (run / "report" / "nees.png").exists()
+    assert R.is_complete(run)  # the report directory does not disturb the run
