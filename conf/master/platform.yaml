@@ -1,0 +1,3 @@
+# @package chain.master
+type: platform
+platform_grade: platform_navigation

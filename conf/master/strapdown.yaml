@@ -1,0 +1,2 @@
+# @package chain.master
+type: strapdown

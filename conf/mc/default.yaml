@@ -1,0 +1,3 @@
+# @package mc
+n_realisations: 256
+seed: 0

@@ -1,0 +1,3 @@
+# @package mc
+n_realisations: 16
+seed: 0
