@@ -66,7 +66,7 @@ class Carry(NamedTuple):
     master_ins: strapdown.InsState
     slave_ins: strapdown.InsState
     platform: platform.PlatformState
-    line: delay.DelayLine  # master stream [q(4), v(3), Σ Δθ̃_m (3)] at the IMU rate
+    line: delay.DelayLine  # master stream [q(4), v(3), Σ Δθ̃_m (3), ω̂_m (3)] at the IMU rate
     cum_dtheta_m: Array  # (3,) rad, running sum of master measured angle increments
     prev_delayed_cum: Array  # (3,) rad, delayed cumulative master angle at the last epoch
 
@@ -78,10 +78,12 @@ class EpochOutput(NamedTuple):
     master_q: Array  # (4,) q_m^n of the (delayed) master solution
     master_v: Array  # (3,) m/s, (delayed) master velocity, ENU
     master_dtheta: Array  # (3,) rad, (delayed) master angle increments summed over the epoch
+    master_rate: Array  # (3,) rad/s, (delayed) master body rate at the epoch (NaN: platform)
     slave_q: Array  # (4,) q_s^n of the slave INS
     slave_v: Array  # (3,) m/s
     slave_llh: Array  # (3,)
     slave_dtheta: Array  # (3,) rad, slave measured angle increments summed over the epoch
+    slave_rate: Array  # (3,) rad/s, slave body rate at the epoch from its last two increments
     true_master_c: Array  # (3,3) C_m^n
     true_master_v: Array  # (3,)
     true_master_w: Array  # (3,) rad/s ω_im^m at the epoch
@@ -191,7 +193,7 @@ def build(cfg: ChainConfig) -> Chain:
                                            jnp.zeros(3))
             slave_ins = strapdown.init(c, v, lever_arm.slave_position(node.llh_m, node.c_m_n, r0))
         zero3 = jnp.zeros(3)
-        first = jnp.concatenate([dcm_to_quat(node.c_m_n), node.v_m, zero3])
+        first = jnp.concatenate([dcm_to_quat(node.c_m_n), node.v_m, zero3, node.w_m])
         return Carry(jnp.zeros((), jnp.int64), node, real.flex0, real.master_imu0,
                      real.slave_imu0, master_ins, slave_ins, real.platform0,
                      delay.init(first, capacity), zero3, zero3)
@@ -209,7 +211,7 @@ def build(cfg: ChainConfig) -> Chain:
             # no body-rate output: the rate stream is NaN so that any use of it shows
             master_imu, master_ins = c.master_imu, c.master_ins
             cum = jnp.full(3, jnp.nan)
-            sample = jnp.concatenate([dcm_to_quat(c_ind), v_ind, cum])
+            sample = jnp.concatenate([dcm_to_quat(c_ind), v_ind, cum, cum])
             master_llh = inc.end.llh_m  # the platform model carries no position error
         else:
             dth_m, dv_m, master_imu = sensors.measure(master_spec, real.master_errors,
@@ -218,7 +220,8 @@ def build(cfg: ChainConfig) -> Chain:
             master_ins = strapdown.step(c.master_ins, dth_m, dv_m, h)
             plat = c.platform
             cum = c.cum_dtheta_m + dth_m
-            sample = jnp.concatenate([master_ins.q, master_ins.v, cum])
+            rate = (3.0 * dth_m - c.master_ins.dtheta_prev) / (2.0 * h)  # ω at t_k, O(h²)
+            sample = jnp.concatenate([master_ins.q, master_ins.v, cum, rate])
             master_llh = master_ins.llh
         dth_s, dv_s, slave_imu = sensors.measure(slave_spec, real.slave_errors, c.slave_imu,
                                                  inc.dtheta_s, inc.dv_s, h, z_s)
@@ -236,10 +239,12 @@ def build(cfg: ChainConfig) -> Chain:
         jitter = jax.random.normal(jax.random.fold_in(key, 1), ())
 
         def body(cc, zz):
-            cc2 = imu_step(real, cc[0], zz)
-            return (cc2, cc[1] + cc2.slave_ins.dtheta_prev), None
+            c1, acc, _ = cc
+            c2 = imu_step(real, c1, zz)
+            return (c2, acc + c2.slave_ins.dtheta_prev, c1.slave_ins.dtheta_prev), None
 
-        (c, slave_sum), _ = jax.lax.scan(body, (c, jnp.zeros(3)), z)
+        (c, slave_sum, prev_slave_dth), _ = jax.lax.scan(
+            body, (c, jnp.zeros(3), c.slave_ins.dtheta_prev), z)
         d_s = delay.jittered_delay(ec.delay_s, ec.delay_jitter_s, jitter)
         m = delay.read(c.line, d_s / h)
         st = imu_truth.slave_truth(c.node, real.mount, r0, ec.flexure_lever_arm, c.flex.theta,
@@ -248,9 +253,10 @@ def build(cfg: ChainConfig) -> Chain:
         delayed_cum = m[7:10]
         out = EpochOutput(
             t=c.k * h, master_q=master_q, master_v=m[4:7],
-            master_dtheta=delayed_cum - c.prev_delayed_cum,
+            master_dtheta=delayed_cum - c.prev_delayed_cum, master_rate=m[10:13],
             slave_q=c.slave_ins.q, slave_v=c.slave_ins.v, slave_llh=c.slave_ins.llh,
             slave_dtheta=slave_sum,
+            slave_rate=(3.0 * c.slave_ins.dtheta_prev - prev_slave_dth) / (2.0 * h),
             true_master_c=c.node.c_m_n, true_master_v=c.node.v_m, true_master_w=c.node.w_m,
             true_slave_c=st.c_s_n, true_slave_v=st.v, true_slave_llh=st.llh,
             theta=c.flex.theta, theta_dot=c.flex.theta_dot, mu=real.mount.mu, delay_s=d_s)

@@ -1,0 +1,283 @@
+"""Monte Carlo engine: the physical chain and the filter, all realisations in one program.
+
+``Study`` = a chain configuration + a filter configuration. :func:`run` draws the
+realisations in fixed index-aligned blocks (:mod:`tacmc.batch`), each block one ``vmap``,
+and advances them through simulated time in chunks of ``chunk_s`` seconds: one jit-compiled
+program per chunk length, called in a host loop that prints progress. Per realisation only
+decimated histories (every ``store_every_s``) of the estimation error, the filter σ and
+NEES leave the program; the chain's per-IMU-step state never does.
+
+Estimation error e = x̂ − x with x the true error state: δv and φ of the slave INS against
+truth (after feedback, when closed-loop), μ, θ, θ̇ from the simulation, ε, ∇ the slave's
+true gyro / accelerometer bias (constant + Markov) in body axes.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tacmc import batch, chain, earth, error_model, flexure, kf, matching, tuning
+from tacmc.config import ChainConfig, ConfigError, validate
+from tacmc.rotation import attitude_error, quat_mul, quat_normalize, quat_to_dcm, rotvec_to_quat
+from tacmc.units import ARCMIN
+
+
+@dataclass
+class FilterConfig:
+    """The alignment filter (issue 3: ``kf``)."""
+
+    name: str = "kf"
+    matching: str = "vel_rate"  # a key of tacmc.matching.SCHEMES
+    lever_arm_compensation: bool = True  # rigid lever-arm velocity removed from z_v
+    rate_h: str = "nominal"  # nominal (no φ column) | paper (the paper's H, φ open-loop)
+    model: str = "rigid"  # rigid | integrated (flexure-induced lever arm in the velocity row)
+    bias_states: bool = False  # add slave gyro and accelerometer biases (21 states)
+    feedback: str = "closed"  # closed (δv, φ fed back into the slave INS) | open
+    tuning: str = "physical"  # physical | paper
+    store_every_s: float = 1.0  # decimation of the stored histories
+    chunk_s: float = 60.0  # simulated time per compiled chunk (progress, memory)
+    converged_arcmin: float = 1.0  # |error| of μ, θ below this until the end = converged
+
+
+@dataclass
+class Study:
+    chain: ChainConfig = field(default_factory=ChainConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+
+
+def validate_study(s: Study) -> Study:
+    validate(s.chain)
+    f = s.filter
+    allowed = {"name": {"kf"}, "matching": set(matching.SCHEMES), "rate_h": {"nominal", "paper"},
+               "model": {"rigid", "integrated"}, "feedback": {"closed", "open"},
+               "tuning": set(tuning.PRESETS)}
+    for key, values in allowed.items():
+        if getattr(f, key) not in values:
+            raise ConfigError(f"filter.{key}={getattr(f, key)!r}: must be one of "
+                              f"{sorted(values)}")
+    for key in ("lever_arm_compensation", "bias_states"):
+        if not isinstance(getattr(f, key), bool):
+            raise ConfigError(f"filter.{key}={getattr(f, key)!r}: must be true or false")
+    for key in ("store_every_s", "chunk_s", "converged_arcmin"):
+        v = getattr(f, key)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
+            raise ConfigError(f"filter.{key}={v!r}: must be a finite number > 0")
+    dt = 1.0 / s.chain.filter_rate_hz
+    for key in ("store_every_s", "chunk_s"):
+        k = getattr(f, key) / dt
+        if abs(k - round(k)) > 1e-6:
+            raise ConfigError(f"filter.{key}={getattr(f, key)}: must be a whole number of "
+                              f"filter intervals ({dt} s)")
+    if (s.chain.duration_s / f.chunk_s) % 1 > 1e-9 and f.chunk_s < s.chain.duration_s:
+        raise ConfigError(f"filter.chunk_s={f.chunk_s}: must divide duration_s="
+                          f"{s.chain.duration_s}")
+    if (min(f.chunk_s, s.chain.duration_s) / f.store_every_s) % 1 > 1e-9:
+        raise ConfigError(f"filter.store_every_s={f.store_every_s}: must divide filter.chunk_s")
+    channels = matching.SCHEMES[f.matching]
+    if "rate" in channels and s.chain.master.type == "platform":
+        raise ConfigError(f"filter.matching={f.matching!r}: rate matching needs the master's "
+                          "body rate, which master.type='platform' does not output; use "
+                          "vel or vel_att")
+    if f.rate_h == "paper" and f.feedback == "closed" and "rate" in channels:
+        # allowed, but φ stays open-loop (see tacmc.matching); nothing to reject
+        pass
+    if f.lever_arm_compensation and s.chain.master.type == "platform":
+        pass  # compensation then uses the slave's own rate through the nominal mounting
+    return s
+
+
+class FilterCarry(NamedTuple):
+    kf: kf.KfState
+    v_prev: jax.Array  # slave velocity at the previous epoch (m/s) for f^n
+
+
+class Histories(NamedTuple):
+    err: jax.Array  # (T_s, n) estimation error
+    sigma: jax.Array  # (T_s, n) filter σ
+    nees: jax.Array  # (T_s,)
+    diverged: jax.Array  # (T_s,) bool
+
+
+def _truth_state(lay, real, c: chain.Carry, out: chain.EpochOutput):
+    c_true = out.true_slave_c
+    parts = {
+        "dv": out.slave_v - out.true_slave_v,
+        "phi": attitude_error(quat_to_dcm(out.slave_q), c_true),
+        "mu": out.mu, "theta": out.theta, "theta_dot": out.theta_dot,
+        "eps": real.slave_errors.gyro_bias + c.slave_imu.gyro_markov,
+        "nabla": real.slave_errors.accel_bias + c.slave_imu.accel_markov,
+    }
+    return jnp.concatenate([parts[g] for g in lay.groups])
+
+
+def build(study: Study):
+    """Close the engine's functions over a validated study."""
+    validate_study(study)
+    cfg, fc = study.chain, study.filter
+    ch = chain.build(cfg)
+    lay = error_model.layout(fc.bias_states)
+    dt = 1.0 / cfg.filter_rate_hz
+    tun = tuning.PRESETS[fc.tuning](lay, cfg, dt)
+    flex_disc = flexure.discretise(tun.q.flexure, dt)
+    channels = matching.SCHEMES[fc.matching]
+    r0 = jnp.asarray(cfg.errors.lever_arm_m, dtype=jnp.float64)
+    paper_h = fc.rate_h == "paper" and "rate" in channels
+    feed_phi = fc.feedback == "closed" and not paper_h
+    feed_dv = fc.feedback == "closed"
+    platform_master = cfg.master.type == "platform"
+
+    def filter_init(c: chain.Carry) -> FilterCarry:
+        p0 = tuning.initial_covariance(lay, tun, quat_to_dcm(c.slave_ins.q))
+        return FilterCarry(kf.init(jnp.zeros(lay.n), p0), c.slave_ins.v)
+
+    def filter_epoch(real, fcar: FilterCarry, c: chain.Carry, out: chain.EpochOutput):
+        c_s_n = quat_to_dcm(out.slave_q)
+        llh, v = out.slave_llh, out.slave_v
+        w_ie, w_en = earth.omega_ie_n(llh), earth.omega_en_n(llh, v)
+        f_n = (v - fcar.v_prev) / dt - earth.gravity_n(llh) + jnp.cross(2 * w_ie + w_en, v)
+        s = kf.predict(fcar.kf, error_model.transition(lay, f_n, w_ie + w_en, c_s_n, flex_disc,
+                                                       dt),
+                       error_model.process_noise(lay, tun.q, c_s_n, flex_disc, dt))
+        zs, hs, rs = [], [], []
+        c_s0_m = real.mount.c_s0_m
+        if platform_master:
+            master_rate = c_s0_m @ out.slave_rate
+        else:
+            master_rate = out.master_rate
+        for name in channels:
+            if name == "vel":
+                z, h = matching.velocity(lay, out, master_rate, r0, c_s0_m,
+                                         fc.lever_arm_compensation, fc.model == "integrated")
+                r = tun.r_vel
+            elif name == "rate":
+                z, h = matching.rate(lay, out, dt, c_s0_m, paper_h)
+                r = tun.r_rate
+            else:
+                z, h = matching.attitude(lay, out, c_s0_m)
+                r = tun.r_att
+            zs.append(z), hs.append(h), rs.append(r)
+        s, _ = kf.update(s, jnp.concatenate(zs), jnp.concatenate(hs), jnp.diag(jnp.concatenate(rs)))
+        ins = c.slave_ins
+        x = s.x
+        if feed_dv:
+            ins = ins._replace(v=ins.v - x[lay.sl("dv")])
+            x = x.at[lay.sl("dv")].set(0.0)
+        if feed_phi:
+            ins = ins._replace(q=quat_normalize(quat_mul(rotvec_to_quat(x[lay.sl("phi")]),
+                                                         ins.q)))
+            x = x.at[lay.sl("phi")].set(0.0)
+        c = c._replace(slave_ins=ins)
+        out = out._replace(slave_v=ins.v, slave_q=ins.q)
+        s = s._replace(x=x)
+        err = s.x - _truth_state(lay, real, c, out)
+        sigma = jnp.sqrt(jnp.diag(s.p))
+        return FilterCarry(s, ins.v), c, err, sigma, kf.nees(err, s.p)
+
+    class Carry(NamedTuple):
+        real: chain.Realisation
+        chain: chain.Carry
+        filt: FilterCarry
+
+    def init_one(key) -> Carry:
+        real = ch.draw(key)
+        c = ch.init(real)
+        return Carry(real, c, filter_init(c))
+
+    every = int(round(fc.store_every_s / dt))
+
+    def advance_one(carry: Carry, j0, n_store: int):
+        def one(cc, j):
+            c, out = ch.epoch(cc.real, cc.chain, j)
+            f, c, err, sig, ne = filter_epoch(cc.real, cc.filt, c, out)
+            return Carry(cc.real, c, f), (err, sig, ne, f.kf.diverged)
+
+        def block(cc, b):
+            cc, hist = jax.lax.scan(one, cc, j0 + b * every + jnp.arange(every))
+            return cc, Histories(*jax.tree.map(lambda x: x[-1], hist))
+
+        return jax.lax.scan(block, carry, jnp.arange(n_store))
+
+    return Engine(study, ch, lay, dt, every, init_one, advance_one)
+
+
+class Engine(NamedTuple):
+    study: Study
+    chain: chain.Chain
+    layout: error_model.Layout
+    dt: float
+    store_every: int
+    init_one: object
+    advance_one: object
+
+
+def run(study: Study, n_realisations: int, seed: int = 0, progress: bool = True) -> dict:
+    """Run a study; return NumPy arrays: t_s (T_s,), err/sigma (N, T_s, n), nees (N, T_s),
+    diverged (N,), realisation (N,), plus quantities, compile/run wall times."""
+    eng = build(study)
+    fc = study.filter
+    n_epochs = eng.chain.n_epochs
+    chunk_epochs = min(int(round(fc.chunk_s / eng.dt)), n_epochs)
+    n_chunks = n_epochs // chunk_epochs
+    n_store = chunk_epochs // eng.store_every
+    idx = np.arange(n_realisations)
+    ids = jnp.asarray(batch.blocks_for(idx), dtype=jnp.int64)
+    base = jax.random.key(seed)
+    t_start = time.perf_counter()
+
+    @jax.jit
+    def init_all(key):
+        return batch.map_blocks(eng.init_one, key, ids)
+
+    @jax.jit
+    def chunk(carry, j0):
+        nb = ids.shape[0]
+        blocked = jax.tree.map(lambda x: x.reshape((nb, batch.BLOCK) + x.shape[1:]), carry)
+        fn = jax.vmap(lambda c: eng.advance_one(c, j0, n_store))
+        out = jax.lax.map(lambda c: fn(c), blocked)
+        return jax.tree.map(lambda x: x.reshape((nb * batch.BLOCK,) + x.shape[2:]), out)
+
+    carry = init_all(base)
+    hist = []
+    compile_s = None
+    for k in range(n_chunks):
+        t0 = time.perf_counter()
+        carry, h = chunk(carry, jnp.asarray(k * chunk_epochs, dtype=jnp.int64))
+        h = jax.tree.map(np.asarray, h)
+        hist.append(h)
+        if compile_s is None:
+            compile_s = time.perf_counter() - t0
+        if progress:
+            done = (k + 1) * chunk_epochs * eng.dt
+            print(f"\r[tacmc] {done:7.1f} / {study.chain.duration_s:g} s simulated, "
+                  f"{time.perf_counter() - t_start:6.1f} s wall", end="", file=sys.stderr,
+                  flush=True)
+    if progress:
+        print(file=sys.stderr)
+    wall = time.perf_counter() - t_start
+    cat = Histories(*(np.concatenate([getattr(h, f) for h in hist], axis=1)
+                      for f in Histories._fields))
+    rows = np.searchsorted(np.asarray(ids), idx // batch.BLOCK) * batch.BLOCK \
+        + idx % batch.BLOCK
+    sel = Histories(*(getattr(cat, f)[rows] for f in Histories._fields))
+    t_s = (np.arange(sel.err.shape[1]) + 1) * eng.store_every * eng.dt
+    return {"t_s": t_s, "err": sel.err, "sigma": sel.sigma, "nees": sel.nees,
+            "diverged": sel.diverged[:, -1] | ~np.all(np.isfinite(sel.err), axis=(1, 2)),
+            "realisation": idx, "quantities": error_model.quantity_names(eng.layout),
+            "dof": eng.layout.n, "wall_s": wall, "first_chunk_s": compile_s,
+            "n_blocks": int(ids.shape[0])}
+
+
+def converged_threshold(quantities, arcmin: float) -> np.ndarray:
+    """Per-quantity convergence thresholds: μ, θ, φ at ``arcmin``; others never count."""
+    th = []
+    for q in quantities:
+        g = q.rsplit("_", 1)[0]
+        th.append(arcmin * ARCMIN if g in ("mu", "theta", "phi") else np.inf)
+    return np.asarray(th)

@@ -1,0 +1,105 @@
+"""Linear error-state model of transfer alignment (the paper's eq. 3 and its extensions).
+
+State (rad, m/s, SI), in this order; optional blocks by config:
+
+    X = [δv (3), φ (3), μ (3), θ (3), θ̇ (3) | ε (3), ∇ (3)]
+
+* δv = v̂_s − v_s: slave INS velocity error, ENU (m/s);
+* φ: slave INS attitude error, ENU, Ĉ_s^n = (I − [φ×]) C_s^n (docs/conventions.md §3);
+* μ, θ, θ̇: mounting misalignment, flexure and its rate, slave axes;
+* ε, ∇ (optional ``bias_states``): slave gyro bias (rad/s) and accelerometer bias (m/s²),
+  body axes, random constants.
+
+Continuous dynamics (Ĉ = Ĉ_s^n, f^n the slave specific force in ENU):
+
+    δv̇ = [f^n×] φ + Ĉ ∇ + Ĉ w_a          φ̇ = −[ω_in^n×] φ − Ĉ ε − Ĉ w_g
+    μ̇ = 0        θ̈ = −β² θ − 2β θ̇ + η    ε̇ = 0        ∇̇ = 0
+
+(Coriolis and transport terms of δv and the earth-rate part of δω_in are O(Ω) and are
+dropped, as in the paper's model.) Discretisation over a filter interval T:
+Φ = I + F T + (F T)²/2 for the INS block, the flexure block exactly (:mod:`tacmc.flexure`);
+Q_d = G Q_c Gᵀ T for the INS block, exact for the flexure block.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from tacmc import flexure
+from tacmc.rotation import skew
+
+BASE_GROUPS = ("dv", "phi", "mu", "theta", "theta_dot")
+BIAS_GROUPS = ("eps", "nabla")
+
+
+class Layout(NamedTuple):
+    groups: tuple  # group names in state order, 3 states each
+
+    @property
+    def n(self) -> int:
+        return 3 * len(self.groups)
+
+    def sl(self, name: str) -> slice:
+        i = self.groups.index(name)
+        return slice(3 * i, 3 * i + 3)
+
+    def has(self, name: str) -> bool:
+        return name in self.groups
+
+
+def layout(bias_states: bool) -> Layout:
+    return Layout(BASE_GROUPS + (BIAS_GROUPS if bias_states else ()))
+
+
+class NoiseDensities(NamedTuple):
+    """Continuous white-noise densities driving the model (per axis)."""
+
+    accel: Array  # (m/s²)²/Hz = (m/s)²/s on δv
+    gyro: Array  # rad²/s on φ
+    flexure: flexure.FlexureParams  # q = 4β³σ² on θ̈
+
+
+def transition(lay: Layout, f_n, w_in_n, c_s_n, flex_disc: flexure.FlexureDiscrete, dt):
+    """Φ (n×n) over dt (s) at the slave's f^n (m/s²), ω_in^n (rad/s), Ĉ_s^n."""
+    n = lay.n
+    f = jnp.zeros((n, n))
+    dv, phi, th, thd = lay.sl("dv"), lay.sl("phi"), lay.sl("theta"), lay.sl("theta_dot")
+    f = f.at[dv, phi].set(skew(f_n))
+    f = f.at[phi, phi].set(-skew(w_in_n))
+    if lay.has("eps"):
+        f = f.at[phi, lay.sl("eps")].set(-c_s_n)
+        f = f.at[dv, lay.sl("nabla")].set(c_s_n)
+    ft = f * dt
+    phi_m = jnp.eye(n) + ft + 0.5 * (ft @ ft)
+    # flexure block: exact (axis-wise 2×2 blocks of [θ, θ̇])
+    p = flex_disc.phi
+    phi_m = phi_m.at[th, th].set(jnp.diag(p[:, 0, 0])).at[th, thd].set(jnp.diag(p[:, 0, 1]))
+    phi_m = phi_m.at[thd, th].set(jnp.diag(p[:, 1, 0])).at[thd, thd].set(jnp.diag(p[:, 1, 1]))
+    return phi_m
+
+
+def process_noise(lay: Layout, q: NoiseDensities, c_s_n, flex_disc: flexure.FlexureDiscrete,
+                  dt):
+    """Q_d (n×n) over dt (s)."""
+    n = lay.n
+    dv, phi, th, thd = lay.sl("dv"), lay.sl("phi"), lay.sl("theta"), lay.sl("theta_dot")
+    qd = jnp.zeros((n, n))
+    qd = qd.at[dv, dv].set(c_s_n @ jnp.diag(q.accel) @ c_s_n.T * dt)
+    qd = qd.at[phi, phi].set(c_s_n @ jnp.diag(q.gyro) @ c_s_n.T * dt)
+    fq = flexure.process_noise(flex_disc)  # (3, 2, 2)
+    qd = qd.at[th, th].set(jnp.diag(fq[:, 0, 0])).at[th, thd].set(jnp.diag(fq[:, 0, 1]))
+    qd = qd.at[thd, th].set(jnp.diag(fq[:, 1, 0])).at[thd, thd].set(jnp.diag(fq[:, 1, 1]))
+    return qd
+
+
+def quantity_names(lay: Layout) -> list:
+    return [f"{g}_{a}" for g in lay.groups for a in "xyz"]
+
+
+def group_indices(lay: Layout, groups) -> np.ndarray:
+    return np.concatenate([np.arange(3 * lay.groups.index(g), 3 * lay.groups.index(g) + 3)
+                           for g in groups])

@@ -1,0 +1,70 @@
+"""Kalman filter primitives on NamedTuple state: predict, Joseph-form update, NEES.
+
+Pure functions for one realisation (batch with vmap). The covariance is symmetrised after
+every step. ``diverged`` is sticky: set when P or x stop being finite or P stops being
+positive definite (Cholesky fails, which JAX reports as NaN rather than raising); from then
+on the realisation's estimate is frozen, so it never turns the ensemble statistics into NaN
+— the engine excludes and counts it.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax import Array
+from jax.scipy.linalg import cho_solve, solve_triangular
+
+
+class KfState(NamedTuple):
+    x: Array  # (n,) state estimate
+    p: Array  # (n, n) covariance
+    diverged: Array  # () bool, sticky
+
+
+def init(x0, p0) -> KfState:
+    return KfState(x0, p0, jnp.zeros((), dtype=bool))
+
+
+def _sym(p):
+    return 0.5 * (p + p.T)
+
+
+def healthy(x, p) -> Array:
+    """Finite, and P positive definite (its Cholesky factor finite)."""
+    chol = jnp.linalg.cholesky(p)
+    return jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(chol))
+
+
+def predict(s: KfState, phi, qd) -> KfState:
+    x = phi @ s.x
+    p = _sym(phi @ s.p @ phi.T + qd)
+    return _guard(s, x, p)
+
+
+def update(s: KfState, z, h, r) -> tuple[KfState, Array]:
+    """Joseph-form update with measurement z = H x + v, v ~ N(0, R).
+
+    Returns the new state and the normalised innovation squared νᵀ S⁻¹ ν.
+    """
+    nu = z - h @ s.x
+    s_mat = _sym(h @ s.p @ h.T + r)
+    chol = jnp.linalg.cholesky(s_mat)
+    # K = P Hᵀ S⁻¹ through the Cholesky factor of S (no explicit inverse)
+    k = cho_solve((chol, True), h @ s.p).T
+    a = jnp.eye(s.x.shape[0]) - k @ h
+    p = _sym(a @ s.p @ a.T + k @ r @ k.T)
+    x = s.x + k @ nu
+    w = solve_triangular(chol, nu, lower=True)
+    return _guard(s, x, p), w @ w
+
+
+def _guard(old: KfState, x, p) -> KfState:
+    ok = healthy(x, p) & ~old.diverged
+    return KfState(jnp.where(ok, x, old.x), jnp.where(ok, p, old.p), ~ok)
+
+
+def nees(err, p) -> Array:
+    """eᵀ P⁻¹ e for estimation error e = x̂ − x."""
+    w = solve_triangular(jnp.linalg.cholesky(p), err, lower=True)
+    return w @ w

@@ -1,0 +1,83 @@
+"""Matching channels: measurements z and their rows of H from one filter epoch.
+
+A matching scheme is a tuple of channels; ``SCHEMES`` names the usual ones. Every channel
+returns ``(z, H)`` with z in SI units, for the error state of :mod:`tacmc.error_model`.
+
+velocity (computed-parameter matching), ENU, m/s:
+    z_v = v̂_s − v̂_m(t − Δt) − [Ĉ_m^n (ω̂_m × r₀)]          (bracket: lever_arm_compensation)
+        ≈ δv (+ C_m^n(ω_em × r) uncompensated, + flexure lever arm, − master error)
+    H_v = [I, 0, 0, H_θ, H_θ̇]; H_θ = −C_m^n[ω×][r₀×]C_{s0}^m, H_θ̇ = −C_m^n[r₀×]C_{s0}^m only
+    in the ``integrated`` model (paper's ref. [7]: flexure-induced lever arm r = r₀ + θ^m×r₀,
+    its velocity C_m^n(ω×δr + δṙ)); zero otherwise.
+
+rate (measured-parameter matching), slave axes, rad/s, from angle increments summed over
+the filter interval T:
+    z_ω = ΣΔθ_s/T − C_m^{s0} ΣΔθ_m/T ≈ [ω̄_s×](μ + θ) + θ̇ + ε
+    H_ω = [0, 0, [ω̄_s×], [ω̄_s×], I | I, 0]       (rate_h = "nominal", derived through the
+          nominal mounting: no φ column)
+    H_ω = [0, [ω̄_s×], [ω̄_s×], [ω̄_s×], I | …]     (rate_h = "paper", the paper's eq. 4 H;
+          its φ column is a model of the mapping through the slave's own attitude: keep φ
+          open-loop with it, feeding φ back leaves z_ω unchanged and the loop runs away)
+    with ω̄_s = C_m^{s0} ΣΔθ_m / T.
+
+attitude (computed-parameter matching), ENU, rad:
+    z_a = φ-angle of Ĉ_s^n against Ĉ_m^n(t − Δt) C_{s0}^m ≈ φ − Ĉ_s^n (μ + θ) − φ_m
+    H_a = [0, I, −Ĉ_s^n, −Ĉ_s^n, 0 | 0, 0]
+
+specific force (measured-parameter matching), slave axes, m/s²: left for a later issue.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from tacmc.error_model import Layout
+from tacmc.rotation import attitude_error, quat_to_dcm, skew
+
+CHANNELS = ("vel", "rate", "att")
+SCHEMES = {
+    "vel": ("vel",),
+    "vel_rate": ("vel", "rate"),
+    "vel_att": ("vel", "att"),
+    "vel_rate_att": ("vel", "rate", "att"),
+    "rate": ("rate",),
+    "att": ("att",),
+}
+
+
+def velocity(lay: Layout, out, master_rate, r0, c_s0_m, compensate: bool, integrated: bool):
+    c_m_n = quat_to_dcm(out.master_q)
+    z = out.slave_v - out.master_v
+    if compensate:
+        z = z - c_m_n @ jnp.cross(master_rate, r0)
+    h = jnp.zeros((3, lay.n))
+    h = h.at[:, lay.sl("dv")].set(jnp.eye(3))
+    if integrated:
+        h = h.at[:, lay.sl("theta")].set(-c_m_n @ skew(master_rate) @ skew(r0) @ c_s0_m)
+        h = h.at[:, lay.sl("theta_dot")].set(-c_m_n @ skew(r0) @ c_s0_m)
+    return z, h
+
+
+def rate(lay: Layout, out, dt, c_s0_m, paper_form: bool):
+    w_s = out.slave_dtheta / dt
+    w_ref = c_s0_m.T @ (out.master_dtheta / dt)
+    z = w_s - w_ref
+    k = skew(w_ref)
+    h = jnp.zeros((3, lay.n))
+    h = h.at[:, lay.sl("mu")].set(k).at[:, lay.sl("theta")].set(k)
+    h = h.at[:, lay.sl("theta_dot")].set(jnp.eye(3))
+    if paper_form:
+        h = h.at[:, lay.sl("phi")].set(k)
+    if lay.has("eps"):
+        h = h.at[:, lay.sl("eps")].set(jnp.eye(3))
+    return z, h
+
+
+def attitude(lay: Layout, out, c_s0_m):
+    c_s_n = quat_to_dcm(out.slave_q)
+    ref = quat_to_dcm(out.master_q) @ c_s0_m
+    z = attitude_error(c_s_n, ref)
+    h = jnp.zeros((3, lay.n))
+    h = h.at[:, lay.sl("phi")].set(jnp.eye(3))
+    h = h.at[:, lay.sl("mu")].set(-c_s_n).at[:, lay.sl("theta")].set(-c_s_n)
+    return z, h

@@ -1,0 +1,112 @@
+"""Filter tuning: initial covariance P₀, process noise and measurement noise R.
+
+Two presets:
+
+* ``paper`` — the paper's §7 values: P₀ = diag((0.1 m/s)², (1°)², (1°)², (1°)², (10″/s)²),
+  Q = diag((10⁻⁴ g)², (0.1 °/h)², 0, 0, 4β³σ²) with β = 2.146/60 s, σ = 10′ (read as
+  continuous densities), R = diag((0.1 m/s)², (0.01 °/h)²); the paper gives no attitude R,
+  (1′)² is assumed. Its rate R is ~240× too small in σ for a 0.01 °/√h gyro at 10 Hz.
+* ``physical`` — derived from the configured sensors, error factors and filter rate:
+  P₀ from the priors actually simulated (μ: RMS of nominal and σ; θ, θ̇: flexure stationary
+  σ, βσ; φ₀ = Ĉ_s^n(μ + θ₀) with its cross-covariances, since the slave starts from master ×
+  nominal mounting), Q from the slave's ARW/VRW (constant biases that are not states are
+  added as white noise of density b²·τ_b, τ_b = 60 s), flexure from its configured σ, τ, and
+  R_ω = (ARW_s² + ARW_m²)/T + q_θ T/3 (the θ̇ wander inside an interval), R_v and R_a from
+  the master's output noise with floors of 0.01 m/s and 1″.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from tacmc import flexure, platform, sensors
+from tacmc.error_model import Layout, NoiseDensities
+from tacmc.units import ARCMIN, ARCSEC, DEG, DEG_PER_H, G
+
+
+class Tuning(NamedTuple):
+    p0_diag: Array  # (n,) variances, before the φ cross-terms
+    p0_phi_from_mu_theta: bool  # add φ₀ = Ĉ(μ + θ₀) correlations at init
+    q: NoiseDensities
+    r_vel: Array  # (3,) (m/s)²
+    r_rate: Array  # (3,) (rad/s)²
+    r_att: Array  # (3,) rad²
+
+
+def _bias_p0(lay: Layout, spec: sensors.ImuSpec):
+    g = np.asarray(spec.gyro_bias) ** 2 + np.asarray(spec.gyro_bias_instability) ** 2
+    a = np.asarray(spec.accel_bias) ** 2 + np.asarray(spec.accel_bias_instability) ** 2
+    return np.maximum(g, (0.01 * DEG_PER_H) ** 2), np.maximum(a, (1e-6 * G) ** 2)
+
+
+def paper(lay: Layout, cfg, dt: float) -> Tuning:
+    p0 = [np.full(3, 0.1**2), np.full(3, DEG**2), np.full(3, DEG**2), np.full(3, DEG**2),
+          np.full(3, (10 * ARCSEC) ** 2)]
+    if lay.has("eps"):
+        g, a = _bias_p0(lay, sensors.preset(cfg.sensors.slave_imu))
+        p0 += [np.maximum(g, (0.5 * DEG_PER_H) ** 2), np.maximum(a, (5e-4 * G) ** 2)]
+    q = NoiseDensities(jnp.full(3, (1e-4 * G) ** 2), jnp.full(3, (0.1 * DEG_PER_H) ** 2),
+                       flexure.FlexureParams(jnp.full(3, 10 * ARCMIN), jnp.full(3, 60.0)))
+    return Tuning(jnp.asarray(np.concatenate(p0)), False, q, jnp.full(3, 0.1**2),
+                  jnp.full(3, (0.01 * DEG_PER_H) ** 2), jnp.full(3, ARCMIN**2))
+
+
+def physical(lay: Layout, cfg, dt: float) -> Tuning:
+    ec = cfg.errors
+    s_spec = sensors.preset(cfg.sensors.slave_imu)
+    m_spec = sensors.preset(cfg.sensors.master_imu)
+    mu_var = (np.asarray(ec.mu_arcmin) * ARCMIN) ** 2 + (np.asarray(ec.mu_sigma_arcmin)
+                                                         * ARCMIN) ** 2
+    sig = np.asarray(ec.flexure_sigma_arcmin) * ARCMIN
+    tau = np.asarray(ec.flexure_tau_s, dtype=float)
+    beta = flexure.BETA_TAU / tau
+    floor = (1e-3 * ARCSEC) ** 2  # keeps P₀ positive definite when a prior is exactly zero
+    p0 = [np.full(3, 0.1**2), np.zeros(3), mu_var + floor, sig**2 + floor,
+          (beta * sig) ** 2 + floor]
+    tau_b = 60.0
+    gb, ab = _bias_p0(lay, s_spec)
+    q_acc = np.asarray(s_spec.accel_vrw) ** 2
+    q_gyr = np.asarray(s_spec.gyro_arw) ** 2
+    if lay.has("eps"):
+        p0 += [gb, ab]
+    else:
+        q_acc = q_acc + ab * tau_b
+        q_gyr = q_gyr + gb * tau_b
+    q_acc = np.maximum(q_acc, (1e-6 * G) ** 2)
+    q_gyr = np.maximum(q_gyr, (1e-4 * DEG_PER_H) ** 2)
+    q_flex = 4 * beta**3 * sig**2
+    arw2 = np.asarray(s_spec.gyro_arw) ** 2 + np.asarray(m_spec.gyro_arw) ** 2
+    r_rate = arw2 / dt + q_flex * dt / 3.0 + (1e-3 * DEG_PER_H) ** 2
+    if cfg.master.type == "platform":
+        pspec = platform.presets()[cfg.master.platform_grade]
+        r_vel = np.asarray(pspec.vel_noise) ** 2 + 0.01**2
+        r_att = np.asarray(pspec.att_noise) ** 2 + ARCSEC**2
+    else:
+        r_vel = np.full(3, 0.01**2)
+        r_att = np.full(3, ARCSEC**2)
+    q = NoiseDensities(jnp.asarray(q_acc), jnp.asarray(q_gyr),
+                       flexure.FlexureParams(jnp.asarray(np.maximum(sig, 1e-3 * ARCSEC)),
+                                             jnp.asarray(tau)))
+    return Tuning(jnp.asarray(np.concatenate(p0)), True, q, jnp.asarray(r_vel),
+                  jnp.asarray(r_rate), jnp.asarray(r_att))
+
+
+PRESETS = {"paper": paper, "physical": physical}
+
+
+def initial_covariance(lay: Layout, t: Tuning, c_s_n) -> Array:
+    """P₀ (n×n) at the slave's initial attitude Ĉ_s^n."""
+    p = jnp.diag(t.p0_diag)
+    if t.p0_phi_from_mu_theta:
+        phi, mu, th = lay.sl("phi"), lay.sl("mu"), lay.sl("theta")
+        p_mu = jnp.diag(t.p0_diag[mu])
+        p_th = jnp.diag(t.p0_diag[th])
+        p = p.at[phi, phi].set(c_s_n @ (p_mu + p_th) @ c_s_n.T
+                               + jnp.eye(3) * (1e-3 * ARCSEC) ** 2)
+        p = p.at[phi, mu].set(c_s_n @ p_mu).at[mu, phi].set(p_mu @ c_s_n.T)
+        p = p.at[phi, th].set(c_s_n @ p_th).at[th, phi].set(p_th @ c_s_n.T)
+    return p
