@@ -1,10 +1,17 @@
-# tacmc default: the paper's §7 case (moored, sway 10°/6 s pitch, 12.5°/12 s roll,
-# 5°/8 s yaw, slave at 60° azimuth, μ = [20′, 40′, 10′], flexure 10′/60 s,
-# lever arm [10, 10, 5] m), 600 s, 256 realisations.
+# tacmc default: the paper's §7 case — moored, sway pitch 10°/6 s, roll 12.5°/12 s,
+# yaw 5°/8 s; slave at 60° azimuth, μ = [20′, 40′, 10′], flexure 10′/60 s, lever arm
+# [10, 10, 5] m; velocity + angular-rate matching, Kalman filter, rigid lever arm
+# compensated, 600 s of alignment, 256 realisations.
 defaults:
   - tacmc_schema
   - scenario: moored
   - sensors: paper
   - master: strapdown
+  - filter: kf
+  - matching: vel_rate
+  - model: rigid
+  - tuning: physical
   - mc: default
   - _self_
+
+lever_arm_compensation: true

@@ -125,6 +125,7 @@ def build(cfg: ChainConfig) -> Chain:
     slave_spec = sensors.preset(sc.slave_imu)
     plat_spec = platform.presets()[cfg.master.platform_grade]
     is_platform = cfg.master.type == "platform"
+    aided = cfg.master.aiding == "velocity" and not is_platform
     plat_disc = platform.discretise(mc.lat_deg * DEG, h)
     r0 = _vec(ec.lever_arm_m)
     c_s0_m = mounting.nominal(_vec(ec.nominal_mounting_deg, DEG))
@@ -245,6 +246,10 @@ def build(cfg: ChainConfig) -> Chain:
 
         (c, slave_sum, prev_slave_dth), _ = jax.lax.scan(
             body, (c, jnp.zeros(3), c.slave_ins.dtheta_prev), z)
+        if aided:  # log/GNSS-aided master: velocity and position held at truth + noise
+            n_aid = jax.random.normal(jax.random.fold_in(key, 2), (3,))
+            c = c._replace(master_ins=c.master_ins._replace(
+                v=c.node.v_m + cfg.master.aiding_vel_noise_mps * n_aid, llh=c.node.llh_m))
         d_s = delay.jittered_delay(ec.delay_s, ec.delay_jitter_s, jitter)
         m = delay.read(c.line, d_s / h)
         st = imu_truth.slave_truth(c.node, real.mount, r0, ec.flexure_lever_arm, c.flex.theta,

@@ -68,6 +68,11 @@ class SensorConfig:
 class MasterConfig:
     type: str = "strapdown"  # strapdown (high-grade SINS) | platform (no body-rate output)
     platform_grade: str = "platform_navigation"  # a preset of tacmc.platform
+    # A ship's master INS is aided (log / GNSS): with "velocity" the strapdown master's
+    # velocity and position are reset to truth + N(0, σ²) at every filter epoch, so its
+    # velocity error stays at σ instead of growing (10 µg → 0.06 m/s in 600 s free-inertial).
+    aiding: str = "velocity"  # velocity | none
+    aiding_vel_noise_mps: float = 0.01
 
 
 @dataclass
@@ -175,6 +180,8 @@ def validate(cfg: ChainConfig) -> ChainConfig:
 
     _choice("master.type", cfg.master.type, {"strapdown", "platform"})
     _choice("master.platform_grade", cfg.master.platform_grade, set(platform.presets()))
+    _choice("master.aiding", cfg.master.aiding, {"velocity", "none"})
+    _nonneg("master.aiding_vel_noise_mps", cfg.master.aiding_vel_noise_mps)
 
     _positive("duration_s", cfg.duration_s)
     _positive("filter_rate_hz", cfg.filter_rate_hz)

@@ -86,7 +86,8 @@ def physical(lay: Layout, cfg, dt: float) -> Tuning:
         r_vel = np.asarray(pspec.vel_noise) ** 2 + 0.01**2
         r_att = np.asarray(pspec.att_noise) ** 2 + ARCSEC**2
     else:
-        r_vel = np.full(3, 0.01**2)
+        aid = cfg.master.aiding_vel_noise_mps if cfg.master.aiding == "velocity" else 0.0
+        r_vel = np.full(3, aid**2 + 0.003**2)  # + flexure lever-arm/earth-rate residuals
         r_att = np.full(3, ARCSEC**2)
     q = NoiseDensities(jnp.asarray(q_acc), jnp.asarray(q_gyr),
                        flexure.FlexureParams(jnp.asarray(np.maximum(sig, 1e-3 * ARCSEC)),

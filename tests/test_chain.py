@@ -20,6 +20,7 @@ def _ideal(**overrides):
     cfg.sensors.master_imu = "ideal"
     cfg.sensors.slave_imu = "ideal"
     cfg.slave_init = "truth"
+    cfg.master.aiding = "none"  # free-inertial master: the inverse pair is checked on both INSs
     for k, v in overrides.items():
         obj = cfg
         *path, last = k.split(".")
@@ -217,6 +218,7 @@ BAD = [
     ("errors.delay_s", float("nan")), ("errors.flexure_tau_s", [60.0, 0.0, 60.0]),
     ("motion.sway_period_s", [6.0, 12.0]), ("errors.delay_s", 5.0),
     ("master.platform_grade", "unknown"), ("slave_position", "glued"), ("seed", -3),
+    ("master.aiding", "gps"), ("master.aiding_vel_noise_mps", -0.1),
 ]
 
 

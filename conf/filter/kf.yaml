@@ -1,0 +1,3 @@
+# @package filter
+# Kalman filter, Joseph-form update (tacmc.kf)
+name: kf
