@@ -65,7 +65,8 @@ def rate(lay: Layout, out, dt, c_s0_m, paper_form: bool):
     k = skew(w_ref)
     h = jnp.zeros((3, lay.n))
     h = h.at[:, lay.sl("mu")].set(k).at[:, lay.sl("theta")].set(k)
-    h = h.at[:, lay.sl("theta_dot")].set(jnp.eye(3))
+    # z_ω sees θ at the interval's mean time, θ(t) − θ̇ T/2, not at its end
+    h = h.at[:, lay.sl("theta_dot")].set(jnp.eye(3) - 0.5 * dt * k)
     if paper_form:
         h = h.at[:, lay.sl("phi")].set(k)
     if lay.has("eps"):

@@ -190,6 +190,15 @@ def presets() -> dict[str, ImuSpec]:
             gyro_arw=0.01 * DEG_PER_SQRT_H,
             accel_vrw=50.0 * UG_PER_SQRT_HZ,
         ),
+        # The paper's slave grade with its biases as 1σ of a per-realisation draw instead of
+        # one fixed value: what a Monte Carlo over a fleet of such IMUs sees.
+        "paper_slave_random": make_spec(
+            random_bias=True,
+            gyro_bias=0.2 * DEG_PER_H,
+            accel_bias=3e-4 * G,
+            gyro_arw=0.01 * DEG_PER_SQRT_H,
+            accel_vrw=50.0 * UG_PER_SQRT_HZ,
+        ),
         # Tactical grade (FOG / good MEMS class of a weapon or light aircraft INS); values
         # representative of tactical data sheets, assumed. Constants are 1σ, drawn per
         # realisation.
