@@ -1,0 +1,190 @@
+"""The alignment filter against independent references: a textbook NumPy Kalman filter,
+closed-form error-model pieces, and the statistical consistency of the whole chain."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import tacmc  # noqa: F401  (x64)
+from tacmc import engine, error_model, flexure, kf, matching, results
+from tacmc.config import ConfigError
+from tacmc.rotation import euler_to_dcm, skew
+from tacmc.units import ARCMIN, DEG
+
+
+def _numpy_kf(x, p, phi, q, z, h, r):
+    """Textbook KF (simple-form covariance update), NumPy, float64."""
+    x = phi @ x
+    p = phi @ p @ phi.T + q
+    s = h @ p @ h.T + r
+    k = p @ h.T @ np.linalg.inv(s)
+    x = x + k @ (z - h @ x)
+    p = (np.eye(len(x)) - k @ h) @ p
+    return x, 0.5 * (p + p.T)
+
+
+def test_joseph_kf_equals_textbook_filter_over_100_steps():
+    rng = np.random.default_rng(1)
+    n, m = 15, 6
+    a = rng.normal(size=(n, n))
+    phi = np.eye(n) + 0.05 * a
+    q = np.diag(rng.uniform(0.01, 0.1, n))
+    r = np.diag(rng.uniform(0.1, 1.0, m))
+    h = rng.normal(size=(m, n))
+    p0 = np.eye(n)
+    xs, ps = np.zeros(n), p0.copy()
+    s = kf.init(jnp.zeros(n), jnp.asarray(p0))
+    step = jax.jit(lambda s, z: kf.update(kf.predict(s, phi, q), z, h, r)[0])
+    for _ in range(100):
+        z = rng.normal(size=m)
+        xs, ps = _numpy_kf(xs, ps, phi, q, z, h, r)
+        s = step(s, jnp.asarray(z))
+    np.testing.assert_allclose(np.asarray(s.x), xs, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(s.p), ps, rtol=1e-9, atol=1e-12)
+    assert not bool(s.diverged)
+
+
+def test_divergence_is_flagged_sticky_and_freezes_the_estimate():
+    s = kf.init(jnp.zeros(2), jnp.eye(2))
+    bad = kf.predict(s, jnp.eye(2), -5.0 * jnp.eye(2))  # P := I − 5I, not positive definite
+    assert bool(bad.diverged)
+    np.testing.assert_array_equal(np.asarray(bad.p), np.eye(2))  # frozen, finite
+    later = kf.update(bad, jnp.ones(2), jnp.eye(2), jnp.eye(2))[0]
+    assert bool(later.diverged) and np.all(np.isfinite(np.asarray(later.x)))
+
+
+def test_nees_of_known_error():
+    p = jnp.diag(jnp.array([4.0, 9.0]))
+    assert float(kf.nees(jnp.array([2.0, 3.0]), p)) == pytest.approx(2.0)
+
+
+def test_flexure_block_of_transition_is_exact():
+    lay = error_model.layout(False)
+    params = flexure.FlexureParams(jnp.full(3, 10 * ARCMIN), jnp.array([60.0, 30.0, 10.0]))
+    dt = 0.1
+    disc = flexure.discretise(params, dt)
+    phi = error_model.transition(lay, jnp.zeros(3), jnp.zeros(3), jnp.eye(3), disc, dt)
+    th, thd = lay.sl("theta"), lay.sl("theta_dot")
+    b = 2.146 / np.array([60.0, 30.0, 10.0])
+    e = np.exp(-b * dt)
+    np.testing.assert_allclose(np.diag(phi[th, th]), e * (1 + b * dt), rtol=1e-12)
+    np.testing.assert_allclose(np.diag(phi[th, thd]), e * dt, rtol=1e-12)
+    np.testing.assert_allclose(np.diag(phi[thd, th]), -e * b**2 * dt, rtol=1e-12)
+
+
+def test_attitude_error_dynamics_against_closed_form_rotation():
+    """φ̇ = −ω_in×φ: over a step, Φ_φφ ≈ exp(−[ω_in×]T) to second order."""
+    lay = error_model.layout(False)
+    w = jnp.array([1e-3, -2e-3, 3e-3])
+    disc = flexure.discretise(flexure.FlexureParams(jnp.ones(3) * 1e-3, jnp.ones(3) * 60), 1.0)
+    phi = error_model.transition(lay, jnp.zeros(3), w, jnp.eye(3), disc, 1.0)
+    ref = jax.scipy.linalg.expm(-skew(w))
+    np.testing.assert_allclose(phi[lay.sl("phi"), lay.sl("phi")], ref, atol=1e-8)
+
+
+def test_rate_row_sign_matches_mounting_convention():
+    """z_ω from an exact misaligned slave equals H_ω x to first order."""
+    from tacmc import chain as chain_mod
+    from tacmc import mounting
+
+    lay = error_model.layout(False)
+    mount = mounting.Mounting(mounting.nominal(jnp.array([0.0, 0.0, 60 * DEG])),
+                              jnp.array([3.0, -2.0, 1.0]) * ARCMIN)
+    theta = jnp.array([1.0, 2.0, -1.5]) * ARCMIN
+    w_m = jnp.array([0.05, -0.1, 0.03])
+    w_s = mounting.c_s_m(mount, theta).T @ w_m
+    t = 0.1
+    fields = {f: jnp.zeros(3) for f in chain_mod.EpochOutput._fields}
+    out = chain_mod.EpochOutput(**{**fields, "slave_dtheta": w_s * t,
+                                   "master_dtheta": w_m * t})
+    z, h = matching.rate(lay, out, t, mount.c_s0_m, False)
+    x = jnp.zeros(lay.n).at[lay.sl("mu")].set(mount.mu).at[lay.sl("theta")].set(theta)
+    np.testing.assert_allclose(z, h @ x, rtol=0.02, atol=1e-9)
+
+
+def test_attitude_row_sign():
+    from tacmc import chain as chain_mod
+    from tacmc.rotation import dcm_to_quat, exp_so3
+
+    lay = error_model.layout(False)
+    c_s0_m = euler_to_dcm(jnp.array([0.0, 0.0, 60 * DEG]))
+    c_m_n = euler_to_dcm(jnp.array([0.1, 0.2, 0.3]))
+    alpha = jnp.array([2.0, -3.0, 1.0]) * ARCMIN
+    phi = jnp.array([0.5, 1.0, -0.7]) * ARCMIN
+    c_true = c_m_n @ c_s0_m @ exp_so3(alpha)
+    c_est = exp_so3(-phi) @ c_true
+    fields = {f: jnp.zeros(3) for f in chain_mod.EpochOutput._fields}
+    out = chain_mod.EpochOutput(**{**fields, "slave_q": dcm_to_quat(c_est),
+                                   "master_q": dcm_to_quat(c_m_n)})
+    z, h = matching.attitude(lay, out, c_s0_m)
+    x = jnp.zeros(lay.n).at[lay.sl("phi")].set(phi).at[lay.sl("mu")].set(alpha)
+    np.testing.assert_allclose(z, h @ x, rtol=0.03, atol=1e-8)
+
+
+def _consistency_study(duration=120.0):
+    s = engine.Study()
+    c = s.chain
+    c.duration_s = duration
+    c.sensors.master_imu = "ideal"
+    c.sensors.slave_imu = "paper_slave_random"
+    c.errors.mu_arcmin = [0.0, 0.0, 0.0]  # μ drawn from the filter's own prior
+    c.errors.mu_sigma_arcmin = [5.0, 5.0, 5.0]
+    c.errors.flexure_sigma_arcmin = [5.0, 5.0, 5.0]
+    c.errors.flexure_lever_arm = False  # the rigid model then matches the simulated truth
+    s.filter.bias_states = True
+    s.filter.chunk_s = 60.0
+    s.filter.store_every_s = 2.0
+    return s
+
+
+def test_filter_matching_the_truth_is_consistent():
+    """Physical tuning, a model that matches the simulated physics: the mean NEES stays near
+    its dof and the final RMS error of μ, θ matches the filter's own σ."""
+    r = engine.run(_consistency_study(), 48, seed=3, progress=False)
+    valid = ~r["diverged"]
+    assert valid.all()
+    ns = results.nees_summary(r["nees"], valid, dof=r["dof"])
+    late = r["t_s"] >= 20.0
+    # within ±20 % of dof at every stored time after the first 20 s (the strict χ² interval
+    # for 48 realisations is ±8 %; see the issue-3 note for the measured fraction inside it)
+    assert np.all(np.abs(ns["mean"][late] / r["dof"] - 1.0) < 0.2), ns["mean"][late]
+    e, sg = r["err"][:, -1], r["sigma"][:, -1]
+    q = r["quantities"]
+    for name in ("mu_x", "mu_y", "mu_z", "theta_x", "theta_y", "theta_z"):
+        i = q.index(name)
+        ratio = np.sqrt(np.mean(e[:, i] ** 2)) / np.sqrt(np.mean(sg[:, i] ** 2))
+        assert 0.7 < ratio < 1.35, (name, ratio)
+
+
+def test_overconfident_filter_is_caught_by_nees():
+    """The same case with the paper's R (rate noise 240× too small in σ): NEES explodes."""
+    s = _consistency_study(40.0)
+    s.filter.chunk_s = 40.0
+    s.filter.tuning = "paper"
+    r = engine.run(s, 16, seed=3, progress=False)
+    assert np.nanmean(r["nees"][:, -1]) > 5 * r["dof"]
+
+
+@pytest.mark.parametrize("key,value,match", [
+    ("matching", "vel_speed", "filter.matching"),
+    ("tuning", "lucky", "filter.tuning"),
+    ("store_every_s", 0.05, "filter.store_every_s"),
+    ("chunk_s", -1.0, "filter.chunk_s"),
+    ("lever_arm_compensation", "yes", "filter.lever_arm_compensation"),
+])
+def test_bad_filter_config_fails_before_compute(key, value, match):
+    s = engine.Study()
+    setattr(s.filter, key, value)
+    with pytest.raises(ConfigError, match=match):
+        engine.validate_study(s)
+
+
+def test_rate_matching_with_platform_master_is_rejected():
+    s = engine.Study()
+    s.chain.master.type = "platform"
+    s.filter.matching = "vel_rate"
+    with pytest.raises(ConfigError, match="platform"):
+        engine.validate_study(s)
+    s.filter.matching = "vel_att"
+    engine.validate_study(s)
