@@ -227,29 +227,44 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool = True)
     n_chunks = n_epochs // chunk_epochs
     n_store = chunk_epochs // eng.store_every
     idx = np.arange(n_realisations)
-    ids = jnp.asarray(batch.blocks_for(idx), dtype=jnp.int64)
+    # Blocks are spread over every local device (host CPU devices or GPUs): the block list
+    # is padded to a multiple of the device count with the next blocks (real realisations
+    # whose results are dropped) and split in contiguous groups, one per device. Each device
+    # runs the same single-device program on its group (dispatched asynchronously, so they
+    # run concurrently); SPMD partitioning is avoided because it changes XLA's code
+    # generation and with it the last bits of the results.
+    devices = jax.local_devices()
+    ndev = len(devices)
+    ids_np = batch.blocks_for(idx)
+    n_pad = -len(ids_np) % ndev
+    ids_np = np.concatenate([ids_np, ids_np[-1] + 1 + np.arange(n_pad)])
+    groups = np.split(ids_np, ndev)
     base = jax.random.key(seed)
     t_start = time.perf_counter()
 
     @jax.jit
-    def init_all(key):
-        return batch.map_blocks(eng.init_one, key, ids)
+    def init_all(key, local_ids):
+        return batch.map_blocks(eng.init_one, key, local_ids)
 
     @jax.jit
     def chunk(carry, j0):
-        nb = ids.shape[0]
-        blocked = jax.tree.map(lambda x: x.reshape((nb, batch.BLOCK) + x.shape[1:]), carry)
+        blocked = jax.tree.map(lambda x: x.reshape((-1, batch.BLOCK) + x.shape[1:]), carry)
         fn = jax.vmap(lambda c: eng.advance_one(c, j0, n_store))
-        out = jax.lax.map(lambda c: fn(c), blocked)
-        return jax.tree.map(lambda x: x.reshape((nb * batch.BLOCK,) + x.shape[2:]), out)
+        out = jax.lax.map(fn, blocked)
+        return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
 
-    carry = init_all(base)
+    put = jax.device_put
+    carries = [init_all(put(base, d), put(jnp.asarray(g, dtype=jnp.int64), d))
+               for d, g in zip(devices, groups, strict=True)]
     hist = []
     compile_s = None
     for k in range(n_chunks):
         t0 = time.perf_counter()
-        carry, h = chunk(carry, jnp.asarray(k * chunk_epochs, dtype=jnp.int64))
-        h = jax.tree.map(np.asarray, h)
+        j0 = jnp.asarray(k * chunk_epochs, dtype=jnp.int64)
+        res = [chunk(c, put(j0, d)) for c, d in zip(carries, devices, strict=True)]
+        carries = [r_[0] for r_ in res]
+        h = jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]),
+                         *[r_[1] for r_ in res])
         hist.append(h)
         if compile_s is None:
             compile_s = time.perf_counter() - t0
@@ -263,15 +278,14 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool = True)
     wall = time.perf_counter() - t_start
     cat = Histories(*(np.concatenate([getattr(h, f) for h in hist], axis=1)
                       for f in Histories._fields))
-    rows = np.searchsorted(np.asarray(ids), idx // batch.BLOCK) * batch.BLOCK \
-        + idx % batch.BLOCK
+    rows = np.searchsorted(ids_np, idx // batch.BLOCK) * batch.BLOCK + idx % batch.BLOCK
     sel = Histories(*(getattr(cat, f)[rows] for f in Histories._fields))
     t_s = (np.arange(sel.err.shape[1]) + 1) * eng.store_every * eng.dt
     return {"t_s": t_s, "err": sel.err, "sigma": sel.sigma, "nees": sel.nees,
             "diverged": sel.diverged[:, -1] | ~np.all(np.isfinite(sel.err), axis=(1, 2)),
             "realisation": idx, "quantities": error_model.quantity_names(eng.layout),
             "dof": eng.layout.n, "wall_s": wall, "first_chunk_s": compile_s,
-            "n_blocks": int(ids.shape[0])}
+            "n_blocks": len(ids_np), "devices": ndev}
 
 
 def converged_threshold(quantities, arcmin: float) -> np.ndarray:

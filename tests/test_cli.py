@@ -61,3 +61,30 @@ def test_bad_values_fail_at_once_naming_the_key_and_write_nothing(tmp_path):
 def test_unknown_key_is_rejected(tmp_path):
     p = _tacmc("chain.duratoin_s=3", f"hydra.run.dir={tmp_path / 'x'}", cwd=tmp_path)
     assert p.returncode != 0 and "duratoin_s" in p.stderr
+
+
+SHARD_SCRIPT = """
+import sys, numpy as np, tacmc, jax
+from tacmc import engine
+s = engine.Study(); s.chain.duration_s = 2.0; s.filter.chunk_s = 1.0
+r = engine.run(s, 20, progress=False)
+assert r["devices"] == jax.device_count()
+np.save(sys.argv[1], np.concatenate([r["err"].ravel(), r["sigma"].ravel(), r["nees"].ravel()]))
+"""
+
+
+def test_results_do_not_depend_on_device_count(tmp_path):
+    """The same study on 1 and on 2 host devices: bit-identical tables."""
+    import os
+
+    import numpy as np
+
+    out = {}
+    for n in (1, 2):
+        f = tmp_path / f"d{n}.npy"
+        env = {**os.environ, "TACMC_HOST_DEVICES": str(n)}
+        p = subprocess.run([sys.executable, "-c", SHARD_SCRIPT, str(f)], env=env,
+                           capture_output=True, text=True, timeout=600)
+        assert p.returncode == 0, p.stderr[-2000:]
+        out[n] = np.load(f)
+    assert np.array_equal(out[1], out[2])
