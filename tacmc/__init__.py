@@ -11,7 +11,10 @@ first backend use, so Hydra's ``env_set`` would be too late):
 * the host CPU is split into one XLA device per core (``TACMC_HOST_DEVICES``, default the
   core count; 0 leaves XLA_FLAGS alone) so the engine can shard realisations over them —
   this only applies if JAX has not been imported yet;
-* float64 everywhere.
+* float64 everywhere;
+* a persistent compilation cache per machine (``~/.cache/tacmc/jax/<host>-<cpu hash>``,
+  thresholds 0 so small programs are cached too; a CPU cache is never shared between
+  machines); ``TACMC_COMPILATION_CACHE=0`` turns it off, any other value is the directory.
 """
 
 import os as _os
@@ -27,5 +30,31 @@ import jax  # noqa: E402
 # float64 throughout: a float32 latitude resolves only ~0.4 m, and the inverse-pair checks
 # need ~1e-9 rad.
 jax.config.update("jax_enable_x64", True)
+
+
+def _cache_dir() -> str | None:
+    import hashlib
+    import platform
+
+    env = _os.environ.get("TACMC_COMPILATION_CACHE")
+    if env == "0":
+        return None
+    if env:
+        return env
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((ln for ln in f if ln.startswith("model name")), "")
+    except OSError:
+        cpu = platform.processor()
+    key = hashlib.sha256(f"{cpu}|{platform.machine()}|{jax.__version__}".encode()).hexdigest()
+    return _os.path.join(_os.path.expanduser("~"), ".cache", "tacmc", "jax",
+                         f"{platform.node()}-{key[:12]}")
+
+
+_dir = _cache_dir()
+if _dir:
+    jax.config.update("jax_compilation_cache_dir", _dir)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 __version__ = "0.1.0"
