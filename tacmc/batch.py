@@ -42,6 +42,11 @@ def map_blocks(fn, base_key, block_ids, block: int = BLOCK):
     Call under ``jax.jit``; ``block_ids`` is a concrete array.
     """
     block_ids = jnp.asarray(block_ids, dtype=jnp.int64)
+    if block_ids.shape[0] == 1:
+        # XLA inlines a loop of trip count 1 and fuses it differently, which changes the
+        # last bits: always map over at least two blocks (the extra one is dropped)
+        out = map_blocks(fn, base_key, jnp.concatenate([block_ids, block_ids + 1]), block)
+        return jax.tree.map(lambda x: x[:block], out)
     lanes = jnp.arange(block, dtype=jnp.int64)
 
     def one_block(b):

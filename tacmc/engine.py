@@ -228,7 +228,8 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool = True)
     n_store = chunk_epochs // eng.store_every
     idx = np.arange(n_realisations)
     # Blocks are spread over every local device (host CPU devices or GPUs): the block list
-    # is padded to a multiple of the device count with the next blocks (real realisations
+    # is padded to a multiple of the device count (and to at least two blocks per device)
+    # with the next blocks (real realisations
     # whose results are dropped) and split in contiguous groups, one per device. Each device
     # runs the same single-device program on its group (dispatched asynchronously, so they
     # run concurrently); SPMD partitioning is avoided because it changes XLA's code
@@ -236,7 +237,9 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool = True)
     devices = jax.local_devices()
     ndev = len(devices)
     ids_np = batch.blocks_for(idx)
-    n_pad = -len(ids_np) % ndev
+    # at least two blocks per device: XLA inlines a loop of trip count 1, and the
+    # different fusion changes the last bits (measured)
+    n_pad = max(-len(ids_np) % ndev, 2 * ndev - len(ids_np))
     ids_np = np.concatenate([ids_np, ids_np[-1] + 1 + np.arange(n_pad)])
     groups = np.split(ids_np, ndev)
     base = jax.random.key(seed)
