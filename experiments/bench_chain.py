@@ -103,6 +103,24 @@ def bench(n: int, duration: float, repeats: int) -> dict:
                        "realisation_steps_per_s": steps / med}
         print(f"{stage:15s} compile {compile_s:6.1f} s  run median {med:7.2f} s "
               f"({steps / med / 1e6:6.2f} M realisation-steps/s)", flush=True)
+    # (4) the whole study: chain + 15-state KF at 10 Hz, through the engine (every device)
+    from tacmc import engine
+
+    study = engine.Study(chain=config.ChainConfig(duration_s=duration))
+    study.filter.chunk_s = min(60.0, duration)
+    times = []
+    for _ in range(repeats):
+        r = engine.run(study, n, progress=False)
+        times.append(r["wall_s"])
+    first = engine.run(study, n, progress=False) if repeats == 0 else r
+    med = statistics.median(times)
+    rows["chain+filter"] = {"median_s": med, "times_s": times, "devices": r["devices"],
+                            "first_chunk_s": first["first_chunk_s"],
+                            "realisation_steps_per_s": steps / med,
+                            "filter_epochs_per_s": n * duration * cfg.filter_rate_hz / med}
+    print(f"{'chain+filter':15s} (engine, {r['devices']} device(s), compile cached after the "
+          f"first call) run median {med:7.2f} s ({steps / med / 1e6:6.2f} M "
+          f"realisation-steps/s)", flush=True)
     return {"n": n, "duration_s": duration, "imu_rate_hz": cfg.sensors.imu_rate_hz,
             "realisation_steps": steps, "devices": jax.device_count(),
             "backend": jax.default_backend(), "jax": jax.__version__,
