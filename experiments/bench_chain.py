@@ -108,11 +108,9 @@ def bench(n: int, duration: float, repeats: int) -> dict:
 
     study = engine.Study(chain=config.ChainConfig(duration_s=duration))
     study.filter.chunk_s = min(60.0, duration)
-    times = []
-    for _ in range(repeats):
-        r = engine.run(study, n, progress=False)
-        times.append(r["wall_s"])
-    first = engine.run(study, n, progress=False) if repeats == 0 else r
+    runs = [engine.run(study, n, progress=False) for _ in range(max(repeats, 1))]
+    r, first = runs[-1], runs[0]
+    times = [x["wall_s"] for x in runs]
     med = statistics.median(times)
     rows["chain+filter"] = {"median_s": med, "times_s": times, "devices": r["devices"],
                             "first_chunk_s": first["first_chunk_s"],
