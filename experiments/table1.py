@@ -20,7 +20,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-
 from tacmc import report
 
 PAPER = {  # Table 1, arcmin (the table's header says degrees; the text says arcmin)
