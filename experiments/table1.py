@@ -54,7 +54,7 @@ def main(argv=None) -> int:
     table = report.comparison_table(real, by)
     table = table[table["quantity"].str.match(r"^(mu|theta)_[xyz]$")].copy()
     table["paper_table1"] = [PAPER[bool(c)][q] for c, q in
-                             zip(table["lever_arm_compensation"], table["quantity"])]
+                             zip(table["lever_arm_compensation"], table["quantity"], strict=True)]
     cols = by + ["quantity", "paper_table1", "rms", "median_abs", "p95_abs", "sigma_rms",
                  "conv_median_s", "diverged", "n"]
     md = ["# Paper Table 1 vs Monte Carlo (arcmin)", "",
