@@ -78,6 +78,27 @@ def _stage_fn(ch: chain.Chain, stage: str):
     return fn
 
 
+def scan_stacking_check(n_steps=(30_000, 60_000, 120_000)) -> dict:
+    """A scan that stacks a small (24-byte) output per step, at doubling lengths: jaxlib
+    ≥ 0.11.1 made this quadratic (DESIGN.md §5); the pinned 0.10.2 must stay linear."""
+    out = {}
+    for n_s in n_steps:
+        f = jax.jit(lambda x, n_s=n_s: jax.lax.scan(lambda c, _: (c * 0.999 + 1.0, c), x,
+                                                    None, length=n_s)[1])
+        x = jnp.ones(3)
+        jax.block_until_ready(f(x))
+        t0 = time.perf_counter()
+        for _ in range(5):
+            jax.block_until_ready(f(x))
+        out[n_s] = (time.perf_counter() - t0) / 5
+    ks = list(out)
+    ratios = [out[b] / out[a] for a, b in zip(ks, ks[1:], strict=False)]
+    print("scan stacking, doubling T: " + ", ".join(f"{k}: {v * 1e3:.2f} ms" for k, v in
+                                                    out.items())
+          + f"; ratios {', '.join(f'{r:.2f}' for r in ratios)} (linear = 2)", flush=True)
+    return {"times_s": out, "doubling_ratios": ratios}
+
+
 def bench(n: int, duration: float, repeats: int) -> dict:
     cfg = config.ChainConfig(duration_s=duration)
     ch = chain.build(cfg)
@@ -119,7 +140,9 @@ def bench(n: int, duration: float, repeats: int) -> dict:
     print(f"{'chain+filter':15s} (engine, {r['devices']} device(s), compile cached after the "
           f"first call) run median {med:7.2f} s ({steps / med / 1e6:6.2f} M "
           f"realisation-steps/s)", flush=True)
+    stacking = scan_stacking_check()
     return {"n": n, "duration_s": duration, "imu_rate_hz": cfg.sensors.imu_rate_hz,
+            "scan_stacking": stacking,
             "realisation_steps": steps, "devices": jax.device_count(),
             "backend": jax.default_backend(), "jax": jax.__version__,
             "cpu_count": os.cpu_count(), "stages": rows}
