@@ -24,7 +24,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-import tacmc  # noqa: F401  (x64)
+import tacmc  # noqa: I001  (first: sets the host device count and x64 before JAX starts)
 from tacmc import batch, chain, config, flexure, imu_truth, sensors
 
 
@@ -129,16 +129,16 @@ def bench(n: int, duration: float, repeats: int) -> dict:
 
     study = engine.Study(chain=config.ChainConfig(duration_s=duration))
     study.filter.chunk_s = min(60.0, duration)
-    runs = [engine.run(study, n, progress=False) for _ in range(max(repeats, 1))]
+    runs = [engine.run(study, n, progress=False) for _ in range(max(repeats, 1) + 1)]
     r, first = runs[-1], runs[0]
-    times = [x["wall_s"] for x in runs]
+    times = [x["wall_s"] for x in runs[1:]]  # the first run compiles (or loads the cache)
     med = statistics.median(times)
     rows["chain+filter"] = {"median_s": med, "times_s": times, "devices": r["devices"],
                             "first_chunk_s": first["first_chunk_s"],
                             "realisation_steps_per_s": steps / med,
                             "filter_epochs_per_s": n * duration * cfg.filter_rate_hz / med}
-    print(f"{'chain+filter':15s} (engine, {r['devices']} device(s), compile cached after the "
-          f"first call) run median {med:7.2f} s ({steps / med / 1e6:6.2f} M "
+    print(f"{'chain+filter':15s} (engine, {r['devices']} device(s)) first run "
+          f"{first['wall_s']:6.1f} s, then median {med:7.2f} s ({steps / med / 1e6:6.2f} M "
           f"realisation-steps/s)", flush=True)
     stacking = scan_stacking_check()
     return {"n": n, "duration_s": duration, "imu_rate_hz": cfg.sensors.imu_rate_hz,
