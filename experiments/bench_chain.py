@@ -21,11 +21,13 @@ import sys
 import time
 from pathlib import Path
 
+# isort: off
+import tacmc  # first: sets the host device count and x64 before JAX starts
 import jax
 import jax.numpy as jnp
 
-import tacmc  # noqa: I001  (first: sets the host device count and x64 before JAX starts)
 from tacmc import batch, chain, config, flexure, imu_truth, sensors
+# isort: on
 
 
 def _stage_fn(ch: chain.Chain, stage: str):
