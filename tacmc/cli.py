@@ -114,12 +114,12 @@ CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
 @hydra.main(version_base=None, config_path=CONF_DIR, config_name="config")
 def main(cfg) -> None:
+    logging.getLogger("jax").setLevel(logging.WARNING)  # not the TPU-probe chatter
     try:
         app, study = to_study(cfg)
     except ConfigError as e:
         print(f"tacmc: bad configuration: {e}", file=sys.stderr)
         sys.exit(2)
-    logging.getLogger("jax").setLevel(logging.WARNING)  # not the TPU-probe chatter
     hc = HydraConfig.get()
     swept = {}
     for o in hc.overrides.task:
