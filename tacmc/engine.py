@@ -85,11 +85,9 @@ def validate_study(s: Study) -> Study:
         raise ConfigError(f"filter.matching={f.matching!r}: rate matching needs the master's "
                           "body rate, which master.type='platform' does not output; use "
                           "vel or vel_att")
-    if f.rate_h == "paper" and f.feedback == "closed" and "rate" in channels:
-        # allowed, but φ stays open-loop (see tacmc.matching); nothing to reject
-        pass
-    if f.lever_arm_compensation and s.chain.master.type == "platform":
-        pass  # compensation then uses the slave's own rate through the nominal mounting
+    # rate_h=paper with feedback=closed is accepted: φ then stays open-loop (tacmc.matching).
+    # Lever-arm compensation with a platform master uses the slave's own rate through the
+    # nominal mounting (the platform outputs no body rate).
     return s
 
 

@@ -68,6 +68,19 @@ def test_ideal_sensors_reproduce_truth_sailing_turn_spectrum_heave():
     assert vel_m <= 1e-3 and vel_s <= 1e-3
 
 
+def _paper_sway(**kw):
+    """The paper's §7 sway (fixed phases) as MotionParams; other fields from ``kw``."""
+    base = dict(heave_amp=0.0, heave_freq=0.1, heave_phase=0.0, speed=0.0, course0=0.0,
+                turn_start=0.0, turn_duration=1.0, turn_angle=0.0,
+                llh0=jnp.array([0.5, 2.0, 0.0]))
+    base.update(kw)
+    return motion.MotionParams(
+        sway_amp=jnp.array([[10 * DEG], [12.5 * DEG], [5 * DEG]]),
+        sway_freq=jnp.array([[1 / 6], [1 / 12], [1 / 8]]),
+        sway_phase=jnp.array([[0.3], [1.1], [2.0]]),
+        **{k: jnp.asarray(v, dtype=jnp.float64) for k, v in base.items()})
+
+
 def _smooth_flexure(t):
     """A deterministic, smooth θ(t) (slave axes, rad) to exercise the flexure terms."""
     a = jnp.array([8.0, -5.0, 6.0]) * ARCMIN
@@ -78,13 +91,8 @@ def _smooth_flexure(t):
 def test_lever_arm_specific_force_and_rate_against_finite_differences():
     """Slave ideal f and ω (from inverse mechanisation) against finite differences of the
     slave's own true velocity and attitude, through the ENU mechanisation equation."""
-    p = motion.MotionParams(
-        sway_amp=jnp.array([[10 * DEG], [12.5 * DEG], [5 * DEG]]),
-        sway_freq=jnp.array([[1 / 6], [1 / 12], [1 / 8]]),
-        sway_phase=jnp.array([[0.3], [1.1], [2.0]]), heave_amp=jnp.array(1.0),
-        heave_freq=jnp.array(0.1), heave_phase=jnp.array(0.0), speed=jnp.array(8.0),
-        course0=jnp.array(0.5), turn_start=jnp.array(0.0), turn_duration=jnp.array(60.0),
-        turn_angle=jnp.array(1.0), llh0=jnp.array([0.5, 2.0, 10.0]))
+    p = _paper_sway(heave_amp=1.0, speed=8.0, course0=0.5, turn_duration=60.0,
+                    turn_angle=1.0, llh0=jnp.array([0.5, 2.0, 10.0]))
     mount = mounting.Mounting(mounting.nominal(jnp.array([0.0, 0.0, 60 * DEG])),
                               jnp.array([20.0, 40.0, 10.0]) * ARCMIN)
     r0 = jnp.array([10.0, 10.0, 5.0])
@@ -126,13 +134,7 @@ def test_lever_arm_specific_force_and_rate_against_finite_differences():
 
 def test_lever_arm_acceleration_closed_form_rigid():
     """Without flexure: C_s^m f_s − f_m = ω̇×r + ω×(ω×r) up to the gravity gradient."""
-    p = motion.MotionParams(
-        sway_amp=jnp.array([[10 * DEG], [12.5 * DEG], [5 * DEG]]),
-        sway_freq=jnp.array([[1 / 6], [1 / 12], [1 / 8]]),
-        sway_phase=jnp.array([[0.3], [1.1], [2.0]]), heave_amp=jnp.array(0.0),
-        heave_freq=jnp.array(0.1), heave_phase=jnp.array(0.0), speed=jnp.array(0.0),
-        course0=jnp.array(0.0), turn_start=jnp.array(0.0), turn_duration=jnp.array(1.0),
-        turn_angle=jnp.array(0.0), llh0=jnp.array([0.5, 2.0, 0.0]))
+    p = _paper_sway()
     mount = mounting.Mounting(mounting.nominal(jnp.zeros(3)), jnp.zeros(3))
     r = jnp.array([10.0, 10.0, 5.0])
     t = jnp.array(3.0)
