@@ -66,9 +66,10 @@ class Carry(NamedTuple):
     master_ins: strapdown.InsState
     slave_ins: strapdown.InsState
     platform: platform.PlatformState
-    line: delay.DelayLine  # master stream [q(4), v(3), Σ Δθ̃_m (3), ω̂_m (3)] at the IMU rate
-    cum_dtheta_m: Array  # (3,) rad, running sum of master measured angle increments
-    prev_delayed_cum: Array  # (3,) rad, delayed cumulative master angle at the last epoch
+    # master stream [q(4), v(3), ΣΔθ̃_m (3), ω̂_m (3), ΣΔṽ_m (3)] pushed at the IMU rate
+    line: delay.DelayLine
+    cum_m: Array  # (6,) running sums of the master's measured [Δθ (rad), Δv (m/s)]
+    prev_delayed_cum: Array  # (6,) those sums, delayed, at the last epoch
 
 
 class EpochOutput(NamedTuple):
@@ -78,11 +79,13 @@ class EpochOutput(NamedTuple):
     master_q: Array  # (4,) q_m^n of the (delayed) master solution
     master_v: Array  # (3,) m/s, (delayed) master velocity, ENU
     master_dtheta: Array  # (3,) rad, (delayed) master angle increments summed over the epoch
+    master_dv: Array  # (3,) m/s, (delayed) master velocity increments summed over the epoch
     master_rate: Array  # (3,) rad/s, (delayed) master body rate at the epoch (NaN: platform)
     slave_q: Array  # (4,) q_s^n of the slave INS
     slave_v: Array  # (3,) m/s
     slave_llh: Array  # (3,)
     slave_dtheta: Array  # (3,) rad, slave measured angle increments summed over the epoch
+    slave_dv: Array  # (3,) m/s, slave measured velocity increments summed over the epoch
     slave_rate: Array  # (3,) rad/s, slave body rate at the epoch from its last two increments
     true_master_c: Array  # (3,3) C_m^n
     true_master_v: Array  # (3,)
@@ -194,10 +197,10 @@ def build(cfg: ChainConfig) -> Chain:
                                            jnp.zeros(3))
             slave_ins = strapdown.init(c, v, lever_arm.slave_position(node.llh_m, node.c_m_n, r0))
         zero3 = jnp.zeros(3)
-        first = jnp.concatenate([dcm_to_quat(node.c_m_n), node.v_m, zero3, node.w_m])
+        first = jnp.concatenate([dcm_to_quat(node.c_m_n), node.v_m, zero3, node.w_m, zero3])
         return Carry(jnp.zeros((), jnp.int64), node, real.flex0, real.master_imu0,
                      real.slave_imu0, master_ins, slave_ins, real.platform0,
-                     delay.init(first, capacity), zero3, zero3)
+                     delay.init(first, capacity), jnp.zeros(6), jnp.zeros(6))
 
     def imu_step(real: Realisation, c: Carry, z) -> Carry:
         """One IMU interval: flexure, truth, both IMUs, master then slave INS, delay line."""
@@ -211,8 +214,8 @@ def build(cfg: ChainConfig) -> Chain:
             c_ind, v_ind = platform.output(plat_spec, plat, inc.end.c_m_n, inc.end.v_m, z_p)
             # no body-rate output: the rate stream is NaN so that any use of it shows
             master_imu, master_ins = c.master_imu, c.master_ins
-            cum = jnp.full(3, jnp.nan)
-            sample = jnp.concatenate([dcm_to_quat(c_ind), v_ind, cum, cum])
+            cum = jnp.full(6, jnp.nan)
+            sample = jnp.concatenate([dcm_to_quat(c_ind), v_ind, cum[:3], cum[:3], cum[3:]])
             master_llh = inc.end.llh_m  # the platform model carries no position error
         else:
             dth_m, dv_m, master_imu = sensors.measure(master_spec, real.master_errors,
@@ -220,9 +223,9 @@ def build(cfg: ChainConfig) -> Chain:
                                                       z_m)
             master_ins = strapdown.step(c.master_ins, dth_m, dv_m, h)
             plat = c.platform
-            cum = c.cum_dtheta_m + dth_m
+            cum = c.cum_m + jnp.concatenate([dth_m, dv_m])
             rate = (3.0 * dth_m - c.master_ins.dtheta_prev) / (2.0 * h)  # ω at t_k, O(h²)
-            sample = jnp.concatenate([master_ins.q, master_ins.v, cum, rate])
+            sample = jnp.concatenate([master_ins.q, master_ins.v, cum[:3], rate, cum[3:]])
             master_llh = master_ins.llh
         dth_s, dv_s, slave_imu = sensors.measure(slave_spec, real.slave_errors, c.slave_imu,
                                                  inc.dtheta_s, inc.dv_s, h, z_s)
@@ -242,10 +245,11 @@ def build(cfg: ChainConfig) -> Chain:
         def body(cc, zz):
             c1, acc, _ = cc
             c2 = imu_step(real, c1, zz)
-            return (c2, acc + c2.slave_ins.dtheta_prev, c1.slave_ins.dtheta_prev), None
+            inc = jnp.concatenate([c2.slave_ins.dtheta_prev, c2.slave_ins.dv_prev])
+            return (c2, acc + inc, c1.slave_ins.dtheta_prev), None
 
         (c, slave_sum, prev_slave_dth), _ = jax.lax.scan(
-            body, (c, jnp.zeros(3), c.slave_ins.dtheta_prev), z)
+            body, (c, jnp.zeros(6), c.slave_ins.dtheta_prev), z)
         if aided:  # log/GNSS-aided master: velocity and position held at truth + noise
             n_aid = jax.random.normal(jax.random.fold_in(key, 2), (3,))
             c = c._replace(master_ins=c.master_ins._replace(
@@ -255,12 +259,13 @@ def build(cfg: ChainConfig) -> Chain:
         st = imu_truth.slave_truth(c.node, real.mount, r0, ec.flexure_lever_arm, c.flex.theta,
                                    c.flex.theta_dot)
         master_q = m[0:4] / jnp.sqrt(m[0:4] @ m[0:4])
-        delayed_cum = m[7:10]
+        delayed_cum = jnp.concatenate([m[7:10], m[13:16]])
         out = EpochOutput(
             t=c.k * h, master_q=master_q, master_v=m[4:7],
-            master_dtheta=delayed_cum - c.prev_delayed_cum, master_rate=m[10:13],
+            master_dtheta=delayed_cum[:3] - c.prev_delayed_cum[:3],
+            master_dv=delayed_cum[3:] - c.prev_delayed_cum[3:], master_rate=m[10:13],
             slave_q=c.slave_ins.q, slave_v=c.slave_ins.v, slave_llh=c.slave_ins.llh,
-            slave_dtheta=slave_sum,
+            slave_dtheta=slave_sum[:3], slave_dv=slave_sum[3:],
             slave_rate=(3.0 * c.slave_ins.dtheta_prev - prev_slave_dth) / (2.0 * h),
             true_master_c=c.node.c_m_n, true_master_v=c.node.v_m, true_master_w=c.node.w_m,
             true_slave_c=st.c_s_n, true_slave_v=st.v, true_slave_llh=st.llh,

@@ -81,10 +81,10 @@ def validate_study(s: Study) -> Study:
     if (min(f.chunk_s, s.chain.duration_s) / f.store_every_s) % 1 > 1e-9:
         raise ConfigError(f"filter.store_every_s={f.store_every_s}: must divide filter.chunk_s")
     channels = matching.SCHEMES[f.matching]
-    if "rate" in channels and s.chain.master.type == "platform":
-        raise ConfigError(f"filter.matching={f.matching!r}: rate matching needs the master's "
-                          "body rate, which master.type='platform' does not output; use "
-                          "vel or vel_att")
+    if {"rate", "sf"} & set(channels) and s.chain.master.type == "platform":
+        raise ConfigError(f"filter.matching={f.matching!r}: rate and specific-force matching "
+                          "need the master's inertial-sensor outputs, which "
+                          "master.type='platform' does not provide; use vel or vel_att")
     # rate_h=paper with feedback=closed is accepted: φ then stays open-loop (tacmc.matching).
     # Lever-arm compensation with a platform master uses the slave's own rate through the
     # nominal mounting (the platform outputs no body rate).
@@ -94,6 +94,7 @@ def validate_study(s: Study) -> Study:
 class FilterCarry(NamedTuple):
     kf: kf.KfState
     v_prev: jax.Array  # slave velocity at the previous epoch (m/s) for f^n
+    w_prev: jax.Array  # master body rate at the previous epoch (rad/s), for ω̇ in sf matching
 
 
 class Histories(NamedTuple):
@@ -133,7 +134,7 @@ def build(study: Study):
 
     def filter_init(c: chain.Carry) -> FilterCarry:
         p0 = tuning.initial_covariance(lay, tun, quat_to_dcm(c.slave_ins.q))
-        return FilterCarry(kf.init(jnp.zeros(lay.n), p0), c.slave_ins.v)
+        return FilterCarry(kf.init(jnp.zeros(lay.n), p0), c.slave_ins.v, c.node.w_m)
 
     def filter_epoch(real, fcar: FilterCarry, c: chain.Carry, out: chain.EpochOutput):
         c_s_n = quat_to_dcm(out.slave_q)
@@ -157,6 +158,10 @@ def build(study: Study):
             elif name == "rate":
                 z, h = matching.rate(lay, out, dt, c_s0_m, paper_h)
                 r = tun.r_rate
+            elif name == "sf":
+                z, h = matching.specific_force(lay, out, dt, c_s0_m, r0, master_rate,
+                                               fcar.w_prev, fc.lever_arm_compensation)
+                r = tun.r_sf
             else:
                 z, h = matching.attitude(lay, out, c_s0_m)
                 r = tun.r_att
@@ -176,7 +181,7 @@ def build(study: Study):
         s = s._replace(x=x)
         err = s.x - _truth_state(lay, real, c, out)
         sigma = jnp.sqrt(jnp.diag(s.p))
-        return FilterCarry(s, ins.v), c, err, sigma, kf.nees(err, s.p)
+        return FilterCarry(s, ins.v, master_rate), c, err, sigma, kf.nees(err, s.p)
 
     class Carry(NamedTuple):
         real: chain.Realisation

@@ -24,7 +24,13 @@ attitude (computed-parameter matching), ENU, rad:
     z_a = φ-angle of Ĉ_s^n against Ĉ_m^n(t − Δt) C_{s0}^m ≈ φ − Ĉ_s^n (μ + θ) − φ_m
     H_a = [0, I, −Ĉ_s^n, −Ĉ_s^n, 0 | 0, 0]
 
-specific force (measured-parameter matching), slave axes, m/s²: left for a later issue.
+specific force (measured-parameter matching), slave axes, m/s², from velocity increments
+summed over the interval, the master's mapped through the nominal mounting and, with
+lever_arm_compensation, corrected by the rigid lever-arm acceleration over the interval,
+(Δω/T)×r₀ + ω̄×(ω̄×r₀) (Δω: change of the master rate over the interval, ω̄ = ΣΔθ_m/T):
+    z_f = ΣΔv_s/T − C_m^{s0}(ΣΔv_m/T + [lever-arm term]) ≈ [f̄_s×](μ + θ) + ∇ + …
+    H_f = [0, 0, [f̄_s×], [f̄_s×], 0 | 0, I],   f̄_s = C_m^{s0} ΣΔv_m/T
+(the flexure-induced lever-arm acceleration and θ̈×r₀ are not modelled: they show as error).
 """
 
 from __future__ import annotations
@@ -34,12 +40,14 @@ import jax.numpy as jnp
 from tacmc.error_model import Layout
 from tacmc.rotation import attitude_error, quat_to_dcm, skew
 
-CHANNELS = ("vel", "rate", "att")
+CHANNELS = ("vel", "rate", "att", "sf")
 SCHEMES = {
     "vel": ("vel",),
     "vel_rate": ("vel", "rate"),
     "vel_att": ("vel", "att"),
     "vel_rate_att": ("vel", "rate", "att"),
+    "vel_sf": ("vel", "sf"),
+    "rate_sf": ("rate", "sf"),
     "rate": ("rate",),
     "att": ("att",),
 }
@@ -81,4 +89,21 @@ def attitude(lay: Layout, out, c_s0_m):
     h = jnp.zeros((3, lay.n))
     h = h.at[:, lay.sl("phi")].set(jnp.eye(3))
     h = h.at[:, lay.sl("mu")].set(-c_s_n).at[:, lay.sl("theta")].set(-c_s_n)
+    return z, h
+
+
+def specific_force(lay: Layout, out, dt, c_s0_m, r0, master_rate, master_rate_prev,
+                   compensate: bool):
+    f_m = out.master_dv / dt
+    if compensate:
+        w_bar = out.master_dtheta / dt
+        f_m = f_m + jnp.cross((master_rate - master_rate_prev) / dt, r0) + jnp.cross(
+            w_bar, jnp.cross(w_bar, r0))
+    f_ref = c_s0_m.T @ f_m
+    z = out.slave_dv / dt - f_ref
+    k = skew(f_ref)
+    h = jnp.zeros((3, lay.n))
+    h = h.at[:, lay.sl("mu")].set(k).at[:, lay.sl("theta")].set(k)
+    if lay.has("nabla"):
+        h = h.at[:, lay.sl("nabla")].set(jnp.eye(3))
     return z, h

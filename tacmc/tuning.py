@@ -35,6 +35,7 @@ class Tuning(NamedTuple):
     r_vel: Array  # (3,) (m/s)²
     r_rate: Array  # (3,) (rad/s)²
     r_att: Array  # (3,) rad²
+    r_sf: Array  # (3,) (m/s²)²
 
 
 def _bias_p0(lay: Layout, spec: sensors.ImuSpec):
@@ -51,8 +52,10 @@ def paper(lay: Layout, cfg, dt: float) -> Tuning:
         p0 += [np.maximum(g, (0.5 * DEG_PER_H) ** 2), np.maximum(a, (5e-4 * G) ** 2)]
     q = NoiseDensities(jnp.full(3, (1e-4 * G) ** 2), jnp.full(3, (0.1 * DEG_PER_H) ** 2),
                        flexure.FlexureParams(jnp.full(3, 10 * ARCMIN), jnp.full(3, 60.0)))
+    # the paper has no specific-force channel: (1e-4 g)² assumed, like its δv Q
     return Tuning(jnp.asarray(np.concatenate(p0)), False, q, jnp.full(3, 0.1**2),
-                  jnp.full(3, (0.01 * DEG_PER_H) ** 2), jnp.full(3, ARCMIN**2))
+                  jnp.full(3, (0.01 * DEG_PER_H) ** 2), jnp.full(3, ARCMIN**2),
+                  jnp.full(3, (1e-4 * G) ** 2))
 
 
 def physical(lay: Layout, cfg, dt: float) -> Tuning:
@@ -92,8 +95,14 @@ def physical(lay: Layout, cfg, dt: float) -> Tuning:
     q = NoiseDensities(jnp.asarray(q_acc), jnp.asarray(q_gyr),
                        flexure.FlexureParams(jnp.asarray(np.maximum(sig, 1e-3 * ARCSEC)),
                                              jnp.asarray(tau)))
+    # sf: white accelerometer noise over T, plus the unmodelled flexure lever-arm
+    # acceleration β²σ|r₀| (≈ 4e-5 m/s² for the paper's case)
+    vrw2 = np.asarray(s_spec.accel_vrw) ** 2 + np.asarray(m_spec.accel_vrw) ** 2
+    r_sf = vrw2 / dt + (beta**2 * sig * np.linalg.norm(ec.lever_arm_m)) ** 2 + (1e-6 * G) ** 2
+    if not lay.has("nabla"):  # a bias that is not a state sits in z_f: count it as noise
+        r_sf = r_sf + ab
     return Tuning(jnp.asarray(np.concatenate(p0)), True, q, jnp.asarray(r_vel),
-                  jnp.asarray(r_rate), jnp.asarray(r_att))
+                  jnp.asarray(r_rate), jnp.asarray(r_att), jnp.asarray(r_sf))
 
 
 PRESETS = {"paper": paper, "physical": physical}

@@ -188,3 +188,29 @@ def test_rate_matching_with_platform_master_is_rejected():
         engine.validate_study(s)
     s.filter.matching = "vel_att"
     engine.validate_study(s)
+
+
+def test_specific_force_row_sign_matches_mounting_convention():
+    """z_f from an exactly misaligned slave at rest equals H_f x to first order."""
+    from tacmc import chain as chain_mod
+    from tacmc import mounting
+
+    lay = error_model.layout(True)
+    mount = mounting.Mounting(mounting.nominal(jnp.array([0.0, 0.0, 60 * DEG])),
+                              jnp.array([1.0, -2.0, 1.5]) * ARCMIN)
+    theta = jnp.array([0.5, 1.0, -0.5]) * ARCMIN
+    nabla = jnp.array([1e-3, -2e-3, 5e-4])
+    f_m = jnp.array([0.3, -0.2, 9.8])
+    f_s = mounting.c_s_m(mount, theta).T @ f_m + nabla
+    t = 0.1
+    fields = {f: jnp.zeros(3) for f in chain_mod.EpochOutput._fields}
+    out = chain_mod.EpochOutput(**{**fields, "slave_dv": f_s * t, "master_dv": f_m * t})
+    z, h = matching.specific_force(lay, out, t, mount.c_s0_m, jnp.zeros(3), jnp.zeros(3),
+                                   jnp.zeros(3), False)
+    x = (jnp.zeros(lay.n).at[lay.sl("mu")].set(mount.mu).at[lay.sl("theta")].set(theta)
+         .at[lay.sl("nabla")].set(nabla))
+    alpha = float(jnp.linalg.norm(mount.mu + theta))
+    # equal up to the second-order mounting term ½|α|² g — which is why this linear channel
+    # needs small misalignments (docs/filter.md)
+    np.testing.assert_allclose(z, h @ x, rtol=0, atol=alpha**2 * 9.8)
+    assert float(jnp.linalg.norm(z)) > 20 * alpha**2 * 9.8
