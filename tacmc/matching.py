@@ -4,7 +4,7 @@ A matching scheme is a tuple of channels; ``SCHEMES`` names the usual ones. Ever
 returns ``(z, H)`` with z in SI units, for the error state of :mod:`tacmc.error_model`.
 
 velocity (computed-parameter matching), ENU, m/s:
-    z_v = v̂_s − v̂_m(t − Δt) − [Ĉ_m^n (ω̂_m × r₀)]          (bracket: lever_arm_compensation)
+    z_v = v̂_s − v̂_m(t − Δt) − [Ĉ_m^n (ω̂_em × r₀)]         (bracket: lever_arm_compensation)
         ≈ δv (+ C_m^n(ω_em × r) uncompensated, + flexure lever arm, − master error)
     H_v = [I, 0, 0, H_θ, H_θ̇]; H_θ = −C_m^n[ω×][r₀×]C_{s0}^m, H_θ̇ = −C_m^n[r₀×]C_{s0}^m only
     in the ``integrated`` model (paper's ref. [7]: flexure-induced lever arm r = r₀ + θ^m×r₀,
@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from tacmc import earth
 from tacmc.error_model import Layout
 from tacmc.rotation import attitude_error, quat_to_dcm, skew
 
@@ -56,12 +57,15 @@ SCHEMES = {
 def velocity(lay: Layout, out, master_rate, r0, c_s0_m, compensate: bool, integrated: bool):
     c_m_n = quat_to_dcm(out.master_q)
     z = out.slave_v - out.master_v
+    # the lever-arm velocity relative to the earth uses ω_em = ω_im − ω_ie (the earth-rate
+    # part, ~1e-3 m/s on 15 m, is not white: it biased the tilt and the gyro-bias states)
+    w_em = master_rate - c_m_n.T @ earth.omega_ie_n(out.slave_llh)
     if compensate:
-        z = z - c_m_n @ jnp.cross(master_rate, r0)
+        z = z - c_m_n @ jnp.cross(w_em, r0)
     h = jnp.zeros((3, lay.n))
     h = h.at[:, lay.sl("dv")].set(jnp.eye(3))
     if integrated:
-        h = h.at[:, lay.sl("theta")].set(-c_m_n @ skew(master_rate) @ skew(r0) @ c_s0_m)
+        h = h.at[:, lay.sl("theta")].set(-c_m_n @ skew(w_em) @ skew(r0) @ c_s0_m)
         h = h.at[:, lay.sl("theta_dot")].set(-c_m_n @ skew(r0) @ c_s0_m)
     return z, h
 
