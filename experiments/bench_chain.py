@@ -34,7 +34,6 @@ def _stage_fn(ch: chain.Chain, stage: str):
     """fn(key) -> final state of one realisation for a stage of the chain."""
     cfg = ch.cfg
     h = ch.h
-    n_steps = ch.n_epochs * ch.steps_per_epoch
     if stage == "chain":
         return lambda k: ch.run(k)[0].slave_ins
 
@@ -76,7 +75,6 @@ def _stage_fn(ch: chain.Chain, stage: str):
         carry = (c0.k, c0.node, c0.flex, c0.master_imu, c0.slave_imu, jnp.zeros(3))
         return jax.lax.scan(epoch, carry, jnp.arange(ch.n_epochs))[0][-1]
 
-    del n_steps
     return fn
 
 

@@ -37,7 +37,7 @@ from tacmc import (
     strapdown,
 )
 from tacmc.config import ChainConfig, validate
-from tacmc.rotation import dcm_to_quat, quat_to_dcm
+from tacmc.rotation import dcm_to_quat
 from tacmc.units import ARCMIN, DEG, MRAD
 
 # Stream tags for fold_in: fixed forever, so adding a stream never changes the others.
@@ -291,9 +291,4 @@ def build(cfg: ChainConfig) -> Chain:
         return jax.lax.scan(block, c0, jnp.arange(n_epochs // every))
 
     return Chain(cfg, h, m_steps, n_epochs, draw, init, epoch, run)
-
-
-def slave_attitude(out: EpochOutput) -> Array:
-    """C_s^n of the slave INS at an epoch."""
-    return quat_to_dcm(out.slave_q)
 

@@ -74,7 +74,6 @@ def cell_of(app: AppConfig, swept: dict) -> dict:
 
 def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None) -> dict:
     """Run the cell and write its tables into ``out_dir``."""
-    import numpy as np
 
     from tacmc import engine, report, results
 
@@ -84,7 +83,6 @@ def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None) 
     cell = cell_of(app, swept or {})
     conv = results.convergence_time(
         r["t_s"], r["err"], engine.converged_threshold(q, study.filter.converged_arcmin))
-    conv[:, ~np.isfinite(engine.converged_threshold(q, 1.0))] = np.nan
     real_df = results.realisations_table(
         r["err"][:, -1], r["sigma"][:, -1], conv, r["diverged"], r["realisation"],
         app.mc.seed, q, cell)

@@ -295,9 +295,10 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool = True)
 
 
 def converged_threshold(quantities, arcmin: float) -> np.ndarray:
-    """Per-quantity convergence thresholds: μ, θ, φ at ``arcmin``; others never count."""
+    """Per-quantity convergence thresholds: μ, θ, φ at ``arcmin``; NaN for the others, which
+    :func:`tacmc.results.convergence_time` then reports as never (NaN)."""
     th = []
     for q in quantities:
         g = q.rsplit("_", 1)[0]
-        th.append(arcmin * ARCMIN if g in ("mu", "theta", "phi") else np.inf)
+        th.append(arcmin * ARCMIN if g in ("mu", "theta", "phi") else np.nan)
     return np.asarray(th)

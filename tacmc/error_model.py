@@ -26,7 +26,6 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
-import numpy as np
 from jax import Array
 
 from tacmc import flexure
@@ -99,7 +98,3 @@ def process_noise(lay: Layout, q: NoiseDensities, c_s_n, flex_disc: flexure.Flex
 def quantity_names(lay: Layout) -> list:
     return [f"{g}_{a}" for g in lay.groups for a in "xyz"]
 
-
-def group_indices(lay: Layout, groups) -> np.ndarray:
-    return np.concatenate([np.arange(3 * lay.groups.index(g), 3 * lay.groups.index(g) + 3)
-                           for g in groups])

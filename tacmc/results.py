@@ -411,7 +411,8 @@ def convergence_time(t_s, error, threshold) -> np.ndarray:
 
     ``t_s``: (T,) increasing times; ``error``: (N, T, Q); ``threshold``: (Q,) or a scalar.
     Returns (N, Q) times in the units of ``t_s``; NaN where the last stored sample is not
-    below threshold (never converged). A NaN error counts as not below threshold.
+    below threshold (never converged). A NaN error counts as not below threshold; a NaN
+    threshold marks a quantity whose convergence is not assessed (all NaN).
     """
     t = _array("t_s", t_s, 1)
     err = _array("error", error, 3)
@@ -423,10 +424,10 @@ def convergence_time(t_s, error, threshold) -> np.ndarray:
     if thr.ndim == 0:
         thr = np.full(q, thr)
     _expect_shape("threshold", thr, (q,))
-    if np.any(np.isnan(thr)) or np.any(thr < 0):
-        raise ValueError("threshold: expected values >= 0")
+    if np.any(thr < 0):
+        raise ValueError("threshold: expected values >= 0 (or NaN: not assessed)")
     with np.errstate(invalid="ignore"):
-        below = np.abs(err) < thr  # NaN -> False
+        below = np.abs(err) < thr  # NaN error or NaN threshold -> False
     # stays[:, k, :] is True iff below for every j >= k: a suffix of True along time.
     stays = np.flip(np.logical_and.accumulate(np.flip(below, axis=1), axis=1), axis=1)
     count = stays.sum(axis=1)  # length of the trailing run

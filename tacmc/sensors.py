@@ -154,7 +154,7 @@ def make_spec(random_bias: bool = False, **fields) -> ImuSpec:
 
 def presets() -> dict[str, ImuSpec]:
     """The named IMU grades (fresh arrays on each call). See the comments for sources."""
-    return {
+    grades = {
         # No errors at all: the output equals the ideal input bit for bit.
         "ideal": make_spec(),
         # High-grade ship master INS (navigation-grade RLG/FOG marine strapdown, the class of
@@ -190,15 +190,6 @@ def presets() -> dict[str, ImuSpec]:
             gyro_arw=0.01 * DEG_PER_SQRT_H,
             accel_vrw=50.0 * UG_PER_SQRT_HZ,
         ),
-        # The paper's slave grade with its biases as 1σ of a per-realisation draw instead of
-        # one fixed value: what a Monte Carlo over a fleet of such IMUs sees.
-        "paper_slave_random": make_spec(
-            random_bias=True,
-            gyro_bias=0.2 * DEG_PER_H,
-            accel_bias=3e-4 * G,
-            gyro_arw=0.01 * DEG_PER_SQRT_H,
-            accel_vrw=50.0 * UG_PER_SQRT_HZ,
-        ),
         # Tactical grade (FOG / good MEMS class of a weapon or light aircraft INS); values
         # representative of tactical data sheets, assumed. Constants are 1σ, drawn per
         # realisation.
@@ -220,6 +211,10 @@ def presets() -> dict[str, ImuSpec]:
             accel_quantum=1e-5,
         ),
     }
+    # The paper's slave grade with its biases as 1σ of a per-realisation draw instead of one
+    # fixed value: what a Monte Carlo over a fleet of such IMUs sees.
+    grades["paper_slave_random"] = grades["paper_slave"]._replace(random_bias=True)
+    return grades
 
 
 def preset(name: str) -> ImuSpec:

@@ -244,3 +244,17 @@ def test_unknown_key_rejected():
     cfg = config.from_dict({"errors": {"lever_arm_m": [1.0, 2.0, 3.0]}, "duration_s": 60.0})
     assert cfg.errors.lever_arm_m == [1.0, 2.0, 3.0] and dataclasses.is_dataclass(cfg.errors)
 
+
+
+def test_gravity_gradient_matches_exact_gravitation_difference():
+    """Γ^n d (used per IMU step) against the exact G(r_s) − G(r_m) of the earth model."""
+    from tacmc import lever_arm
+
+    llh = jnp.array([0.6, 2.0, 30.0])
+    c_m_n = jnp.eye(3)
+    for d in (jnp.array([10.0, 10.0, 5.0]), jnp.array([-15.0, 3.0, -8.0])):
+        llh_s = lever_arm.slave_position(llh, c_m_n, d)
+        exact = lever_arm.gravitation_difference_m(llh, llh_s, c_m_n)
+        linear = lever_arm.gravitation_gradient_n(llh) @ d
+        assert float(jnp.linalg.norm(exact)) > 1e-5  # the gradient term is real (~3e-5)
+        np.testing.assert_allclose(linear, exact, rtol=0, atol=1e-9)
