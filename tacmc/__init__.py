@@ -9,8 +9,10 @@ Importing tacmc sets up the JAX process before JAX starts (XLA flags are read on
 first backend use, so Hydra's ``env_set`` would be too late):
 
 * the host CPU is split into one XLA device per core (``TACMC_HOST_DEVICES``, default the
-  core count; 0 leaves XLA_FLAGS alone) so the engine can shard realisations over them —
-  this only applies if JAX has not been imported yet;
+  CPUs this process may use — its affinity, e.g. a SLURM allocation; 0 leaves XLA_FLAGS
+  alone) so the engine can shard realisations over them — this only applies if JAX has not
+  been imported yet (``JAX_PREIMPORTED`` says whether it had), and is redone in every
+  process, a sweep's job processes included, from the flags before tacmc touched them;
 * float64 everywhere;
 * a persistent compilation cache per machine (``~/.cache/tacmc/jax/<host>-<cpu hash>``,
   thresholds 0 so small programs are cached too; a CPU cache is never shared between
@@ -19,11 +21,26 @@ first backend use, so Hydra's ``env_set`` would be too late):
 
 import os as _os
 
-if "jax" not in __import__("sys").modules:
-    _n = int(_os.environ.get("TACMC_HOST_DEVICES", str(_os.cpu_count() or 1)))
-    _flags = _os.environ.get("XLA_FLAGS", "")
+
+def _host_cpus() -> int:
+    """CPUs this process may run on (the SLURM / cgroup allocation, not the whole node)."""
+    try:
+        return len(_os.sched_getaffinity(0)) or 1
+    except (AttributeError, OSError):  # pragma: no cover - platforms without affinity
+        return _os.cpu_count() or 1
+
+
+# True when something imported JAX before tacmc: the XLA flags below could not apply.
+JAX_PREIMPORTED = "jax" in __import__("sys").modules
+if not JAX_PREIMPORTED:
+    # A job process (submitit, SLURM, a subprocess) inherits the XLA_FLAGS its parent
+    # built for the parent's CPUs; TACMC_XLA_FLAGS_BASE keeps the flags as they were before
+    # tacmc added to them, so every process derives its device count from its own CPUs.
+    _flags = _os.environ.setdefault("TACMC_XLA_FLAGS_BASE", _os.environ.get("XLA_FLAGS", ""))
+    _n = int(_os.environ.get("TACMC_HOST_DEVICES", str(_host_cpus())))
     if _n > 1 and "xla_force_host_platform_device_count" not in _flags:
-        _os.environ["XLA_FLAGS"] = f"{_flags} --xla_force_host_platform_device_count={_n}"
+        _flags = f"{_flags} --xla_force_host_platform_device_count={_n}".strip()
+    _os.environ["XLA_FLAGS"] = _flags
 
 import jax  # noqa: E402
 
