@@ -89,7 +89,8 @@ class ChainConfig:
 
 
 def _fail(key, value, allowed):
-    raise ConfigError(f"{key}={value!r}: {allowed}")
+    # Keys are named as on the command line (``chain.`` + the path inside ChainConfig).
+    raise ConfigError(f"chain.{key}={value!r}: {allowed}")
 
 
 def _finite(key, v):
@@ -98,15 +99,13 @@ def _finite(key, v):
 
 
 def _positive(key, v):
-    _finite(key, v)
-    if v <= 0:
-        _fail(key, v, "must be > 0")
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+        _fail(key, v, "must be a finite number > 0")
 
 
 def _nonneg(key, v):
-    _finite(key, v)
-    if v < 0:
-        _fail(key, v, "must be >= 0")
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+        _fail(key, v, "must be a finite number >= 0")
 
 
 def _vec3(key, v, check=_finite):
@@ -153,7 +152,7 @@ def validate(cfg: ChainConfig) -> ChainConfig:
     _positive("motion.heave_period_s", m.heave_period_s)
     _nonneg("motion.speed_mps", m.speed_mps)
     if m.kind == "moored" and m.speed_mps != 0:
-        _fail("motion.speed_mps", m.speed_mps, "must be 0 for motion.kind=moored")
+        _fail("motion.speed_mps", m.speed_mps, "must be 0 for chain.motion.kind=moored")
     _finite("motion.course_deg", m.course_deg)
     _finite("motion.turn_angle_deg", m.turn_angle_deg)
     _nonneg("motion.turn_start_s", m.turn_start_s)
@@ -171,7 +170,7 @@ def validate(cfg: ChainConfig) -> ChainConfig:
     _positive("errors.max_delay_s", e.max_delay_s)
     if e.delay_s + 4 * e.delay_jitter_s > e.max_delay_s:
         _fail("errors.delay_s", e.delay_s,
-              f"delay + 4σ jitter must fit errors.max_delay_s={e.max_delay_s}")
+              f"delay + 4σ jitter must fit chain.errors.max_delay_s={e.max_delay_s}")
 
     s = cfg.sensors
     _choice("sensors.master_imu", s.master_imu, set(sensors.presets()))
@@ -187,9 +186,14 @@ def validate(cfg: ChainConfig) -> ChainConfig:
     _positive("filter_rate_hz", cfg.filter_rate_hz)
     ratio = s.imu_rate_hz / cfg.filter_rate_hz
     if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
+        hint = ""
+        if float(s.imu_rate_hz).is_integer() and s.imu_rate_hz <= 100_000:
+            rate = int(s.imu_rate_hz)
+            divisors = [d for d in range(1, rate + 1) if rate % d == 0]
+            hint = f", e.g. one of {divisors[:12]}" + (" ..." if len(divisors) > 12 else "")
         _fail("filter_rate_hz", cfg.filter_rate_hz,
-              f"must divide sensors.imu_rate_hz={s.imu_rate_hz} (IMU samples per epoch "
-              "must be a whole number)")
+              f"must divide chain.sensors.imu_rate_hz={s.imu_rate_hz} (IMU samples per epoch "
+              f"must be a whole number >= 1){hint}")
     epochs = cfg.duration_s * cfg.filter_rate_hz
     if abs(epochs - round(epochs)) > 1e-6 or round(epochs) < 1:
         _fail("duration_s", cfg.duration_s,
