@@ -720,3 +720,49 @@ def read_run(run_dir: str | os.PathLike) -> tuple:
     real = pd.read_parquet(run_dir / REALISATIONS_FILE)
     ts = pd.read_parquet(run_dir / TIMESERIES_FILE)
     return real, ts, read_provenance(run_dir / REALISATIONS_FILE)
+
+
+def partial_files(run_dir: str | os.PathLike) -> list:
+    """Leftovers of an interrupted write in ``run_dir``: the temp files of
+    :func:`_atomic_file` (``.<name>.<random>.tmp``). Never part of a complete run."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        return []
+    return sorted(p for p in run_dir.glob(".*.tmp") if p.is_file())
+
+
+def remove_partial(run_dir: str | os.PathLike) -> list:
+    """Delete :func:`partial_files` of ``run_dir``; returns the paths removed."""
+    gone = []
+    for p in partial_files(run_dir):
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()
+            gone.append(p)
+    return gone
+
+
+def complete_for(
+    run_dir: str | os.PathLike,
+    config_hash: str,
+    seed: int,
+    n_realisations: int,
+    rows: Mapping[str, int] | None = None,
+) -> bool:
+    """True iff ``run_dir`` holds the complete results of exactly this cell: a valid manifest
+    (:func:`is_complete`, SHA-256 checked) whose config hash, seed and number of realisations
+    are the ones given and, if ``rows`` (``{"realisations": n, "timeseries": n}``) is given,
+    whose tables have those row counts. What a re-run of a sweep uses to skip a cell."""
+    if not is_complete(run_dir):
+        return False
+    try:
+        m = read_manifest(run_dir)
+        prov = m.get("provenance", {})
+        if m.get("config_hash") != config_hash or prov.get("config_hash") != config_hash:
+            return False
+        if prov.get("seed") != seed or prov.get("n_realisations") != n_realisations:
+            return False
+        if rows is not None:
+            return all(m["files"][k]["rows"] == v for k, v in rows.items())
+    except (KeyError, TypeError, AttributeError):
+        return False
+    return True
