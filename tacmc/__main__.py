@@ -1,4 +1,4 @@
-from tacmc.cli import main
+from tacmc.cli import entry
 
 if __name__ == "__main__":
-    main()
+    entry()
