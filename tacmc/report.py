@@ -23,6 +23,7 @@ import sys
 import warnings
 from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -141,10 +142,68 @@ def _load_runs(runs: Sequence[Path]) -> tuple:
         return pd.concat(reals, ignore_index=True), pd.concat(tss, ignore_index=True)
 
 
+class _Collected(NamedTuple):
+    real: pd.DataFrame
+    ts: pd.DataFrame
+    runs: list  # run keys (the ``run_dir`` values), in order
+    provenance: dict  # run key -> provenance dict
+    labels: dict  # run key -> label for the report, or None (label relative to the root)
+
+
+def _collect(paths, verify: bool = True) -> _Collected:
+    """Runs (directories with a manifest, found at or below the paths) and gathered sweep
+    datasets (:mod:`tacmc.gather`) given among ``paths``; a cell found both ways counts once."""
+    from tacmc import gather
+
+    paths = _as_list(paths)
+    if not paths:
+        raise ValueError("paths: no run, multirun or dataset directory given")
+    datasets = [p for p in paths if gather.is_dataset(p)]
+    others = [p for p in paths if not gather.is_dataset(p)]
+    runs = find_runs(others, verify=verify) if others else []
+    reals, tss = [], []
+    if runs:
+        real, ts = _load_runs(runs)
+        reals.append(real)
+        tss.append(ts)
+    keys = [str(d) for d in runs]
+    provs = {str(d): R.read_provenance(d / R.REALISATIONS_FILE) for d in runs}
+    labels = {str(d): None for d in runs}
+    seen = {d.resolve() for d in runs}
+    for p in datasets:
+        m = gather.read_manifest(p)
+        base = p.resolve().parent
+        real = gather.read_dataset(p, "realisations")
+        ts = gather.read_dataset(p, "timeseries")
+        keep = []
+        for c in m["cells"]:
+            key = str(base / c["run_dir"])
+            if Path(key).resolve() in seen:
+                continue
+            seen.add(Path(key).resolve())
+            keep.append(c["run_dir"])
+            keys.append(key)
+            provs[key] = c["provenance"]
+            labels[key] = f"{p.name}/{c['run_dir']}"
+        for df, out in ((real, reals), (ts, tss)):
+            df = df.loc[df["run_dir"].isin(keep)].reset_index(drop=True)
+            df["run_dir"] = [str(base / r) for r in df["run_dir"]]
+            out.append(df)
+    if not keys:
+        raise ValueError(f"no complete run found in {[str(p) for p in paths]}")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # all-NA columns in concat
+        real = pd.concat(reals, ignore_index=True)
+        ts = pd.concat(tss, ignore_index=True)
+    return _Collected(real, ts, keys, provs, labels)
+
+
 def load(paths, verify: bool = True) -> tuple:
-    """``(realisations_df, timeseries_df)`` of every complete run found at or below ``paths``,
-    concatenated; each table keeps its cell (config) columns and gains ``run_dir``."""
-    return _load_runs(find_runs(paths, verify=verify))
+    """``(realisations_df, timeseries_df)`` of every complete run found at or below ``paths``
+    and of every gathered dataset among them, concatenated; each table keeps its cell
+    (config) columns and gains ``run_dir``."""
+    c = _collect(paths, verify=verify)
+    return c.real, c.ts
 
 
 def cell_columns(df: pd.DataFrame) -> list:
@@ -241,6 +300,29 @@ def comparison_table(
     rows = _sorted_rows(rows, len(by) + 1)
     out = pd.DataFrame(rows, columns=[*by, "_order", *COMPARISON_COLUMNS])
     return out.drop(columns="_order").reset_index(drop=True)
+
+
+def diverged_table(realisations_df: pd.DataFrame, by: Sequence[str] | None = None,
+                   max_listed: int = 50) -> pd.DataFrame:
+    """The realisations flagged ``diverged`` (non-finite estimate, covariance no longer
+    positive definite), per run: ``by...``, ``run_dir``, ``diverged`` (count), ``n``
+    (realisations in the run) and ``realisations`` (their indices, the first ``max_listed``).
+    Empty when none diverged."""
+    df = realisations_df
+    by = _check_by(df, by, "realisations_df")
+    run_col = "run_dir" if "run_dir" in df.columns else None
+    keys = by + ([run_col] if run_col and run_col not in by else [])
+    rows = []
+    for key, g in _groups(df, keys):
+        per = g.drop_duplicates("realisation")
+        div = np.sort(per.loc[per["diverged"].to_numpy(dtype=bool), "realisation"].to_numpy())
+        if not div.size:
+            continue
+        listed = ", ".join(str(int(i)) for i in div[:max_listed])
+        if div.size > max_listed:
+            listed += f", ... ({div.size - max_listed} more)"
+        rows.append([*key, int(div.size), int(len(per)), listed])
+    return pd.DataFrame(rows, columns=[*keys, "diverged", "n", "realisations"])
 
 
 def _fmt(v, floatfmt: str) -> str:
@@ -460,6 +542,20 @@ def _run_label(run: Path, root: Path | None) -> str:
     return str(run)
 
 
+def _diverged_lines(real, by, col, runs, root) -> list:
+    div = diverged_table(real, by)
+    n_all = int(real.drop_duplicates(["run_dir", "realisation"]).shape[0])
+    if div.empty:
+        return [f"None: all {n_all} realisations kept a finite estimate and a positive definite "
+                "covariance.", ""]
+    label = {k: col.labels[k] or _run_label(r, root) for k, r in zip(col.runs, runs, strict=True)}
+    div.insert(len(by), "run", [label.get(k, k) for k in div.pop("run_dir")])
+    return [f"{int(div['diverged'].sum())} of {n_all} realisations diverged (non-finite "
+            "estimate or covariance no longer positive definite). They are counted here and in "
+            "`diverged` above, and excluded from every statistic, envelope and NEES.", "",
+            to_markdown(div)]
+
+
 def write_report(
     paths,
     out_dir,
@@ -471,8 +567,9 @@ def write_report(
 
     ``by`` defaults to every config column that varies across the runs found.
     """
-    runs = find_runs(paths)
-    real, ts = _load_runs(runs)
+    col = _collect(paths)
+    real, ts = col.real, col.ts
+    runs = [Path(k) for k in col.runs]
     if by is None:
         by = varying_columns(real)
     by = _check_by(real, by, "realisations")
@@ -489,11 +586,11 @@ def write_report(
     if root is not None and any(r.resolve() == root for r in runs):
         root = root.parent
     prov_rows = []
-    for run in runs:
-        prov = R.read_provenance(run / R.REALISATIONS_FILE)
-        first = real.loc[real["run_dir"] == str(run)].iloc[0]
+    for key, run in zip(col.runs, runs, strict=True):
+        prov = col.provenance[key]
+        first = real.loc[real["run_dir"] == key].iloc[0]
         row = {c: first[c] for c in by}
-        row["run"] = _run_label(run, root)
+        row["run"] = col.labels[key] or _run_label(run, root)
         for k in _PROV_FIELDS:
             v = prov.get(k)
             row[k] = "" if v is None else v
@@ -522,6 +619,9 @@ def write_report(
         "inf).",
         "",
         to_markdown(table),
+        "## Diverged realisations",
+        "",
+        *_diverged_lines(real, by, col, runs, root),
         "## Runs",
         "",
         to_markdown(prov_df, floatfmt=".4g"),
