@@ -37,7 +37,7 @@ if not JAX_PREIMPORTED:
     # built for the parent's CPUs; TACMC_XLA_FLAGS_BASE keeps the flags as they were before
     # tacmc added to them, so every process derives its device count from its own CPUs.
     _flags = _os.environ.setdefault("TACMC_XLA_FLAGS_BASE", _os.environ.get("XLA_FLAGS", ""))
-    _n = int(_os.environ.get("TACMC_HOST_DEVICES", str(_host_cpus())))
+    _n = int(_os.environ.get("TACMC_HOST_DEVICES") or _host_cpus())  # "" (unset in SLURM)
     if _n > 1 and "xla_force_host_platform_device_count" not in _flags:
         _flags = f"{_flags} --xla_force_host_platform_device_count={_n}".strip()
     _os.environ["XLA_FLAGS"] = _flags

@@ -383,6 +383,33 @@ def test_write_run_manifest_and_is_complete(tmp_path):
     assert _tmp_leftovers(run) == []
 
 
+def test_complete_for_is_the_identity_of_a_cell(tmp_path):
+    """What a re-run skips on: a complete manifest with this config hash, seed, number of
+    realisations and row counts; anything else is recomputed."""
+    run = tmp_path / "run"
+    R.write_run(run, _real_df(n=4), _real_df(n=2), _prov(4, config_hash="cafe", seed=7))
+    rows = {"realisations": len(_real_df(n=4)), "timeseries": len(_real_df(n=2))}
+    assert R.complete_for(run, "cafe", 7, 4, rows)
+    assert R.complete_for(run, "cafe", 7, 4)
+    assert not R.complete_for(run, "beef", 7, 4, rows)  # another configuration
+    assert not R.complete_for(run, "cafe", 8, 4, rows)  # another seed
+    assert not R.complete_for(run, "cafe", 7, 5, rows)  # another n
+    assert not R.complete_for(run, "cafe", 7, 4, {**rows, "timeseries": 1})
+    assert not R.complete_for(tmp_path / "none", "cafe", 7, 4)
+
+
+def test_partial_files_are_found_and_removed(tmp_path):
+    run = tmp_path / "run"
+    _write_small_run(run)
+    (run / ".realisations.parquet.x1.tmp").write_bytes(b"partial")
+    (run / ".manifest.json.x2.tmp").write_bytes(b"{")
+    assert [p.name for p in R.partial_files(run)] == [".manifest.json.x2.tmp",
+                                                      ".realisations.parquet.x1.tmp"]
+    assert len(R.remove_partial(run)) == 2 and R.partial_files(run) == []
+    assert R.is_complete(run)  # the complete files are untouched
+    assert R.partial_files(tmp_path / "none") == []
+
+
 @pytest.mark.parametrize("damage", ["truncate", "missing", "flip", "no_manifest", "bad_json"])
 def test_is_complete_false_when_damaged(tmp_path, damage):
     run = tmp_path / "run"
