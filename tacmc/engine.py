@@ -41,6 +41,9 @@ class FilterConfig:
     bias_states: bool = False  # add slave gyro and accelerometer biases (21 states)
     feedback: str = "closed"  # closed (δv, φ fed back into the slave INS) | open
     tuning: str = "physical"  # physical | paper
+    # carry the cross-covariance of the state noise with the rate / specific-force
+    # measurement noise (the slave's own ARW/VRW and the flexure wander are in both)
+    shared_noise: str = "none"  # none | flexure (θ̇ wander only) | all (+ slave ARW, VRW)
     store_every_s: float = 1.0  # decimation of the stored histories
     chunk_s: float = 60.0  # simulated time per compiled chunk (progress, memory)
     converged_arcmin: float = 1.0  # |error| of μ, θ below this until the end = converged
@@ -57,7 +60,7 @@ def validate_study(s: Study) -> Study:
     f = s.filter
     allowed = {"name": {"kf"}, "matching": set(matching.SCHEMES), "rate_h": {"nominal", "paper"},
                "model": {"rigid", "integrated"}, "feedback": {"closed", "open"},
-               "tuning": set(tuning.PRESETS)}
+               "tuning": set(tuning.PRESETS), "shared_noise": {"none", "flexure", "all"}}
     for key, values in allowed.items():
         if getattr(f, key) not in values:
             raise ConfigError(f"filter.{key}={getattr(f, key)!r}: must be one of "
@@ -123,8 +126,10 @@ def build(study: Study):
     ch = chain.build(cfg)
     lay = error_model.layout(fc.bias_states)
     dt = 1.0 / cfg.filter_rate_hz
-    tun = tuning.PRESETS[fc.tuning](lay, cfg, dt)
+    tun = tuning.PRESETS[fc.tuning](lay, cfg, dt, fc.model == "integrated")
     flex_disc = flexure.discretise(tun.q.flexure, dt)
+    if fc.shared_noise != "all":
+        tun = tun._replace(shared_gyro=jnp.zeros(3), shared_accel=jnp.zeros(3))
     channels = matching.SCHEMES[fc.matching]
     r0 = jnp.asarray(cfg.errors.lever_arm_m, dtype=jnp.float64)
     paper_h = fc.rate_h == "paper" and "rate" in channels
@@ -144,7 +149,7 @@ def build(study: Study):
         s = kf.predict(fcar.kf, error_model.transition(lay, f_n, w_ie + w_en, c_s_n, flex_disc,
                                                        dt),
                        error_model.process_noise(lay, tun.q, c_s_n, flex_disc, dt))
-        zs, hs, rs = [], [], []
+        zs, hs, rs, cs = [], [], [], []
         c_s0_m = real.mount.c_s0_m
         if platform_master:
             master_rate = c_s0_m @ out.slave_rate
@@ -166,7 +171,10 @@ def build(study: Study):
                 z, h = matching.attitude(lay, out, c_s0_m)
                 r = tun.r_att
             zs.append(z), hs.append(h), rs.append(r)
-        s, _ = kf.update(s, jnp.concatenate(zs), jnp.concatenate(hs), jnp.diag(jnp.concatenate(rs)))
+            cs.append(matching.noise_cross(lay, name, tun, c_s_n, f_n, dt))
+        s, _ = kf.update(s, jnp.concatenate(zs), jnp.concatenate(hs),
+                         jnp.diag(jnp.concatenate(rs)),
+                         None if fc.shared_noise == "none" else jnp.concatenate(cs, axis=1))
         ins = c.slave_ins
         x = s.x
         if feed_dv:

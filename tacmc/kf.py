@@ -42,18 +42,34 @@ def predict(s: KfState, phi, qd) -> KfState:
     return _guard(s, x, p)
 
 
-def update(s: KfState, z, h, r) -> tuple[KfState, Array]:
+def update(s: KfState, z, h, r, c=None) -> tuple[KfState, Array]:
     """Joseph-form update with measurement z = H x + v, v ~ N(0, R).
+
+    ``c`` (n×m, optional) is the cross-covariance E[e⁻ vᵀ] of the prior error e⁻ = x − x̂⁻
+    with the measurement noise: non-zero when the same sensor noise drives the state over
+    the last interval and sits in z (e.g. the slave gyro noise in φ and in rate matching;
+    Simon, *Optimal State Estimation*, §7.1). Then S = HPHᵀ + R + HC + CᵀHᵀ,
+    K = (PHᵀ + C) S⁻¹ and P⁺ = (I−KH)P(I−KH)ᵀ + KRKᵀ − (I−KH)CKᵀ − KCᵀ(I−KH)ᵀ, which is
+    the covariance of e⁺ = (I−KH)e⁻ − Kv for any K. ``c=None`` is the ordinary update.
 
     Returns the new state and the normalised innovation squared νᵀ S⁻¹ ν.
     """
     nu = z - h @ s.x
-    s_mat = _sym(h @ s.p @ h.T + r)
+    pht = s.p @ h.T
+    if c is not None:
+        pht = pht + c
+        s_mat = _sym(h @ pht + c.T @ h.T + r)
+    else:
+        s_mat = _sym(h @ pht + r)
     chol = jnp.linalg.cholesky(s_mat)
-    # K = P Hᵀ S⁻¹ through the Cholesky factor of S (no explicit inverse)
-    k = cho_solve((chol, True), h @ s.p).T
+    # K = (P Hᵀ + C) S⁻¹ through the Cholesky factor of S (no explicit inverse)
+    k = cho_solve((chol, True), pht.T).T
     a = jnp.eye(s.x.shape[0]) - k @ h
-    p = _sym(a @ s.p @ a.T + k @ r @ k.T)
+    p = a @ s.p @ a.T + k @ r @ k.T
+    if c is not None:
+        cross = a @ c @ k.T
+        p = p - cross - cross.T
+    p = _sym(p)
     x = s.x + k @ nu
     w = solve_triangular(chol, nu, lower=True)
     return _guard(s, x, p), w @ w

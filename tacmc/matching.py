@@ -31,13 +31,25 @@ lever_arm_compensation, corrected by the rigid lever-arm acceleration over the i
     z_f = ΣΔv_s/T − C_m^{s0}(ΣΔv_m/T + [lever-arm term]) ≈ [f̄_s×](μ + θ) + ∇ + …
     H_f = [0, 0, [f̄_s×], [f̄_s×], 0 | 0, I],   f̄_s = C_m^{s0} ΣΔv_m/T
 (the flexure-induced lever-arm acceleration and θ̈×r₀ are not modelled: they show as error).
+
+Shared noise (:func:`noise_cross`). The slave gyro's white noise n_g over the interval
+(density q_g) is in z_ω as (1/T)∫n_g and in the state as w_φ = −Ĉ∫n_g (and, through the
+tilt, w_δv = −[f^n×]Ĉ∫n_g(t_k − s)ds); the accelerometer's n_a is in z_f as (1/T)∫n_a and
+in w_δv = Ĉ∫n_a; the flexure's driving noise η (density q_θ) is in z_ω through
+θ̇_mean − θ̇_k = −(1/T)∫η(s)(s − t_{k−1})ds and in w_θ̇ ≈ ∫η, w_θ ≈ ∫η(t_k − s)ds. Hence
+the cross-covariance of the prior error with each channel's noise, C = E[e⁻ vᵀ]:
+
+    rate:  C_φ = −Ĉ diag(q_g),  C_δv = −[f^n×]Ĉ diag(q_g) T/2,
+           C_θ̇ = −diag(q_θ) T/2,  C_θ = −diag(q_θ) T²/6
+    sf:    C_δv = Ĉ diag(q_a)
+    vel, att: 0 (their noise is the master's, independent of the slave's state noise).
 """
 
 from __future__ import annotations
 
 import jax.numpy as jnp
 
-from tacmc import earth
+from tacmc import earth, flexure
 from tacmc.error_model import Layout
 from tacmc.rotation import attitude_error, quat_to_dcm, skew
 
@@ -111,3 +123,19 @@ def specific_force(lay: Layout, out, dt, c_s0_m, r0, master_rate, master_rate_pr
     if lay.has("nabla"):
         h = h.at[:, lay.sl("nabla")].set(jnp.eye(3))
     return z, h
+
+
+def noise_cross(lay: Layout, channel: str, tun, c_s_n, f_n, dt):
+    """C = E[e⁻ vᵀ] (n×3) of the prior error with ``channel``'s measurement noise (see the
+    module docstring); ``tun`` a :class:`tacmc.tuning.Tuning`, Ĉ = ``c_s_n``, f^n (m/s²)."""
+    c = jnp.zeros((lay.n, 3))
+    if channel == "rate":
+        cq = c_s_n @ jnp.diag(tun.shared_gyro)
+        c = c.at[lay.sl("phi")].set(-cq).at[lay.sl("dv")].set(-skew(f_n) @ cq * (dt / 2))
+        if tun.flexure_shared:
+            q_th = 4.0 * flexure.beta(tun.q.flexure) ** 3 * tun.q.flexure.sigma**2
+            c = c.at[lay.sl("theta_dot")].set(-jnp.diag(q_th) * (dt / 2))
+            c = c.at[lay.sl("theta")].set(-jnp.diag(q_th) * (dt**2 / 6))
+    elif channel == "sf":
+        c = c.at[lay.sl("dv")].set(c_s_n @ jnp.diag(tun.shared_accel))
+    return c

@@ -12,7 +12,11 @@ Two presets:
   nominal mounting), Q from the slave's ARW/VRW (constant biases that are not states are
   added as white noise of density b²·τ_b, τ_b = 60 s), flexure from its configured σ, τ, and
   R_ω = (ARW_s² + ARW_m²)/T + q_θ T/3 (the θ̇ wander inside an interval), R_v and R_a from
-  the master's output noise with floors of 0.01 m/s and 1″.
+  the master's output noise with floors of 0.01 m/s and 1″. The slave's ARW and VRW,
+  and the θ̇ wander, sit both in the state and in the same interval's rate / specific-force
+  measurement: that shared part is declared (``shared_*``) so that the KF carries the
+  cross-covariance; treated as independent, the filter counts the same noise twice and is
+  overconfident in ε (measured: final RMS/σ of ε_x, ε_y 1.2–1.35 with vel_rate, static).
 """
 
 from __future__ import annotations
@@ -36,6 +40,14 @@ class Tuning(NamedTuple):
     r_rate: Array  # (3,) (rad/s)²
     r_att: Array  # (3,) rad²
     r_sf: Array  # (3,) (m/s²)²
+    # White noise densities the slave's own sensors put both into the state over an interval
+    # and into that interval's rate / specific-force measurement (per slave axis): gyro
+    # rad²/s, accelerometer (m/s)²/s. With ``flexure_shared`` the θ̇ wander inside the
+    # interval (the q_θ T/3 in R_ω) is likewise shared with the flexure process noise.
+    # They give the KF's cross-covariance C = E[e⁻ vᵀ] (tacmc.matching.noise_cross).
+    shared_gyro: Array
+    shared_accel: Array
+    flexure_shared: bool
 
 
 def _bias_p0(lay: Layout, spec: sensors.ImuSpec):
@@ -44,7 +56,7 @@ def _bias_p0(lay: Layout, spec: sensors.ImuSpec):
     return np.maximum(g, (0.01 * DEG_PER_H) ** 2), np.maximum(a, (1e-6 * G) ** 2)
 
 
-def paper(lay: Layout, cfg, dt: float) -> Tuning:
+def paper(lay: Layout, cfg, dt: float, integrated: bool = False) -> Tuning:
     p0 = [np.full(3, 0.1**2), np.full(3, DEG**2), np.full(3, DEG**2), np.full(3, DEG**2),
           np.full(3, (10 * ARCSEC) ** 2)]
     if lay.has("eps"):
@@ -53,12 +65,15 @@ def paper(lay: Layout, cfg, dt: float) -> Tuning:
     q = NoiseDensities(jnp.full(3, (1e-4 * G) ** 2), jnp.full(3, (0.1 * DEG_PER_H) ** 2),
                        flexure.FlexureParams(jnp.full(3, 10 * ARCMIN), jnp.full(3, 60.0)))
     # the paper has no specific-force channel: (1e-4 g)² assumed, like its δv Q
+    # the paper treats measurement and process noise as independent: no shared part
     return Tuning(jnp.asarray(np.concatenate(p0)), False, q, jnp.full(3, 0.1**2),
                   jnp.full(3, (0.01 * DEG_PER_H) ** 2), jnp.full(3, ARCMIN**2),
-                  jnp.full(3, (1e-4 * G) ** 2))
+                  jnp.full(3, (1e-4 * G) ** 2), jnp.zeros(3), jnp.zeros(3), False)
 
 
-def physical(lay: Layout, cfg, dt: float) -> Tuning:
+def physical(lay: Layout, cfg, dt: float, integrated: bool = False) -> Tuning:
+    """``integrated``: the filter's velocity row carries the flexure-induced lever arm (then
+    it is not counted as velocity noise)."""
     ec = cfg.errors
     s_spec = sensors.preset(cfg.sensors.slave_imu)
     m_spec = sensors.preset(cfg.sensors.master_imu)
@@ -68,7 +83,13 @@ def physical(lay: Layout, cfg, dt: float) -> Tuning:
     tau = np.asarray(ec.flexure_tau_s, dtype=float)
     beta = flexure.BETA_TAU / tau
     floor = (1e-3 * ARCSEC) ** 2  # keeps P₀ positive definite when a prior is exactly zero
-    p0 = [np.full(3, 0.1**2), np.zeros(3), mu_var + floor, sig**2 + floor,
+    # velocity of the flexure-induced lever arm, r = r₀ + θ×r₀: |θ̇||r₀| (the ω×(θ×r₀)
+    # part, ~ω_sway σ |r₀|, with the paper's sway as a representative 0.2 rad/s)
+    arm = np.linalg.norm(ec.lever_arm_m)
+    flex_arm_v2 = ((beta * sig) ** 2 + (0.2 * sig) ** 2) * arm**2 if ec.flexure_lever_arm \
+        else np.zeros(3)
+    # δv₀: the slave starts from the master's velocity + the rigid lever-arm velocity
+    p0 = [flex_arm_v2 + 1e-3**2, np.zeros(3), mu_var + floor, sig**2 + floor,
           (beta * sig) ** 2 + floor]
     tau_b = 60.0
     gb, ab = _bias_p0(lay, s_spec)
@@ -90,7 +111,8 @@ def physical(lay: Layout, cfg, dt: float) -> Tuning:
         r_att = np.asarray(pspec.att_noise) ** 2 + ARCSEC**2
     else:
         aid = cfg.master.aiding_vel_noise_mps if cfg.master.aiding == "velocity" else 0.0
-        r_vel = np.full(3, aid**2 + 0.003**2)  # + flexure lever-arm/earth-rate residuals
+        # + the flexure lever-arm velocity where the model does not carry it
+        r_vel = aid**2 + (0.0 if integrated else flex_arm_v2) + 1e-4**2
         r_att = np.full(3, ARCSEC**2)
     q = NoiseDensities(jnp.asarray(q_acc), jnp.asarray(q_gyr),
                        flexure.FlexureParams(jnp.asarray(np.maximum(sig, 1e-3 * ARCSEC)),
@@ -102,7 +124,9 @@ def physical(lay: Layout, cfg, dt: float) -> Tuning:
     if not lay.has("nabla"):  # a bias that is not a state sits in z_f: count it as noise
         r_sf = r_sf + ab
     return Tuning(jnp.asarray(np.concatenate(p0)), True, q, jnp.asarray(r_vel),
-                  jnp.asarray(r_rate), jnp.asarray(r_att), jnp.asarray(r_sf))
+                  jnp.asarray(r_rate), jnp.asarray(r_att), jnp.asarray(r_sf),
+                  jnp.asarray(np.asarray(s_spec.gyro_arw, dtype=float) ** 2),
+                  jnp.asarray(np.asarray(s_spec.accel_vrw, dtype=float) ** 2), True)
 
 
 PRESETS = {"paper": paper, "physical": physical}

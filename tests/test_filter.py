@@ -45,6 +45,48 @@ def test_joseph_kf_equals_textbook_filter_over_100_steps():
     assert not bool(s.diverged)
 
 
+def test_correlated_noise_update_is_consistent_where_the_plain_update_is_not():
+    """Shared sensor noise (the slave gyro's ARW is both φ's process noise and the rate
+    measurement's noise): simulate the 2-state system φ_k = φ_{k−1} − T(ε + n̄_k),
+    z_k = [ε + n̄_k + u_k, φ_k + m_k] (u: independent, the master's share) by Monte Carlo in
+    NumPy and compare the filters' P with the empirical error covariance. With the
+    cross-covariance C = E[e⁻ vᵀ] = [[0, 0], [−q, 0]] (state [ε, φ], measurements
+    [z_ε, z_φ]) the filter is honest; without it, overconfident in ε."""
+    rng = np.random.default_rng(7)
+    n_mc, steps, t, q, rm = 4000, 300, 0.1, 1.0, 0.05**2
+    phi_m = np.array([[1.0, 0.0], [-t, 1.0]])
+    qd = np.array([[0.0, 0.0], [0.0, q * t]])
+    r = np.diag([1.2 * q / t, rm])  # 0.2 q/T independent (the master's own noise)
+    h = np.array([[1.0, 0.0], [0.0, 1.0]])
+    c = np.array([[0.0, 0.0], [-q, 0.0]])  # E[w_φ · (n̄ in z_ε)] = −T·(q/T)
+    p0 = np.diag([1.0, 1e-6])
+    eps = rng.normal(size=n_mc)
+    phi = np.zeros(n_mc)
+    zs = np.empty((steps, n_mc, 2))
+    for k in range(steps):
+        nbar = rng.normal(size=n_mc) * np.sqrt(q / t)
+        phi = phi - t * (eps + nbar)
+        zs[k, :, 0] = eps + nbar + rng.normal(size=n_mc) * np.sqrt(0.2 * q / t)
+        zs[k, :, 1] = phi + rng.normal(size=n_mc) * np.sqrt(rm)
+    truth = np.stack([eps, phi], axis=1)
+
+    def run(cross):
+        def one(z_seq):
+            def step(s, z):
+                return kf.update(kf.predict(s, phi_m, qd), z, h, r, cross)[0], None
+            return jax.lax.scan(step, kf.init(jnp.zeros(2), jnp.asarray(p0)), z_seq)[0]
+        return jax.jit(jax.vmap(one, in_axes=1))(jnp.asarray(zs))
+
+    for cross, honest in ((jnp.asarray(c), True), (None, False)):
+        s = run(cross)
+        e = np.asarray(s.x) - truth
+        ratio = np.sqrt(np.mean(e**2, axis=0) / np.diag(np.asarray(s.p[0])))
+        if honest:
+            np.testing.assert_allclose(ratio, 1.0, atol=0.05)  # 4000 draws: ±2.2 % (1σ)
+        else:
+            assert ratio[0] > 1.3, ratio  # ε: the shared noise counted twice
+
+
 def test_divergence_is_flagged_sticky_and_freezes_the_estimate():
     s = kf.init(jnp.zeros(2), jnp.eye(2))
     bad = kf.predict(s, jnp.eye(2), -5.0 * jnp.eye(2))  # P := I − 5I, not positive definite
