@@ -181,22 +181,23 @@ def _consistency_study(duration=120.0):
 
 
 def test_filter_matching_the_truth_is_consistent():
-    """Physical tuning, a model that matches the simulated physics: the mean NEES stays near
-    its dof and the final RMS error of μ, θ matches the filter's own σ."""
-    r = engine.run(_consistency_study(), 48, seed=3, progress=False)
+    """Physical tuning, a model that matches the simulated physics (velocity matching, 21
+    states, navigation-grade master): the mean NEES lies inside its 95 % χ² interval at
+    ≥ 90 % of stored times and every state's final RMS error matches the filter's own σ.
+    (256 × 300 s: 92 %, ratios 0.90–1.09 — experiments/consistency.py.)"""
+    s = _consistency_study()
+    s.chain.sensors.master_imu = "master_navigation"
+    s.filter.matching = "vel"
+    r = engine.run(s, 64, seed=3, progress=False)
     valid = ~r["diverged"]
     assert valid.all()
     ns = results.nees_summary(r["nees"], valid, dof=r["dof"])
-    late = r["t_s"] >= 20.0
-    # within ±20 % of dof at every stored time after the first 20 s (the strict χ² interval
-    # for 48 realisations is ±8 %; see the issue-3 note for the measured fraction inside it)
-    assert np.all(np.abs(ns["mean"][late] / r["dof"] - 1.0) < 0.2), ns["mean"][late]
+    inside = (ns["mean"] >= ns["lo"]) & (ns["mean"] <= ns["hi"])
+    assert inside.mean() >= 0.9, (inside.mean(), ns["mean"])
     e, sg = r["err"][:, -1], r["sigma"][:, -1]
-    q = r["quantities"]
-    for name in ("mu_x", "mu_y", "mu_z", "theta_x", "theta_y", "theta_z"):
-        i = q.index(name)
+    for i, name in enumerate(r["quantities"]):
         ratio = np.sqrt(np.mean(e[:, i] ** 2)) / np.sqrt(np.mean(sg[:, i] ** 2))
-        assert 0.7 < ratio < 1.35, (name, ratio)
+        assert 0.75 < ratio < 1.3, (name, ratio)  # 64 draws: ±9 % (1σ) on the RMS
 
 
 def test_overconfident_filter_is_caught_by_nees():
