@@ -165,6 +165,14 @@ def to_study(cfg) -> tuple[AppConfig, Study]:
     check_keys(cfg)
     app = OmegaConf.to_object(cfg)
     _check_mc(app.mc)
+    lac = app.filter.lever_arm_compensation
+    if lac != FilterConfig().lever_arm_compensation and lac != app.lever_arm_compensation:
+        # filter.lever_arm_compensation set away from its default: the top-level key would
+        # silently win
+        raise ConfigError(
+            f"filter.lever_arm_compensation={app.filter.lever_arm_compensation!r}: would be "
+            f"overridden by the top-level lever_arm_compensation={app.lever_arm_compensation!r}; "
+            "allowed: set the top-level key (lever_arm_compensation=true|false)")
     app.filter.lever_arm_compensation = app.lever_arm_compensation
     study = Study(app.chain, app.filter)
     validate_study(study)

@@ -77,6 +77,8 @@ CASES = [
     ("convergence threshold zero", "filter.converged_arcmin=0", "filter.converged_arcmin",
      "> 0"),
     ("unknown feedback", "filter.feedback=half", "filter.feedback", "['closed', 'open']"),
+    ("the same setting twice, disagreeing", "filter.lever_arm_compensation=false",
+     "filter.lever_arm_compensation", "lever_arm_compensation=true|false"),
     ("sweep syntax without -m", "mc.n_realisations=1,2", "mc.n_realisations", "-m"),
     ("unparsable override", "chain.duration_s=[1,", "chain.duration_s", "key=value"),
     ("bad value in a later sweep cell", "-m chain.filter_rate_hz=10,30", "chain.filter_rate_hz",
