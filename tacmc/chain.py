@@ -41,7 +41,7 @@ from tacmc.rotation import dcm_to_quat
 from tacmc.units import ARCMIN, DEG, MRAD
 
 # Stream tags for fold_in: fixed forever, so adding a stream never changes the others.
-_TAG_MOTION, _TAG_MU, _TAG_FLEX, _TAG_IMU, _TAG_PLATFORM, _TAG_NOISE = range(6)
+_TAG_MOTION, _TAG_MU, _TAG_FLEX, _TAG_IMU, _TAG_PLATFORM, _TAG_NOISE, _TAG_ARM = range(7)
 
 
 class Realisation(NamedTuple):
@@ -55,6 +55,7 @@ class Realisation(NamedTuple):
     platform_errors: platform.PlatformErrors
     platform0: platform.PlatformState
     noise_key: Array
+    lever_arm: Array  # (3,) m, master axes: the true arm (surveyed lever_arm_m + its error)
 
 
 class Carry(NamedTuple):
@@ -181,18 +182,22 @@ def build(cfg: ChainConfig) -> Chain:
             slave_errors=sensors.draw_errors(slave_spec, z_imu[1, :ne]),
             slave_imu0=sensors.init_state(slave_spec, z_imu[1, ne:]),
             platform_errors=plat_err, platform0=plat0,
-            noise_key=jax.random.fold_in(key, _TAG_NOISE))
+            noise_key=jax.random.fold_in(key, _TAG_NOISE),
+            lever_arm=r0 + _vec(ec.lever_arm_sigma_m) * jax.random.normal(
+                jax.random.fold_in(key, _TAG_ARM), (3,)))
 
     def init(real: Realisation) -> Carry:
-        node = imu_truth.first_node(real.motion, real.mount, r0, ec.flexure_lever_arm,
+        arm = real.lever_arm
+        node = imu_truth.first_node(real.motion, real.mount, arm, ec.flexure_lever_arm,
                                     real.flex0.theta, real.flex0.theta_dot)
         master_ins = strapdown.init(node.c_m_n, node.v_m, node.llh_m)
         if cfg.slave_init == "truth":
-            st = imu_truth.slave_truth(node, real.mount, r0, ec.flexure_lever_arm,
+            st = imu_truth.slave_truth(node, real.mount, arm, ec.flexure_lever_arm,
                                        real.flex0.theta, real.flex0.theta_dot)
             slave_ins = strapdown.init(st.c_s_n, st.v, st.llh)
         else:  # what transfer alignment starts from: master attitude × nominal mounting
             c = node.c_m_n @ real.mount.c_s0_m
+            # the slave knows only the surveyed arm r0
             v = lever_arm.slave_velocity_n(node.llh_m, node.c_m_n, node.v_m, node.w_m, r0,
                                            jnp.zeros(3))
             slave_ins = strapdown.init(c, v, lever_arm.slave_position(node.llh_m, node.c_m_n, r0))
@@ -205,8 +210,8 @@ def build(cfg: ChainConfig) -> Chain:
     def imu_step(real: Realisation, c: Carry, z) -> Carry:
         """One IMU interval: flexure, truth, both IMUs, master then slave INS, delay line."""
         flex1 = flexure.step(flex_disc, c.flex, z[0:6].reshape(3, 2))
-        inc = imu_truth.interval(real.motion, real.mount, r0, ec.flexure_lever_arm, c.node,
-                                 c.k * h, h, c.flex.theta, c.flex.theta_dot, flex1.theta,
+        inc = imu_truth.interval(real.motion, real.mount, real.lever_arm, ec.flexure_lever_arm,
+                                 c.node, c.k * h, h, c.flex.theta, c.flex.theta_dot, flex1.theta,
                                  flex1.theta_dot)
         z_m, z_s, z_p = z[6:6 + n_imu], z[6 + n_imu:6 + 2 * n_imu], z[6 + 2 * n_imu:]
         if is_platform:
@@ -256,8 +261,8 @@ def build(cfg: ChainConfig) -> Chain:
                 v=c.node.v_m + cfg.master.aiding_vel_noise_mps * n_aid, llh=c.node.llh_m))
         d_s = delay.jittered_delay(ec.delay_s, ec.delay_jitter_s, jitter)
         m = delay.read(c.line, d_s / h)
-        st = imu_truth.slave_truth(c.node, real.mount, r0, ec.flexure_lever_arm, c.flex.theta,
-                                   c.flex.theta_dot)
+        st = imu_truth.slave_truth(c.node, real.mount, real.lever_arm, ec.flexure_lever_arm,
+                                   c.flex.theta, c.flex.theta_dot)
         master_q = m[0:4] / jnp.sqrt(m[0:4] @ m[0:4])
         delayed_cum = jnp.concatenate([m[7:10], m[13:16]])
         out = EpochOutput(

@@ -98,15 +98,17 @@ def check_keys(node, cls=AppConfig, prefix: str = "") -> None:
             check_keys(sub, hints[k], f"{prefix}{k}.")
 
 
-def _states(bias_states: bool) -> int:
+def _states(f) -> int:
+    """Number of estimated quantities of the filter config ``f``."""
     from tacmc import error_model
 
-    return len(error_model.quantity_names(error_model.layout(bias_states)))
+    return len(error_model.quantity_names(
+        error_model.layout(f.bias_states, f.lever_arm_states)))
 
 
 def expected_rows(app: AppConfig) -> dict:
     """Row counts of a cell's tables: realisations × quantities, stored times × quantities."""
-    q = _states(app.filter.bias_states)
+    q = _states(app.filter)
     t_s = int(round(app.chain.duration_s / app.filter.store_every_s))
     return {"realisations": app.mc.n_realisations * q, "timeseries": t_s * q}
 
@@ -148,7 +150,7 @@ def validate_app(app: AppConfig, study: Study) -> None:
         raise ConfigError(f"chain.seed={ch.seed!r}: not used (realisation i draws from "
                           f"fold_in(key(mc.seed), i)); allowed: 0 — set mc.seed instead")
     t_s = round(ch.duration_s / f.store_every_s)
-    need = app.mc.n_realisations * t_s * (2 * _states(f.bias_states) + 2) * 8 * 2
+    need = app.mc.n_realisations * t_s * (2 * _states(f) + 2) * 8 * 2
     have = _memory_bytes()
     if have and need > MEMORY_FRACTION * have:
         raise ConfigError(

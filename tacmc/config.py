@@ -51,6 +51,9 @@ class ErrorFactorConfig:
     flexure_sigma_arcmin: list[float] = field(default_factory=lambda: [10.0, 10.0, 10.0])
     flexure_tau_s: list[float] = field(default_factory=lambda: [60.0, 60.0, 60.0])
     lever_arm_m: list[float] = field(default_factory=lambda: [10.0, 10.0, 5.0])
+    # survey error of the lever arm, 1σ per master axis (m): the true arm of a realisation
+    # is lever_arm_m + N(0, σ²); the filter compensates with lever_arm_m
+    lever_arm_sigma_m: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     flexure_lever_arm: bool = True  # r(t) = r0 + θ×r0 (paper's integrated model)
     delay_s: float = 0.0  # master-to-slave transmission delay
     delay_jitter_s: float = 0.0  # 1σ, per filter epoch
@@ -165,6 +168,7 @@ def validate(cfg: ChainConfig) -> ChainConfig:
     _vec3("errors.flexure_sigma_arcmin", e.flexure_sigma_arcmin, _nonneg)
     _vec3("errors.flexure_tau_s", e.flexure_tau_s, _positive)
     _vec3("errors.lever_arm_m", e.lever_arm_m)
+    _vec3("errors.lever_arm_sigma_m", e.lever_arm_sigma_m, _nonneg)
     _nonneg("errors.delay_s", e.delay_s)
     _nonneg("errors.delay_jitter_s", e.delay_jitter_s)
     _positive("errors.max_delay_s", e.max_delay_s)

@@ -25,7 +25,14 @@ import numpy as np
 
 from tacmc import batch, chain, earth, error_model, flexure, kf, matching, tuning
 from tacmc.config import ChainConfig, ConfigError, validate
-from tacmc.rotation import attitude_error, quat_mul, quat_normalize, quat_to_dcm, rotvec_to_quat
+from tacmc.rotation import (
+    attitude_error,
+    quat_mul,
+    quat_normalize,
+    quat_to_dcm,
+    rotvec_to_quat,
+    skew,
+)
 from tacmc.units import ARCMIN
 
 
@@ -39,6 +46,7 @@ class FilterConfig:
     rate_h: str = "nominal"  # nominal (no φ column) | paper (the paper's H, φ open-loop)
     model: str = "rigid"  # rigid | integrated (flexure-induced lever arm in the velocity row)
     bias_states: bool = False  # add slave gyro and accelerometer biases (21 states)
+    lever_arm_states: bool = False  # add the lever-arm error δr (3, master axes, m)
     feedback: str = "closed"  # closed (δv, φ fed back into the slave INS) | open
     tuning: str = "physical"  # physical | paper
     # carry the cross-covariance of the state noise with the rate / specific-force
@@ -65,7 +73,7 @@ def validate_study(s: Study) -> Study:
         if getattr(f, key) not in values:
             raise ConfigError(f"filter.{key}={getattr(f, key)!r}: must be one of "
                               f"{sorted(values)}")
-    for key in ("lever_arm_compensation", "bias_states"):
+    for key in ("lever_arm_compensation", "bias_states", "lever_arm_states"):
         if not isinstance(getattr(f, key), bool):
             raise ConfigError(f"filter.{key}={getattr(f, key)!r}: must be true or false")
     for key in ("store_every_s", "chunk_s", "converged_arcmin"):
@@ -78,16 +86,24 @@ def validate_study(s: Study) -> Study:
         if abs(k - round(k)) > 1e-6:
             raise ConfigError(f"filter.{key}={getattr(f, key)}: must be a whole number of "
                               f"filter intervals ({dt} s)")
-    if (s.chain.duration_s / f.chunk_s) % 1 > 1e-9 and f.chunk_s < s.chain.duration_s:
-        raise ConfigError(f"filter.chunk_s={f.chunk_s}: must divide duration_s="
+
+    def whole(a, b):  # a / b a whole number, up to floating point
+        k = a / b
+        return abs(k - round(k)) <= 1e-6
+
+    if f.chunk_s < s.chain.duration_s and not whole(s.chain.duration_s, f.chunk_s):
+        raise ConfigError(f"filter.chunk_s={f.chunk_s}: must divide chain.duration_s="
                           f"{s.chain.duration_s}")
-    if (min(f.chunk_s, s.chain.duration_s) / f.store_every_s) % 1 > 1e-9:
+    if not whole(min(f.chunk_s, s.chain.duration_s), f.store_every_s):
         raise ConfigError(f"filter.store_every_s={f.store_every_s}: must divide filter.chunk_s")
     channels = matching.SCHEMES[f.matching]
     if {"rate", "sf"} & set(channels) and s.chain.master.type == "platform":
         raise ConfigError(f"filter.matching={f.matching!r}: rate and specific-force matching "
                           "need the master's inertial-sensor outputs, which "
-                          "master.type='platform' does not provide; use vel or vel_att")
+                          "chain.master.type='platform' does not provide; use vel or vel_att")
+    if f.lever_arm_states and not f.lever_arm_compensation:
+        raise ConfigError("filter.lever_arm_states=true: the states estimate the survey error "
+                          "of the compensated arm; needs lever_arm_compensation=true")
     # rate_h=paper with feedback=closed is accepted: φ then stays open-loop (tacmc.matching).
     # Lever-arm compensation with a platform master uses the slave's own rate through the
     # nominal mounting (the platform outputs no body rate).
@@ -107,7 +123,7 @@ class Histories(NamedTuple):
     diverged: jax.Array  # (T_s,) bool
 
 
-def _truth_state(lay, real, c: chain.Carry, out: chain.EpochOutput):
+def _truth_state(lay, real, c: chain.Carry, out: chain.EpochOutput, r_hat):
     c_true = out.true_slave_c
     parts = {
         "dv": out.slave_v - out.true_slave_v,
@@ -115,6 +131,7 @@ def _truth_state(lay, real, c: chain.Carry, out: chain.EpochOutput):
         "mu": out.mu, "theta": out.theta, "theta_dot": out.theta_dot,
         "eps": real.slave_errors.gyro_bias + c.slave_imu.gyro_markov,
         "nabla": real.slave_errors.accel_bias + c.slave_imu.accel_markov,
+        "dr": real.lever_arm - r_hat,
     }
     return jnp.concatenate([parts[g] for g in lay.groups])
 
@@ -124,14 +141,15 @@ def build(study: Study):
     validate_study(study)
     cfg, fc = study.chain, study.filter
     ch = chain.build(cfg)
-    lay = error_model.layout(fc.bias_states)
+    lay = error_model.layout(fc.bias_states, fc.lever_arm_states)
     dt = 1.0 / cfg.filter_rate_hz
-    tun = tuning.PRESETS[fc.tuning](lay, cfg, dt, fc.model == "integrated")
+    tun = tuning.PRESETS[fc.tuning](lay, cfg, dt, fc)
     flex_disc = flexure.discretise(tun.q.flexure, dt)
     if fc.shared_noise != "all":
         tun = tun._replace(shared_gyro=jnp.zeros(3), shared_accel=jnp.zeros(3))
     channels = matching.SCHEMES[fc.matching]
-    r0 = jnp.asarray(cfg.errors.lever_arm_m, dtype=jnp.float64)
+    r0 = jnp.asarray(cfg.errors.lever_arm_m, dtype=jnp.float64)  # the surveyed arm
+    r_surveyed = r0 if fc.lever_arm_compensation else jnp.zeros(3)  # the arm compensated
     paper_h = fc.rate_h == "paper" and "rate" in channels
     feed_phi = fc.feedback == "closed" and not paper_h
     feed_dv = fc.feedback == "closed"
@@ -139,6 +157,14 @@ def build(study: Study):
 
     def filter_init(c: chain.Carry) -> FilterCarry:
         p0 = tuning.initial_covariance(lay, tun, quat_to_dcm(c.slave_ins.q))
+        if lay.has("dr"):  # the slave starts from the surveyed arm: δv₀ = −C_m^n[ω_em×] δr
+            c_m_n = c.node.c_m_n
+            w_em = c.node.w_m - c_m_n.T @ earth.omega_ie_n(c.node.llh_m)
+            a = -c_m_n @ skew(w_em)
+            dv, dr = lay.sl("dv"), lay.sl("dr")
+            p_dr = p0[dr, dr]
+            p0 = p0.at[dv, dv].add(a @ p_dr @ a.T).at[dv, dr].set(a @ p_dr)
+            p0 = p0.at[dr, dv].set(p_dr @ a.T)
         return FilterCarry(kf.init(jnp.zeros(lay.n), p0), c.slave_ins.v, c.node.w_m)
 
     def filter_epoch(real, fcar: FilterCarry, c: chain.Carry, out: chain.EpochOutput):
@@ -187,7 +213,7 @@ def build(study: Study):
         c = c._replace(slave_ins=ins)
         out = out._replace(slave_v=ins.v, slave_q=ins.q)
         s = s._replace(x=x)
-        err = s.x - _truth_state(lay, real, c, out)
+        err = s.x - _truth_state(lay, real, c, out, r_surveyed)
         sigma = jnp.sqrt(jnp.diag(s.p))
         return FilterCarry(s, ins.v, master_rate), c, err, sigma, kf.nees(err, s.p)
 

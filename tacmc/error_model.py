@@ -2,18 +2,20 @@
 
 State (rad, m/s, SI), in this order; optional blocks by config:
 
-    X = [δv (3), φ (3), μ (3), θ (3), θ̇ (3) | ε (3), ∇ (3)]
+    X = [δv (3), φ (3), μ (3), θ (3), θ̇ (3) | ε (3), ∇ (3) | δr (3)]
 
 * δv = v̂_s − v_s: slave INS velocity error, ENU (m/s);
 * φ: slave INS attitude error, ENU, Ĉ_s^n = (I − [φ×]) C_s^n (docs/conventions.md §3);
 * μ, θ, θ̇: mounting misalignment, flexure and its rate, slave axes;
 * ε, ∇ (optional ``bias_states``): slave gyro bias (rad/s) and accelerometer bias (m/s²),
-  body axes, random constants.
+  body axes, random constants;
+* δr (optional ``lever_arm_states``): lever-arm error r − r̂, master axes (m), a random
+  constant (r̂ the surveyed arm the filter compensates with, 0 without compensation).
 
 Continuous dynamics (Ĉ = Ĉ_s^n, f^n the slave specific force in ENU):
 
     δv̇ = [f^n×] φ + Ĉ ∇ + Ĉ w_a          φ̇ = −[ω_in^n×] φ − Ĉ ε − Ĉ w_g
-    μ̇ = 0        θ̈ = −β² θ − 2β θ̇ + η    ε̇ = 0        ∇̇ = 0
+    μ̇ = 0        θ̈ = −β² θ − 2β θ̇ + η    ε̇ = 0        ∇̇ = 0        δṙ = 0
 
 (Coriolis and transport terms of δv and the earth-rate part of δω_in are O(Ω) and are
 dropped, as in the paper's model.) Discretisation over a filter interval T:
@@ -33,25 +35,29 @@ from tacmc.rotation import skew
 
 BASE_GROUPS = ("dv", "phi", "mu", "theta", "theta_dot")
 BIAS_GROUPS = ("eps", "nabla")
+LEVER_ARM_GROUP = "dr"  # lever-arm error, master axes (m)
+SIZES: dict = {}  # states per group where not 3 (none yet; a latency state would have 1)
 
 
 class Layout(NamedTuple):
-    groups: tuple  # group names in state order, 3 states each
+    groups: tuple  # group names in state order
 
     @property
     def n(self) -> int:
-        return 3 * len(self.groups)
+        return sum(SIZES.get(g, 3) for g in self.groups)
 
     def sl(self, name: str) -> slice:
         i = self.groups.index(name)
-        return slice(3 * i, 3 * i + 3)
+        start = sum(SIZES.get(g, 3) for g in self.groups[:i])
+        return slice(start, start + SIZES.get(name, 3))
 
     def has(self, name: str) -> bool:
         return name in self.groups
 
 
-def layout(bias_states: bool) -> Layout:
-    return Layout(BASE_GROUPS + (BIAS_GROUPS if bias_states else ()))
+def layout(bias_states: bool, lever_arm_states: bool = False) -> Layout:
+    return Layout(BASE_GROUPS + (BIAS_GROUPS if bias_states else ())
+                  + ((LEVER_ARM_GROUP,) if lever_arm_states else ()))
 
 
 class NoiseDensities(NamedTuple):
@@ -96,5 +102,6 @@ def process_noise(lay: Layout, q: NoiseDensities, c_s_n, flex_disc: flexure.Flex
 
 
 def quantity_names(lay: Layout) -> list:
-    return [f"{g}_{a}" for g in lay.groups for a in "xyz"]
+    return [g if SIZES.get(g, 3) == 1 else f"{g}_{a}" for g in lay.groups
+            for a in ("xyz" if SIZES.get(g, 3) == 3 else "_")]
 

@@ -79,6 +79,8 @@ def velocity(lay: Layout, out, master_rate, r0, c_s0_m, compensate: bool, integr
     if integrated:
         h = h.at[:, lay.sl("theta")].set(-c_m_n @ skew(w_em) @ skew(r0) @ c_s0_m)
         h = h.at[:, lay.sl("theta_dot")].set(-c_m_n @ skew(r0) @ c_s0_m)
+    if lay.has("dr"):  # C_m^n(ω_em × δr): the arm the compensation missed
+        h = h.at[:, lay.sl("dr")].set(c_m_n @ skew(w_em))
     return z, h
 
 
@@ -122,6 +124,10 @@ def specific_force(lay: Layout, out, dt, c_s0_m, r0, master_rate, master_rate_pr
     h = h.at[:, lay.sl("mu")].set(k).at[:, lay.sl("theta")].set(k)
     if lay.has("nabla"):
         h = h.at[:, lay.sl("nabla")].set(jnp.eye(3))
+    if lay.has("dr"):  # the lever-arm acceleration of δr, ω̇×δr + ω×(ω×δr)
+        w_bar = out.master_dtheta / dt
+        w_dot = (master_rate - master_rate_prev) / dt
+        h = h.at[:, lay.sl("dr")].set(c_s0_m.T @ (skew(w_dot) + skew(w_bar) @ skew(w_bar)))
     return z, h
 
 

@@ -56,12 +56,23 @@ def _bias_p0(lay: Layout, spec: sensors.ImuSpec):
     return np.maximum(g, (0.01 * DEG_PER_H) ** 2), np.maximum(a, (1e-6 * G) ** 2)
 
 
-def paper(lay: Layout, cfg, dt: float, integrated: bool = False) -> Tuning:
+def _extra_p0(lay: Layout, cfg, filt) -> list:
+    """P₀ of the lever-arm error states: the survey σ, with a 1 cm floor."""
+    ec = cfg.errors
+    out = []
+    if lay.has("dr"):
+        var = np.asarray(ec.lever_arm_sigma_m, dtype=float) ** 2 + 0.01**2
+        out.append(var)
+    return out
+
+
+def paper(lay: Layout, cfg, dt: float, filt=None) -> Tuning:
     p0 = [np.full(3, 0.1**2), np.full(3, DEG**2), np.full(3, DEG**2), np.full(3, DEG**2),
           np.full(3, (10 * ARCSEC) ** 2)]
     if lay.has("eps"):
         g, a = _bias_p0(lay, sensors.preset(cfg.sensors.slave_imu))
         p0 += [np.maximum(g, (0.5 * DEG_PER_H) ** 2), np.maximum(a, (5e-4 * G) ** 2)]
+    p0 += _extra_p0(lay, cfg, filt)
     q = NoiseDensities(jnp.full(3, (1e-4 * G) ** 2), jnp.full(3, (0.1 * DEG_PER_H) ** 2),
                        flexure.FlexureParams(jnp.full(3, 10 * ARCMIN), jnp.full(3, 60.0)))
     # the paper has no specific-force channel: (1e-4 g)² assumed, like its δv Q
@@ -71,10 +82,12 @@ def paper(lay: Layout, cfg, dt: float, integrated: bool = False) -> Tuning:
                   jnp.full(3, (1e-4 * G) ** 2), jnp.zeros(3), jnp.zeros(3), False)
 
 
-def physical(lay: Layout, cfg, dt: float, integrated: bool = False) -> Tuning:
-    """``integrated``: the filter's velocity row carries the flexure-induced lever arm (then
-    it is not counted as velocity noise)."""
+def physical(lay: Layout, cfg, dt: float, filt=None) -> Tuning:
+    """``filt``: the :class:`tacmc.engine.FilterConfig` (its model — with ``integrated`` the
+    velocity row carries the flexure-induced lever arm, which is then not counted as
+    velocity noise — and its lever-arm compensation); None = rigid, compensated."""
     ec = cfg.errors
+    integrated = filt is not None and filt.model == "integrated"
     s_spec = sensors.preset(cfg.sensors.slave_imu)
     m_spec = sensors.preset(cfg.sensors.master_imu)
     mu_var = (np.asarray(ec.mu_arcmin) * ARCMIN) ** 2 + (np.asarray(ec.mu_sigma_arcmin)
@@ -97,7 +110,8 @@ def physical(lay: Layout, cfg, dt: float, integrated: bool = False) -> Tuning:
     q_gyr = np.asarray(s_spec.gyro_arw) ** 2
     if lay.has("eps"):
         p0 += [gb, ab]
-    else:
+    p0 += _extra_p0(lay, cfg, filt)
+    if not lay.has("eps"):
         q_acc = q_acc + ab * tau_b
         q_gyr = q_gyr + gb * tau_b
     q_acc = np.maximum(q_acc, (1e-6 * G) ** 2)

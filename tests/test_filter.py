@@ -200,6 +200,28 @@ def test_filter_matching_the_truth_is_consistent():
         assert 0.75 < ratio < 1.3, (name, ratio)  # 64 draws: ±9 % (1σ) on the RMS
 
 
+def test_lever_arm_survey_error_is_estimated_honestly():
+    """A 0.5 m (1σ per axis) survey error of the lever arm, three lever-arm error states:
+    the sway makes them observable through C_m^n[ω_em×]δr; after 120 s the error is below
+    2 % of the prior and its RMS matches the filter's σ (vel_rate, 32 realisations)."""
+    s = _consistency_study()
+    s.chain.sensors.master_imu = "master_navigation"
+    s.chain.errors.lever_arm_sigma_m = [0.5, 0.5, 0.5]
+    s.filter.lever_arm_states = True
+    r = engine.run(s, 32, seed=1, progress=False)
+    assert not r["diverged"].any()
+    q = r["quantities"]
+    for name in ("dr_x", "dr_y", "dr_z"):
+        i = q.index(name)
+        rms = np.sqrt(np.mean(r["err"][:, -1, i] ** 2))
+        sig = np.sqrt(np.mean(r["sigma"][:, -1, i] ** 2))
+        assert rms < 0.02 * 0.5, (name, rms)
+        assert 0.6 < rms / sig < 1.6, (name, rms, sig)
+    with pytest.raises(ConfigError, match="lever_arm_compensation"):
+        s.filter.lever_arm_compensation = False
+        engine.validate_study(s)
+
+
 def test_overconfident_filter_is_caught_by_nees():
     """The same case with the paper's R (rate noise 240× too small in σ): NEES explodes."""
     s = _consistency_study(40.0)
