@@ -87,6 +87,39 @@ def test_correlated_noise_update_is_consistent_where_the_plain_update_is_not():
             assert ratio[0] > 1.3, ratio  # ε: the shared noise counted twice
 
 
+def test_correlated_noise_update_equals_the_joint_gaussian_posterior():
+    """Same system, 5 steps: the filter's P equals the posterior covariance of x_5 given
+    z_1..z_5 computed by conditioning the joint Gaussian of all the draws (no recursion)."""
+    t, q, rm, extra, n_k = 0.1, 1.0, 0.05**2, 0.3, 5
+    phi_m, qd = np.array([[1.0, 0.0], [-t, 1.0]]), np.array([[0.0, 0.0], [0.0, q * t]])
+    r, c = np.diag([q / t + extra, rm]), np.array([[0.0, 0.0], [-q, 0.0]])
+    p0 = np.diag([1.0, 1e-6])
+    # independent draws: ε, φ₀, n̄_1..K (var q/T), m_1..K (rm), u_1..K (extra)
+    var = np.array([1.0, 1e-6] + [q / t] * n_k + [rm] * n_k + [extra] * n_k)
+
+    def x_row(k):  # [ε, φ_k] as combinations of the draws
+        a = np.zeros((2, var.size))
+        a[0, 0] = a[1, 0 + 1] = 1.0
+        a[1, 0] = -t * k
+        a[1, 2:2 + k] = -t
+        return a
+
+    rows = []
+    for k in range(1, n_k + 1):
+        z = np.zeros((2, var.size))
+        z[0, 0] = z[0, 1 + k] = z[0, 1 + 2 * n_k + k] = 1.0
+        z[1] = x_row(k)[1]
+        z[1, 1 + n_k + k] = 1.0
+        rows.append(z)
+    zz, xx, cov = np.vstack(rows), x_row(n_k), np.diag(var)
+    pxz = xx @ cov @ zz.T
+    post = xx @ cov @ xx.T - pxz @ np.linalg.solve(zz @ cov @ zz.T, pxz.T)
+    s = kf.init(jnp.zeros(2), jnp.asarray(p0))
+    for _ in range(n_k):
+        s = kf.update(kf.predict(s, phi_m, qd), jnp.zeros(2), np.eye(2), r, jnp.asarray(c))[0]
+    np.testing.assert_allclose(np.asarray(s.p), post, rtol=1e-9, atol=1e-15)
+
+
 def test_divergence_is_flagged_sticky_and_freezes_the_estimate():
     s = kf.init(jnp.zeros(2), jnp.eye(2))
     bad = kf.predict(s, jnp.eye(2), -5.0 * jnp.eye(2))  # P := I − 5I, not positive definite

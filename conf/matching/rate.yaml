@@ -1,0 +1,2 @@
+# @package filter
+matching: rate
