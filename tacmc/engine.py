@@ -197,7 +197,8 @@ def build(study: Study):
                 z, h = matching.attitude(lay, out, c_s0_m)
                 r = tun.r_att
             zs.append(z), hs.append(h), rs.append(r)
-            cs.append(matching.noise_cross(lay, name, tun, c_s_n, f_n, dt))
+            if fc.shared_noise != "none":
+                cs.append(matching.noise_cross(lay, name, tun, c_s_n, f_n, dt))
         s, _ = kf.update(s, jnp.concatenate(zs), jnp.concatenate(hs),
                          jnp.diag(jnp.concatenate(rs)),
                          None if fc.shared_noise == "none" else jnp.concatenate(cs, axis=1))
