@@ -36,20 +36,18 @@ from tacmc.rotation import skew
 BASE_GROUPS = ("dv", "phi", "mu", "theta", "theta_dot")
 BIAS_GROUPS = ("eps", "nabla")
 LEVER_ARM_GROUP = "dr"  # lever-arm error, master axes (m)
-SIZES: dict = {}  # states per group where not 3 (none yet; a latency state would have 1)
 
 
 class Layout(NamedTuple):
-    groups: tuple  # group names in state order
+    groups: tuple  # group names in state order, 3 states each
 
     @property
     def n(self) -> int:
-        return sum(SIZES.get(g, 3) for g in self.groups)
+        return 3 * len(self.groups)
 
     def sl(self, name: str) -> slice:
         i = self.groups.index(name)
-        start = sum(SIZES.get(g, 3) for g in self.groups[:i])
-        return slice(start, start + SIZES.get(name, 3))
+        return slice(3 * i, 3 * i + 3)
 
     def has(self, name: str) -> bool:
         return name in self.groups
@@ -102,6 +100,5 @@ def process_noise(lay: Layout, q: NoiseDensities, c_s_n, flex_disc: flexure.Flex
 
 
 def quantity_names(lay: Layout) -> list:
-    return [g if SIZES.get(g, 3) == 1 else f"{g}_{a}" for g in lay.groups
-            for a in ("xyz" if SIZES.get(g, 3) == 3 else "_")]
+    return [f"{g}_{a}" for g in lay.groups for a in "xyz"]
 

@@ -90,6 +90,11 @@ def beta(params: FlexureParams) -> Array:
     return BETA_TAU / jnp.asarray(params.tau, dtype=jnp.float64)
 
 
+def noise_density(params: FlexureParams) -> Array:
+    """q = 4β³σ² (rad²/s³), (3,): the density of the white noise driving θ̈."""
+    return 4.0 * beta(params) ** 3 * jnp.asarray(params.sigma, dtype=jnp.float64) ** 2
+
+
 def _series(y: Array, k: int) -> Array:
     """S_k(y) = Σ_{m≥0} k! yᵐ/(m+k)! = 1 + y/(k+1) (1 + y/(k+2) (...)), by Horner (y < 1)."""
     acc = jnp.ones_like(y)

@@ -139,7 +139,7 @@ def noise_cross(lay: Layout, channel: str, tun, c_s_n, f_n, dt):
         cq = c_s_n @ jnp.diag(tun.shared_gyro)
         c = c.at[lay.sl("phi")].set(-cq).at[lay.sl("dv")].set(-skew(f_n) @ cq * (dt / 2))
         if tun.flexure_shared:
-            q_th = 4.0 * flexure.beta(tun.q.flexure) ** 3 * tun.q.flexure.sigma**2
+            q_th = flexure.noise_density(tun.q.flexure)
             c = c.at[lay.sl("theta_dot")].set(-jnp.diag(q_th) * (dt / 2))
             c = c.at[lay.sl("theta")].set(-jnp.diag(q_th) * (dt**2 / 6))
     elif channel == "sf":
