@@ -57,8 +57,8 @@ class AppConfig:
 
 ConfigStore.instance().store(name="tacmc_schema", node=AppConfig)
 
-# The stored histories (error, σ, NEES of every realisation at every stored time) must fit
-# in this fraction of the machine's memory.
+# One chunk of histories (error, σ, NEES of every realisation at the chunk's stored times)
+# and the realisations' carried state must fit in this fraction of the machine's memory.
 MEMORY_FRACTION = 0.5
 
 
@@ -149,17 +149,21 @@ def validate_app(app: AppConfig, study: Study) -> None:
     if ch.seed != 0:
         raise ConfigError(f"chain.seed={ch.seed!r}: not used (realisation i draws from "
                           f"fold_in(key(mc.seed), i)); allowed: 0 — set mc.seed instead")
-    t_s = round(ch.duration_s / f.store_every_s)
-    need = app.mc.n_realisations * t_s * (2 * _states(f) + 2) * 8 * 2
+    t_s = round(min(f.chunk_s, ch.duration_s) / f.store_every_s)  # stored times per chunk
+    nq = _states(f)
+    # per realisation: the chunk's histories (×2: device and host copies) and the carried
+    # chain + filter state (P, Φ-sized work arrays, the delay line), ~ (20 nq² + 4000) floats
+    per = (t_s * (2 * nq + 2) * 2 + 20 * nq * nq + 4000) * 8
+    need = app.mc.n_realisations * per
     have = _memory_bytes()
     if have and need > MEMORY_FRACTION * have:
         raise ConfigError(
-            f"mc.n_realisations={app.mc.n_realisations}: the stored histories "
-            f"({app.mc.n_realisations} realisations × {t_s} stored times) need about "
-            f"{need / 2**30:.1f} GiB, more than {MEMORY_FRACTION:.0%} of this machine's "
-            f"{have / 2**30:.1f} GiB; allowed: at most "
-            f"{int(MEMORY_FRACTION * have // (need / app.mc.n_realisations))} realisations at "
-            f"filter.store_every_s={f.store_every_s:g} (raise it, or lower mc.n_realisations)")
+            f"mc.n_realisations={app.mc.n_realisations}: one chunk of histories "
+            f"({app.mc.n_realisations} realisations × {t_s} stored times) and the carried "
+            f"state need about {need / 2**30:.1f} GiB, more than {MEMORY_FRACTION:.0%} of this "
+            f"machine's {have / 2**30:.1f} GiB; allowed: at most "
+            f"{int(MEMORY_FRACTION * have // per)} realisations at filter.chunk_s="
+            f"{f.chunk_s:g} (shorten the chunk, or lower mc.n_realisations)")
 
 
 def to_study(cfg) -> tuple[AppConfig, Study]:
@@ -218,21 +222,29 @@ def _swept_value(cfg, key: str, text: str):
 def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None) -> dict:
     """Run the cell and write its tables into ``out_dir``."""
 
+    import numpy as np
+
     import tacmc
     from tacmc import engine, report, results
 
-    r = engine.run(study, app.mc.n_realisations, app.mc.seed)
-    valid = ~r["diverged"]
+    # the histories are reduced chunk by chunk inside engine.run: memory is bounded by one
+    # chunk whatever the duration
+    r = engine.run(study, app.mc.n_realisations, app.mc.seed, histories=False)
     q = r["quantities"]
+    sm = r.get("summary")
+    if sm is None:  # an engine that handed over whole histories: one chunk of them
+        acc = results.StreamingSummary(len(r["realisation"]), q, r["dof"],
+                                       engine.converged_threshold(
+                                           q, study.filter.converged_arcmin))
+        acc.add(r["t_s"], r["err"], r["sigma"], r["nees"],
+                np.repeat(np.asarray(r["diverged"])[:, None], len(r["t_s"]), axis=1))
+        sm = acc.finish()
+    r["diverged"] = sm["diverged"]
     cell = cell_of(app, swept or {})
-    conv = results.convergence_time(
-        r["t_s"], r["err"], engine.converged_threshold(q, study.filter.converged_arcmin))
     real_df = results.realisations_table(
-        r["err"][:, -1], r["sigma"][:, -1], conv, r["diverged"], r["realisation"],
-        app.mc.seed, q, cell)
-    stats = results.ensemble_stats(r["err"], r["sigma"], valid)
-    nees = results.nees_summary(r["nees"], valid, dof=r["dof"])
-    ts_df = results.timeseries_table(r["t_s"], stats, q, cell, nees)
+        sm["final_error"], sm["final_sigma"], sm["convergence_time_s"], sm["diverged"],
+        r["realisation"], app.mc.seed, q, cell)
+    ts_df = results.timeseries_table(sm["t_s"], sm["stats"], q, cell, sm["nees"])
     import jax
 
     diverged = [int(i) for i in r["realisation"][r["diverged"]]]

@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tacmc import batch, chain, earth, error_model, flexure, kf, matching, tuning
+from tacmc import batch, chain, earth, error_model, flexure, kf, matching, results, tuning
 from tacmc.config import ChainConfig, ConfigError, validate
 from tacmc.rotation import (
     attitude_error,
@@ -255,9 +255,15 @@ class Engine(NamedTuple):
     advance_one: object
 
 
-def run(study: Study, n_realisations: int, seed: int = 0, progress: bool = True) -> dict:
+def run(study: Study, n_realisations: int, seed: int = 0, progress: bool = True,
+        histories: bool = True) -> dict:
     """Run a study; return NumPy arrays: t_s (T_s,), err/sigma (N, T_s, n), nees (N, T_s),
-    diverged (N,), realisation (N,), plus quantities, compile/run wall times."""
+    diverged (N,), realisation (N,), plus quantities, compile/run wall times.
+
+    ``histories=False``: the per-realisation histories are not kept; each chunk is reduced
+    as it arrives (:class:`tacmc.results.StreamingSummary`), so memory is bounded by one
+    chunk whatever the duration, and the result has ``summary`` (its ``finish()``) instead
+    of ``err``, ``sigma`` and ``nees``."""
     eng = build(study)
     fc = study.filter
     n_epochs = eng.chain.n_epochs
@@ -297,7 +303,13 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool = True)
     put = jax.device_put
     carries = [init_all(put(base, d), put(jnp.asarray(g, dtype=jnp.int64), d))
                for d, g in zip(devices, groups, strict=True)]
+    rows = np.searchsorted(ids_np, idx // batch.BLOCK) * batch.BLOCK + idx % batch.BLOCK
+    quantities = error_model.quantity_names(eng.layout)
+    store_dt = eng.store_every * eng.dt
     hist = []
+    summary = None if histories else results.StreamingSummary(
+        n_realisations, quantities, eng.layout.n,
+        converged_threshold(quantities, fc.converged_arcmin))
     compile_s = None
     for k in range(n_chunks):
         t0 = time.perf_counter()
@@ -306,7 +318,12 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool = True)
         carries = [r_[0] for r_ in res]
         h = jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]),
                          *[r_[1] for r_ in res])
-        hist.append(h)
+        if histories:
+            hist.append(h)
+        else:
+            h = Histories(*(getattr(h, f)[rows] for f in Histories._fields))
+            summary.add((k * n_store + np.arange(1, n_store + 1)) * store_dt, h.err, h.sigma,
+                        h.nees, h.diverged)
         if compile_s is None:
             compile_s = time.perf_counter() - t0
         if progress:
@@ -317,16 +334,19 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool = True)
     if progress:
         print(file=sys.stderr)
     wall = time.perf_counter() - t_start
+    common = {"realisation": idx, "quantities": quantities, "dof": eng.layout.n,
+              "wall_s": wall, "first_chunk_s": compile_s, "n_blocks": len(ids_np),
+              "devices": ndev}
+    if not histories:
+        out = summary.finish()
+        return {"t_s": out["t_s"], "summary": out, "diverged": out["diverged"], **common}
     cat = Histories(*(np.concatenate([getattr(h, f) for h in hist], axis=1)
                       for f in Histories._fields))
-    rows = np.searchsorted(ids_np, idx // batch.BLOCK) * batch.BLOCK + idx % batch.BLOCK
     sel = Histories(*(getattr(cat, f)[rows] for f in Histories._fields))
-    t_s = (np.arange(sel.err.shape[1]) + 1) * eng.store_every * eng.dt
+    t_s = (np.arange(sel.err.shape[1]) + 1) * store_dt
     return {"t_s": t_s, "err": sel.err, "sigma": sel.sigma, "nees": sel.nees,
             "diverged": sel.diverged[:, -1] | ~np.all(np.isfinite(sel.err), axis=(1, 2)),
-            "realisation": idx, "quantities": error_model.quantity_names(eng.layout),
-            "dof": eng.layout.n, "wall_s": wall, "first_chunk_s": compile_s,
-            "n_blocks": len(ids_np), "devices": ndev}
+            **common}
 
 
 def converged_threshold(quantities, arcmin: float) -> np.ndarray:

@@ -766,3 +766,64 @@ def complete_for(
     except (KeyError, TypeError, AttributeError):
         return False
     return True
+
+
+class StreamingSummary:
+    """The run's statistics built chunk by chunk, so memory does not grow with duration.
+
+    Feed each chunk of stored times with :meth:`add`; :meth:`finish` returns what the tables
+    need: ``t_s``, ``stats`` (as :func:`ensemble_stats`), ``nees`` (as :func:`nees_summary`),
+    per-realisation ``final_error``, ``final_sigma``, ``convergence_time_s`` (as
+    :func:`convergence_time`) and ``diverged``. Only (N, Q) running state and the per-time
+    (T, Q) statistics are kept.
+
+    A realisation counts in a chunk's statistics unless it has diverged by the end of that
+    chunk (diverged = the filter's sticky flag or a non-finite error so far); the full-history
+    path instead leaves a realisation that diverges at any time out of every time. Without
+    divergence both give the same numbers (``tests/test_results.py``).
+    """
+
+    def __init__(self, n: int, quantities: Sequence[str], dof: int, threshold):
+        self.quantities = list(quantities)
+        q = len(self.quantities)
+        self.dof = int(dof)
+        thr = np.asarray(threshold, dtype=float)
+        self.threshold = np.full(q, thr) if thr.ndim == 0 else thr
+        _expect_shape("threshold", self.threshold, (q,))
+        self.diverged = np.zeros(n, dtype=bool)
+        self.last_bad = np.full((n, q), -1, dtype=np.int64)  # last stored index not below
+        self.final_error = np.full((n, q), np.nan)
+        self.final_sigma = np.full((n, q), np.nan)
+        self.t, self.stats, self.nees = [], [], []
+        self.n_t = 0
+
+    def add(self, t_s, errors, sigmas, nees, diverged) -> None:
+        """One chunk: ``t_s`` (T,), ``errors``/``sigmas`` (N, T, Q), ``nees`` (N, T),
+        ``diverged`` (N, T) bool, the filter's flag at each stored time."""
+        err = _array("errors", errors, 3)
+        self.diverged |= np.asarray(diverged)[:, -1] | ~np.all(np.isfinite(err), axis=(1, 2))
+        valid = ~self.diverged
+        self.stats.append(ensemble_stats(err, sigmas, valid))
+        self.nees.append(nees_summary(nees, valid, self.dof))
+        with np.errstate(invalid="ignore"):
+            bad = ~(np.abs(err) < self.threshold)  # NaN error or threshold: not below
+        nt = err.shape[1]
+        last = nt - 1 - np.argmax(bad[:, ::-1, :], axis=1)
+        self.last_bad = np.where(bad.any(axis=1), self.n_t + last, self.last_bad)
+        self.final_error, self.final_sigma = err[:, -1], np.asarray(sigmas)[:, -1]
+        self.t.append(np.asarray(t_s, dtype=float))
+        self.n_t += nt
+
+    def finish(self) -> dict:
+        t = np.concatenate(self.t)
+        stats = {k: np.concatenate([s[k] for s in self.stats]) for k in self.stats[0]}
+        nees = {k: np.concatenate([np.atleast_1d(s[k]) for s in self.nees])
+                for k in ("mean", "lo", "hi", "n")}
+        nees["dof"] = self.dof
+        first = self.last_bad + 1
+        conv = np.full(first.shape, np.nan)
+        ok = first < self.n_t
+        conv[ok] = t[first[ok]]
+        return {"t_s": t, "stats": stats, "nees": nees, "final_error": self.final_error,
+                "final_sigma": self.final_sigma, "convergence_time_s": conv,
+                "diverged": self.diverged.copy()}

@@ -312,3 +312,21 @@ def test_specific_force_row_sign_matches_mounting_convention():
     # needs small misalignments (docs/filter.md)
     np.testing.assert_allclose(z, h @ x, rtol=0, atol=alpha**2 * 9.8)
     assert float(jnp.linalg.norm(z)) > 20 * alpha**2 * 9.8
+
+
+def test_streamed_statistics_equal_those_of_the_full_histories():
+    """engine.run(histories=False) reduces each chunk as it arrives (memory bounded by one
+    chunk); the numbers equal those computed from the whole histories."""
+    s = _consistency_study(6.0)
+    s.filter.chunk_s, s.filter.store_every_s = 2.0, 1.0
+    full = engine.run(s, 16, seed=2, progress=False)
+    streamed = engine.run(s, 16, seed=2, progress=False, histories=False)
+    sm = streamed["summary"]
+    assert "err" not in streamed
+    ref = results.ensemble_stats(full["err"], full["sigma"], ~full["diverged"])
+    for k in ref:
+        np.testing.assert_array_equal(sm["stats"][k], ref[k])
+    np.testing.assert_array_equal(sm["final_error"], full["err"][:, -1])
+    thr = engine.converged_threshold(full["quantities"], s.filter.converged_arcmin)
+    np.testing.assert_array_equal(sm["convergence_time_s"],
+                                  results.convergence_time(full["t_s"], full["err"], thr))

@@ -450,3 +450,46 @@ def test_rewrite_interrupted_is_not_complete(tmp_path, monkeypatch):
     assert not (run / "manifest.json").exists()
     assert not R.is_complete(run)
     assert _tmp_leftovers(run) == []
+
+
+def test_streaming_summary_equals_the_full_history_reference():
+    """Chunk by chunk (3 uneven chunks) = the whole-history functions, where nothing
+    diverges; convergence times included (trailing runs across chunk borders)."""
+    rng = np.random.default_rng(5)
+    n, nt, q = 40, 23, 4
+    err = rng.normal(size=(n, nt, q)) * np.linspace(2.0, 0.1, nt)[None, :, None]
+    sig = np.abs(rng.normal(size=(n, nt, q)))
+    nees = rng.chisquare(q, size=(n, nt))
+    t = np.arange(1, nt + 1) * 0.5
+    thr = np.array([0.5, 1.0, np.nan, 0.2])
+    acc = R.StreamingSummary(n, ["a_x", "a_y", "a_z", "b_x"], q, thr)
+    for sl in (slice(0, 5), slice(5, 17), slice(17, nt)):
+        acc.add(t[sl], err[:, sl], sig[:, sl], nees[:, sl], np.zeros((n, sl.stop - sl.start),
+                                                                     dtype=bool))
+    out = acc.finish()
+    np.testing.assert_array_equal(out["t_s"], t)
+    ref = R.ensemble_stats(err, sig)
+    for k in ref:
+        np.testing.assert_allclose(out["stats"][k], ref[k], rtol=1e-12)
+    ref_nees = R.nees_summary(nees, dof=q)
+    for k in ("mean", "lo", "hi", "n"):
+        np.testing.assert_allclose(out["nees"][k], ref_nees[k], rtol=1e-12)
+    np.testing.assert_array_equal(out["convergence_time_s"], R.convergence_time(t, err, thr))
+    np.testing.assert_array_equal(out["final_error"], err[:, -1])
+    assert not out["diverged"].any()
+
+
+def test_streaming_summary_drops_a_realisation_from_the_chunk_where_it_diverges():
+    n, q = 5, 2
+    err = np.ones((n, 6, q)) * 0.1
+    err[3, 4:] = np.nan
+    flag = np.zeros((n, 6), dtype=bool)
+    flag[3, 4:] = True
+    acc = R.StreamingSummary(n, ["a_x", "a_y"], q, 1.0)
+    for sl in (slice(0, 3), slice(3, 6)):
+        acc.add(np.arange(sl.start, sl.stop) + 1.0, err[:, sl], err[:, sl], np.ones((n, 3)),
+                flag[:, sl])
+    out = acc.finish()
+    assert out["diverged"].tolist() == [False, False, False, True, False]
+    assert out["stats"]["n_valid"][:3].min() == 5 and out["stats"]["n_valid"][3:].max() == 4
+    assert np.isfinite(out["stats"]["rms"]).all()
