@@ -71,6 +71,13 @@ class Carry(NamedTuple):
     line: delay.DelayLine
     cum_m: Array  # (6,) running sums of the master's measured [Δθ (rad), Δv (m/s)]
     prev_delayed_cum: Array  # (6,) those sums, delayed, at the last epoch
+    # slave stream [v + offset (3), ΣΔθ̃_s (3), ΣΔṽ_s (3)] at the IMU rate, for a filter that
+    # reads the slave Δ̂ late (a latency state); a 4-row dummy when not built
+    slave_line: delay.DelayLine
+    cum_s: Array  # (6,) running sums of the slave's measured [Δθ, Δv]
+    # (3,) m/s: sum of the velocity corrections fed back into the slave INS, added to the
+    # pushed velocity so that a delayed read minus the current offset is corrected like now
+    slave_v_offset: Array
 
 
 class EpochOutput(NamedTuple):
@@ -98,6 +105,11 @@ class EpochOutput(NamedTuple):
     theta_dot: Array  # (3,) rad/s
     mu: Array  # (3,) rad
     delay_s: Array  # s, delay applied to this epoch's master data
+    # the slave's velocity and summed increments read slave_delay_s late (= the current
+    # ones without a slave delay line); velocity corrected as the slave INS is now
+    slave_v_delayed: Array
+    slave_dtheta_delayed: Array
+    slave_dv_delayed: Array
 
 
 class Chain(NamedTuple):
@@ -115,7 +127,7 @@ def _vec(x, unit=1.0):
     return jnp.asarray(x, dtype=jnp.float64) * unit
 
 
-def build(cfg: ChainConfig) -> Chain:
+def build(cfg: ChainConfig, slave_delay_line: bool = False) -> Chain:
     """Validate cfg and close the chain's functions over it."""
     validate(cfg)
     mc, ec, sc = cfg.motion, cfg.errors, cfg.sensors
@@ -134,6 +146,9 @@ def build(cfg: ChainConfig) -> Chain:
     r0 = _vec(ec.lever_arm_m)
     c_s0_m = mounting.nominal(_vec(ec.nominal_mounting_deg, DEG))
     capacity = delay.capacity_for(ec.max_delay_s, h)
+    # a read Δ̂ late needs the interval before it too: max delay + one filter interval
+    slave_capacity = delay.capacity_for(ec.max_delay_s + 1.0 / cfg.filter_rate_hz, h) \
+        if slave_delay_line else 4
     n_imu = sensors.n_normals()
     n_plat = platform.n_output_normals()
     # per IMU step: flexure (6) | master IMU | slave IMU | platform output
@@ -205,7 +220,9 @@ def build(cfg: ChainConfig) -> Chain:
         first = jnp.concatenate([dcm_to_quat(node.c_m_n), node.v_m, zero3, node.w_m, zero3])
         return Carry(jnp.zeros((), jnp.int64), node, real.flex0, real.master_imu0,
                      real.slave_imu0, master_ins, slave_ins, real.platform0,
-                     delay.init(first, capacity), jnp.zeros(6), jnp.zeros(6))
+                     delay.init(first, capacity), jnp.zeros(6), jnp.zeros(6),
+                     delay.init(jnp.concatenate([slave_ins.v, jnp.zeros(6)]), slave_capacity),
+                     jnp.zeros(6), jnp.zeros(3))
 
     def imu_step(real: Realisation, c: Carry, z) -> Carry:
         """One IMU interval: flexure, truth, both IMUs, master then slave INS, delay line."""
@@ -238,11 +255,20 @@ def build(cfg: ChainConfig) -> Chain:
         if cfg.slave_position == "slaved":  # master position + nominal rigid lever arm
             slave_ins = strapdown.slave_position(
                 slave_ins, lever_arm.slave_position(master_llh, inc.end.c_m_n, r0))
+        cum_s, slave_line = c.cum_s, c.slave_line
+        if slave_delay_line:
+            cum_s = cum_s + jnp.concatenate([dth_s, dv_s])
+            slave_line = delay.push(slave_line, jnp.concatenate(
+                [slave_ins.v + c.slave_v_offset, cum_s]))
         return Carry(c.k + 1, inc.end, flex1, master_imu, slave_imu, master_ins, slave_ins,
-                     plat, delay.push(c.line, sample), cum, c.prev_delayed_cum)
+                     plat, delay.push(c.line, sample), cum, c.prev_delayed_cum, slave_line,
+                     cum_s, c.slave_v_offset)
 
-    def epoch(real: Realisation, c: Carry, j) -> tuple[Carry, EpochOutput]:
-        """Advance from epoch j to j + 1 and return the output at epoch j + 1."""
+    def epoch(real: Realisation, c: Carry, j, slave_delay_s=0.0) -> tuple[Carry, EpochOutput]:
+        """Advance from epoch j to j + 1 and return the output at epoch j + 1.
+
+        ``slave_delay_s``: with a slave delay line, the ``slave_*_delayed`` outputs are read
+        this late (s, ≥ 0, may be traced)."""
         key = jax.random.fold_in(real.noise_key, j)
         z = jax.random.normal(key, (m_steps, n_step))
         jitter = jax.random.normal(jax.random.fold_in(key, 1), ())
@@ -274,7 +300,15 @@ def build(cfg: ChainConfig) -> Chain:
             slave_rate=(3.0 * c.slave_ins.dtheta_prev - prev_slave_dth) / (2.0 * h),
             true_master_c=c.node.c_m_n, true_master_v=c.node.v_m, true_master_w=c.node.w_m,
             true_slave_c=st.c_s_n, true_slave_v=st.v, true_slave_llh=st.llh,
-            theta=c.flex.theta, theta_dot=c.flex.theta_dot, mu=real.mount.mu, delay_s=d_s)
+            theta=c.flex.theta, theta_dot=c.flex.theta_dot, mu=real.mount.mu, delay_s=d_s,
+            slave_v_delayed=c.slave_ins.v, slave_dtheta_delayed=slave_sum[:3],
+            slave_dv_delayed=slave_sum[3:])
+        if slave_delay_line:
+            d = jnp.clip(slave_delay_s / h, 0.0, slave_capacity - 3.0 - m_steps)
+            late, early = delay.read(c.slave_line, d), delay.read(c.slave_line, d + m_steps)
+            out = out._replace(slave_v_delayed=late[0:3] - c.slave_v_offset,
+                               slave_dtheta_delayed=late[3:6] - early[3:6],
+                               slave_dv_delayed=late[6:9] - early[6:9])
         return c._replace(prev_delayed_cum=delayed_cum), out
 
     def run(key, record_every: int | None = None):

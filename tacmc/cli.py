@@ -103,7 +103,7 @@ def _states(f) -> int:
     from tacmc import error_model
 
     return len(error_model.quantity_names(
-        error_model.layout(f.bias_states, f.lever_arm_states)))
+        error_model.layout(f.bias_states, f.lever_arm_states, f.delay_state)))
 
 
 def expected_rows(app: AppConfig) -> dict:

@@ -47,6 +47,9 @@ class FilterConfig:
     model: str = "rigid"  # rigid | integrated (flexure-induced lever arm in the velocity row)
     bias_states: bool = False  # add slave gyro and accelerometer biases (21 states)
     lever_arm_states: bool = False  # add the lever-arm error δr (3, master axes, m)
+    # add the master-data latency (1, s): the filter reads its slave data Δ̂ late and
+    # estimates the residual (vel and rate channels)
+    delay_state: bool = False
     feedback: str = "closed"  # closed (δv, φ fed back into the slave INS) | open
     tuning: str = "physical"  # physical | paper
     # carry the cross-covariance of the state noise with the rate / specific-force
@@ -73,7 +76,8 @@ def validate_study(s: Study) -> Study:
         if getattr(f, key) not in values:
             raise ConfigError(f"filter.{key}={getattr(f, key)!r}: must be one of "
                               f"{sorted(values)}")
-    for key in ("lever_arm_compensation", "bias_states", "lever_arm_states"):
+    for key in ("lever_arm_compensation", "bias_states", "lever_arm_states",
+                "delay_state"):
         if not isinstance(getattr(f, key), bool):
             raise ConfigError(f"filter.{key}={getattr(f, key)!r}: must be true or false")
     for key in ("store_every_s", "chunk_s", "converged_arcmin"):
@@ -104,16 +108,28 @@ def validate_study(s: Study) -> Study:
     if f.lever_arm_states and not f.lever_arm_compensation:
         raise ConfigError("filter.lever_arm_states=true: the states estimate the survey error "
                           "of the compensated arm; needs lever_arm_compensation=true")
+    if f.delay_state and not set(channels) <= {"vel", "rate"}:
+        raise ConfigError(f"filter.delay_state=true: the latency state has rows in the vel "
+                          f"and rate channels only; filter.matching={f.matching!r} has "
+                          f"{sorted(set(channels) - {'vel', 'rate'})}; use vel, vel_rate or "
+                          f"rate")
+    if f.delay_state and f.feedback != "closed":
+        raise ConfigError("filter.delay_state=true: needs filter.feedback=closed (Δ̂ is fed "
+                          "back into the filter's own read delay)")
     # rate_h=paper with feedback=closed is accepted: φ then stays open-loop (tacmc.matching).
     # Lever-arm compensation with a platform master uses the slave's own rate through the
     # nominal mounting (the platform outputs no body rate).
     return s
 
 
+DELAY_FEEDBACK_S = 1e-3  # σ of the latency residual below which Δ̂ is fed back (s)
+
+
 class FilterCarry(NamedTuple):
     kf: kf.KfState
     v_prev: jax.Array  # slave velocity at the previous epoch (m/s) for f^n
-    w_prev: jax.Array  # master body rate at the previous epoch (rad/s), for ω̇ in sf matching
+    w_prev: jax.Array  # master body rate at the previous epoch (rad/s), for ω̇
+    delay_hat: jax.Array  # s: the latency the filter reads its slave data with (0 without)
 
 
 class Histories(NamedTuple):
@@ -123,7 +139,7 @@ class Histories(NamedTuple):
     diverged: jax.Array  # (T_s,) bool
 
 
-def _truth_state(lay, real, c: chain.Carry, out: chain.EpochOutput, r_hat):
+def _truth_state(lay, real, c: chain.Carry, out: chain.EpochOutput, r_hat, delay_residual):
     c_true = out.true_slave_c
     parts = {
         "dv": out.slave_v - out.true_slave_v,
@@ -132,6 +148,7 @@ def _truth_state(lay, real, c: chain.Carry, out: chain.EpochOutput, r_hat):
         "eps": real.slave_errors.gyro_bias + c.slave_imu.gyro_markov,
         "nabla": real.slave_errors.accel_bias + c.slave_imu.accel_markov,
         "dr": real.lever_arm - r_hat,
+        "delay": jnp.reshape(delay_residual, (1,)),
     }
     return jnp.concatenate([parts[g] for g in lay.groups])
 
@@ -140,8 +157,8 @@ def build(study: Study):
     """Close the engine's functions over a validated study."""
     validate_study(study)
     cfg, fc = study.chain, study.filter
-    ch = chain.build(cfg)
-    lay = error_model.layout(fc.bias_states, fc.lever_arm_states)
+    ch = chain.build(cfg, slave_delay_line=fc.delay_state)
+    lay = error_model.layout(fc.bias_states, fc.lever_arm_states, fc.delay_state)
     dt = 1.0 / cfg.filter_rate_hz
     tun = tuning.PRESETS[fc.tuning](lay, cfg, dt, fc)
     flex_disc = flexure.discretise(tun.q.flexure, dt)
@@ -154,6 +171,10 @@ def build(study: Study):
     feed_phi = fc.feedback == "closed" and not paper_h
     feed_dv = fc.feedback == "closed"
     platform_master = cfg.master.type == "platform"
+    # with a latency, the master's first windows are incomplete: no update until the
+    # longest delay the line serves plus one interval has passed
+    latency = fc.delay_state or cfg.errors.delay_s > 0 or cfg.errors.delay_jitter_s > 0
+    skip_until = cfg.errors.max_delay_s + dt + 1e-9
 
     def filter_init(c: chain.Carry) -> FilterCarry:
         p0 = tuning.initial_covariance(lay, tun, quat_to_dcm(c.slave_ins.q))
@@ -165,7 +186,8 @@ def build(study: Study):
             p_dr = p0[dr, dr]
             p0 = p0.at[dv, dv].add(a @ p_dr @ a.T).at[dv, dr].set(a @ p_dr)
             p0 = p0.at[dr, dv].set(p_dr @ a.T)
-        return FilterCarry(kf.init(jnp.zeros(lay.n), p0), c.slave_ins.v, c.node.w_m)
+        return FilterCarry(kf.init(jnp.zeros(lay.n), p0), c.slave_ins.v, c.node.w_m,
+                           jnp.zeros(()))
 
     def filter_epoch(real, fcar: FilterCarry, c: chain.Carry, out: chain.EpochOutput):
         c_s_n = quat_to_dcm(out.slave_q)
@@ -181,14 +203,30 @@ def build(study: Study):
             master_rate = c_s0_m @ out.slave_rate
         else:
             master_rate = out.master_rate
+        jit2 = cfg.errors.delay_jitter_s**2
+        if lay.has("delay"):  # the slave's data read Δ̂ late: the rows see Δ − Δ̂
+            accel_n = (v - fcar.v_prev) / dt  # the slave's acceleration (ENU)
+            w_dot = (master_rate - fcar.w_prev) / dt  # the master's ω̇ (its axes)
+            out_m = out._replace(slave_v=out.slave_v_delayed,
+                                 slave_dtheta=out.slave_dtheta_delayed,
+                                 slave_dv=out.slave_dv_delayed)
+        else:
+            out_m = out
         for name in channels:
             if name == "vel":
-                z, h = matching.velocity(lay, out, master_rate, r0, c_s0_m,
+                z, h = matching.velocity(lay, out_m, master_rate, r0, c_s0_m,
                                          fc.lever_arm_compensation, fc.model == "integrated")
                 r = tun.r_vel
+                if lay.has("delay"):
+                    h = h.at[:, lay.sl("delay")].set(accel_n[:, None])
+                    r = r + jit2 * accel_n**2
             elif name == "rate":
-                z, h = matching.rate(lay, out, dt, c_s0_m, paper_h)
+                z, h = matching.rate(lay, out_m, dt, c_s0_m, paper_h)
                 r = tun.r_rate
+                if lay.has("delay"):
+                    w_ref_dot = c_s0_m.T @ w_dot
+                    h = h.at[:, lay.sl("delay")].set(w_ref_dot[:, None])
+                    r = r + jit2 * w_ref_dot**2
             elif name == "sf":
                 z, h = matching.specific_force(lay, out, dt, c_s0_m, r0, master_rate,
                                                fcar.w_prev, fc.lever_arm_compensation)
@@ -199,14 +237,29 @@ def build(study: Study):
             zs.append(z), hs.append(h), rs.append(r)
             if fc.shared_noise != "none":
                 cs.append(matching.noise_cross(lay, name, tun, c_s_n, f_n, dt))
-        s, _ = kf.update(s, jnp.concatenate(zs), jnp.concatenate(hs),
-                         jnp.diag(jnp.concatenate(rs)),
-                         None if fc.shared_noise == "none" else jnp.concatenate(cs, axis=1))
+        s_upd, _ = kf.update(s, jnp.concatenate(zs), jnp.concatenate(hs),
+                             jnp.diag(jnp.concatenate(rs)),
+                             None if fc.shared_noise == "none" else jnp.concatenate(cs, axis=1))
+        if latency:  # the first master windows reach before t = 0, where it sent nothing
+            s = jax.tree.map(lambda a, b: jnp.where(out.t > skip_until, a, b), s_upd, s)
+        else:
+            s = s_upd
         ins = c.slave_ins
         x = s.x
         if feed_dv:
             ins = ins._replace(v=ins.v - x[lay.sl("dv")])
+            c = c._replace(slave_v_offset=c.slave_v_offset + x[lay.sl("dv")])
             x = x.at[lay.sl("dv")].set(0.0)
+        delay_hat = fcar.delay_hat
+        if lay.has("delay"):
+            # Δ̂ ← Δ̂ + δΔ̂ once δΔ is known to DELAY_FEEDBACK_S (before that the early,
+            # μ-confounded estimates would move the read delay by tens of ms and out of the
+            # row's linear range), kept inside the slave delay line's range
+            i_d = lay.sl("delay").start
+            fb = s.p[i_d, i_d] < DELAY_FEEDBACK_S**2
+            new_hat = jnp.clip(delay_hat + x[i_d], 0.0, cfg.errors.max_delay_s)
+            x = x.at[i_d].set(jnp.where(fb, x[i_d] - (new_hat - delay_hat), x[i_d]))
+            delay_hat = jnp.where(fb, new_hat, delay_hat)
         if feed_phi:
             ins = ins._replace(q=quat_normalize(quat_mul(rotvec_to_quat(x[lay.sl("phi")]),
                                                          ins.q)))
@@ -214,9 +267,11 @@ def build(study: Study):
         c = c._replace(slave_ins=ins)
         out = out._replace(slave_v=ins.v, slave_q=ins.q)
         s = s._replace(x=x)
-        err = s.x - _truth_state(lay, real, c, out, r_surveyed)
+        err = s.x - _truth_state(lay, real, c, out, r_surveyed,
+                                 cfg.errors.delay_s - delay_hat)
         sigma = jnp.sqrt(jnp.diag(s.p))
-        return FilterCarry(s, ins.v, master_rate), c, err, sigma, kf.nees(err, s.p)
+        return (FilterCarry(s, ins.v, master_rate, delay_hat), c, err, sigma,
+                kf.nees(err, s.p))
 
     class Carry(NamedTuple):
         real: chain.Realisation
@@ -232,7 +287,7 @@ def build(study: Study):
 
     def advance_one(carry: Carry, j0, n_store: int):
         def one(cc, j):
-            c, out = ch.epoch(cc.real, cc.chain, j)
+            c, out = ch.epoch(cc.real, cc.chain, j, cc.filt.delay_hat)
             f, c, err, sig, ne = filter_epoch(cc.real, cc.filt, c, out)
             return Carry(cc.real, c, f), (err, sig, ne, f.kf.diverged)
 

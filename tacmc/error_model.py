@@ -2,7 +2,7 @@
 
 State (rad, m/s, SI), in this order; optional blocks by config:
 
-    X = [δv (3), φ (3), μ (3), θ (3), θ̇ (3) | ε (3), ∇ (3) | δr (3)]
+    X = [δv (3), φ (3), μ (3), θ (3), θ̇ (3) | ε (3), ∇ (3) | δr (3) | δΔ (1)]
 
 * δv = v̂_s − v_s: slave INS velocity error, ENU (m/s);
 * φ: slave INS attitude error, ENU, Ĉ_s^n = (I − [φ×]) C_s^n (docs/conventions.md §3);
@@ -10,12 +10,15 @@ State (rad, m/s, SI), in this order; optional blocks by config:
 * ε, ∇ (optional ``bias_states``): slave gyro bias (rad/s) and accelerometer bias (m/s²),
   body axes, random constants;
 * δr (optional ``lever_arm_states``): lever-arm error r − r̂, master axes (m), a random
-  constant (r̂ the surveyed arm the filter compensates with, 0 without compensation).
+  constant (r̂ the surveyed arm the filter compensates with, 0 without compensation);
+* δΔ (optional ``delay_state``, one state): the master data's latency Δ (s) less the
+  filter's running estimate Δ̂, by which it reads its own slave data late so that the
+  residual stays small (fed back into Δ̂ like φ into the attitude).
 
 Continuous dynamics (Ĉ = Ĉ_s^n, f^n the slave specific force in ENU):
 
     δv̇ = [f^n×] φ + Ĉ ∇ + Ĉ w_a          φ̇ = −[ω_in^n×] φ − Ĉ ε − Ĉ w_g
-    μ̇ = 0        θ̈ = −β² θ − 2β θ̇ + η    ε̇ = 0        ∇̇ = 0        δṙ = 0
+    μ̇ = 0        θ̈ = −β² θ − 2β θ̇ + η    ε̇ = 0        ∇̇ = 0        δṙ = 0    δΔ̇ = 0
 
 (Coriolis and transport terms of δv and the earth-rate part of δω_in are O(Ω) and are
 dropped, as in the paper's model.) Discretisation over a filter interval T:
@@ -36,26 +39,31 @@ from tacmc.rotation import skew
 BASE_GROUPS = ("dv", "phi", "mu", "theta", "theta_dot")
 BIAS_GROUPS = ("eps", "nabla")
 LEVER_ARM_GROUP = "dr"  # lever-arm error, master axes (m)
+DELAY_GROUP = "delay"  # residual master-data latency (s), one state
+SIZES = {DELAY_GROUP: 1}  # every other group has 3 states
 
 
 class Layout(NamedTuple):
-    groups: tuple  # group names in state order, 3 states each
+    groups: tuple  # group names in state order
 
     @property
     def n(self) -> int:
-        return 3 * len(self.groups)
+        return sum(SIZES.get(g, 3) for g in self.groups)
 
     def sl(self, name: str) -> slice:
         i = self.groups.index(name)
-        return slice(3 * i, 3 * i + 3)
+        start = sum(SIZES.get(g, 3) for g in self.groups[:i])
+        return slice(start, start + SIZES.get(name, 3))
 
     def has(self, name: str) -> bool:
         return name in self.groups
 
 
-def layout(bias_states: bool, lever_arm_states: bool = False) -> Layout:
+def layout(bias_states: bool, lever_arm_states: bool = False, delay_state: bool = False
+           ) -> Layout:
     return Layout(BASE_GROUPS + (BIAS_GROUPS if bias_states else ())
-                  + ((LEVER_ARM_GROUP,) if lever_arm_states else ()))
+                  + ((LEVER_ARM_GROUP,) if lever_arm_states else ())
+                  + ((DELAY_GROUP,) if delay_state else ()))
 
 
 class NoiseDensities(NamedTuple):
@@ -100,5 +108,6 @@ def process_noise(lay: Layout, q: NoiseDensities, c_s_n, flex_disc: flexure.Flex
 
 
 def quantity_names(lay: Layout) -> list:
-    return [f"{g}_{a}" for g in lay.groups for a in "xyz"]
+    return [g if SIZES.get(g, 3) == 1 else f"{g}_{a}" for g in lay.groups
+            for a in ("xyz" if SIZES.get(g, 3) == 3 else "_")]
 

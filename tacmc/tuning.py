@@ -57,12 +57,15 @@ def _bias_p0(lay: Layout, spec: sensors.ImuSpec):
 
 
 def _extra_p0(lay: Layout, cfg, filt) -> list:
-    """P₀ of the lever-arm error states: the survey σ, with a 1 cm floor."""
+    """P₀ of the lever-arm error states (the survey σ, with a 1 cm floor) and of the latency
+    residual (the configured latency and its jitter, with a 1 ms floor; Δ̂ starts at 0)."""
     ec = cfg.errors
     out = []
     if lay.has("dr"):
         var = np.asarray(ec.lever_arm_sigma_m, dtype=float) ** 2 + 0.01**2
         out.append(var)
+    if lay.has("delay"):
+        out.append(np.array([ec.delay_s**2 + ec.delay_jitter_s**2 + 1e-3**2]))
     return out
 
 

@@ -255,6 +255,31 @@ def test_lever_arm_survey_error_is_estimated_honestly():
         engine.validate_study(s)
 
 
+def test_latency_state_estimates_a_20ms_delay_that_otherwise_ruins_mu():
+    """Master data 20 ms late. Without a latency state μ is 2–6× worse than the filter's σ
+    claims; with it (the filter reads its own slave data Δ̂ late and estimates the residual)
+    Δ is found to ≪ 1 ms, honestly, and μ is back within its σ (vel_rate, 32 × 120 s)."""
+    s = _consistency_study()
+    s.chain.sensors.master_imu = "master_navigation"
+    s.chain.errors.delay_s = 0.02
+
+    def mu_ratio(r):
+        i = [r["quantities"].index(f"mu_{a}") for a in "xyz"]
+        e, sg = r["err"][:, -1, i], r["sigma"][:, -1, i]
+        return np.sqrt(np.mean(e**2, axis=0) / np.mean(sg**2, axis=0))
+
+    blind = engine.run(s, 32, seed=1, progress=False)
+    assert mu_ratio(blind).max() > 2.0
+    s.filter.delay_state = True
+    r = engine.run(s, 32, seed=1, progress=False)
+    assert not r["diverged"].any()
+    i = r["quantities"].index("delay")
+    rms = np.sqrt(np.mean(r["err"][:, -1, i] ** 2))
+    sig = np.sqrt(np.mean(r["sigma"][:, -1, i] ** 2))
+    assert rms < 1e-4 and 0.6 < rms / sig < 1.6, (rms, sig)
+    assert mu_ratio(r).max() < 1.4, mu_ratio(r)
+
+
 def test_overconfident_filter_is_caught_by_nees():
     """The same case with the paper's R (rate noise 240× too small in σ): NEES explodes."""
     s = _consistency_study(40.0)
