@@ -131,21 +131,8 @@ def _check_mc(mc: McConfig) -> None:
 def validate_app(app: AppConfig, study: Study) -> None:
     """Cross-checks beyond :func:`tacmc.engine.validate_study`: settings that would be
     silently ignored or that cannot fit."""
-    from tacmc import matching
-
     _check_mc(app.mc)
     f, ch = app.filter, app.chain
-    channels = set(matching.SCHEMES[f.matching])
-    if f.rate_h == "paper" and "rate" not in channels:
-        raise ConfigError(f"filter.rate_h='paper': the paper's rate-row H needs a rate channel, "
-                          f"which filter.matching={f.matching!r} does not have; use "
-                          f"filter.rate_h=nominal or a matching with rate "
-                          f"{sorted(k for k, v in matching.SCHEMES.items() if 'rate' in v)}")
-    if f.model == "integrated" and "vel" not in channels:
-        raise ConfigError(f"filter.model='integrated': the integrated flexure + lever-arm model "
-                          f"acts on the velocity row, which filter.matching={f.matching!r} does "
-                          f"not have; use model=rigid or a matching with vel "
-                          f"{sorted(k for k, v in matching.SCHEMES.items() if 'vel' in v)}")
     if ch.seed != 0:
         raise ConfigError(f"chain.seed={ch.seed!r}: not used (realisation i draws from "
                           f"fold_in(key(mc.seed), i)); allowed: 0 — set mc.seed instead")

@@ -105,6 +105,16 @@ def validate_study(s: Study) -> Study:
         raise ConfigError(f"filter.matching={f.matching!r}: rate and specific-force matching "
                           "need the master's inertial-sensor outputs, which "
                           "chain.master.type='platform' does not provide; use vel or vel_att")
+    if f.rate_h == "paper" and "rate" not in channels:
+        raise ConfigError(f"filter.rate_h='paper': the paper's rate-row H needs a rate channel, "
+                          f"which filter.matching={f.matching!r} does not have; use "
+                          f"filter.rate_h=nominal or a matching with rate "
+                          f"{sorted(k for k, v in matching.SCHEMES.items() if 'rate' in v)}")
+    if f.model == "integrated" and "vel" not in channels:
+        raise ConfigError(f"filter.model='integrated': the integrated flexure + lever-arm model "
+                          f"acts on the velocity row, which filter.matching={f.matching!r} does "
+                          f"not have; use model=rigid or a matching with vel "
+                          f"{sorted(k for k, v in matching.SCHEMES.items() if 'vel' in v)}")
     if f.lever_arm_states and not f.lever_arm_compensation:
         raise ConfigError("filter.lever_arm_states=true: the states estimate the survey error "
                           "of the compensated arm; needs lever_arm_compensation=true")
