@@ -38,7 +38,7 @@ from tacmc.units import ARCMIN
 
 @dataclass
 class FilterConfig:
-    """The alignment filter (issue 3: ``kf``)."""
+    """The alignment filter: ``kf``, or ``fmkf`` (fading-memory adaptive KF)."""
 
     name: str = "kf"
     matching: str = "vel_rate"  # a key of tacmc.matching.SCHEMES
@@ -57,7 +57,14 @@ class FilterConfig:
     shared_noise: str = "none"  # none | flexure (θ̇ wander only) | all (+ slave ARW, VRW)
     store_every_s: float = 1.0  # decimation of the stored histories
     chunk_s: float = 60.0  # simulated time per compiled chunk (progress, memory)
-    converged_arcmin: float = 1.0  # |error| of μ, θ below this until the end = converged
+    converged_arcmin: float = 1.0
+    # fmkf: forgetting factor b of the innovation covariance, and the largest fading factor
+    fading_forgetting: float = 0.95
+    fading_max: float = 10.0
+    fading_threshold: float = 2.0  # windowed mean NIS per dof above which λ may exceed 1
+    # scale of the initial σ (1 = the tuning's P₀; 0.1 = a P₀ 100× too small, for studies of
+    # a wrong prior)
+    p0_sigma_scale: float = 1.0  # |error| of μ, θ below this until the end = converged
 
 
 @dataclass
@@ -69,8 +76,9 @@ class Study:
 def validate_study(s: Study) -> Study:
     validate(s.chain)
     f = s.filter
-    allowed = {"name": {"kf"}, "matching": set(matching.SCHEMES), "rate_h": {"nominal", "paper"},
-               "model": {"rigid", "integrated"}, "feedback": {"closed", "open"},
+    allowed = {"name": {"kf", "fmkf"}, "matching": set(matching.SCHEMES),
+               "rate_h": {"nominal", "paper"}, "model": {"rigid", "integrated"},
+               "feedback": {"closed", "open"},
                "tuning": set(tuning.PRESETS), "shared_noise": {"none", "flexure", "all"}}
     for key, values in allowed.items():
         if getattr(f, key) not in values:
@@ -80,10 +88,16 @@ def validate_study(s: Study) -> Study:
                 "delay_state"):
         if not isinstance(getattr(f, key), bool):
             raise ConfigError(f"filter.{key}={getattr(f, key)!r}: must be true or false")
-    for key in ("store_every_s", "chunk_s", "converged_arcmin"):
+    for key in ("store_every_s", "chunk_s", "converged_arcmin", "fading_max", "p0_sigma_scale",
+                "fading_threshold"):
         v = getattr(f, key)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
             raise ConfigError(f"filter.{key}={v!r}: must be a finite number > 0")
+    b = f.fading_forgetting
+    if isinstance(b, bool) or not isinstance(b, (int, float)) or not 0.0 < b < 1.0:
+        raise ConfigError(f"filter.fading_forgetting={b!r}: must be a number in (0, 1)")
+    if f.fading_max < 1.0:
+        raise ConfigError(f"filter.fading_max={f.fading_max!r}: must be >= 1 (1 = the plain KF)")
     dt = 1.0 / s.chain.filter_rate_hz
     for key in ("store_every_s", "chunk_s"):
         k = getattr(f, key) / dt
@@ -140,6 +154,8 @@ class FilterCarry(NamedTuple):
     v_prev: jax.Array  # slave velocity at the previous epoch (m/s) for f^n
     w_prev: jax.Array  # master body rate at the previous epoch (rad/s), for ω̇
     delay_hat: jax.Array  # s: the latency the filter reads its slave data with (0 without)
+    innov_cov: jax.Array  # (m, m) fmkf: running innovation covariance (zeros for kf)
+    k: jax.Array  # epochs filtered so far
 
 
 class Histories(NamedTuple):
@@ -181,6 +197,7 @@ def build(study: Study):
     feed_phi = fc.feedback == "closed" and not paper_h
     feed_dv = fc.feedback == "closed"
     platform_master = cfg.master.type == "platform"
+    n_meas = 3 * len(channels)
     # with a latency, the master's first windows are incomplete: no update until the
     # longest delay the line serves plus one interval has passed
     latency = fc.delay_state or cfg.errors.delay_s > 0 or cfg.errors.delay_jitter_s > 0
@@ -196,17 +213,17 @@ def build(study: Study):
             p_dr = p0[dr, dr]
             p0 = p0.at[dv, dv].add(a @ p_dr @ a.T).at[dv, dr].set(a @ p_dr)
             p0 = p0.at[dr, dv].set(p_dr @ a.T)
+        p0 = p0 * fc.p0_sigma_scale**2
         return FilterCarry(kf.init(jnp.zeros(lay.n), p0), c.slave_ins.v, c.node.w_m,
-                           jnp.zeros(()))
+                           jnp.zeros(()), jnp.zeros((n_meas, n_meas)), jnp.zeros(()))
 
     def filter_epoch(real, fcar: FilterCarry, c: chain.Carry, out: chain.EpochOutput):
         c_s_n = quat_to_dcm(out.slave_q)
         llh, v = out.slave_llh, out.slave_v
         w_ie, w_en = earth.omega_ie_n(llh), earth.omega_en_n(llh, v)
         f_n = (v - fcar.v_prev) / dt - earth.gravity_n(llh) + jnp.cross(2 * w_ie + w_en, v)
-        s = kf.predict(fcar.kf, error_model.transition(lay, f_n, w_ie + w_en, c_s_n, flex_disc,
-                                                       dt),
-                       error_model.process_noise(lay, tun.q, c_s_n, flex_disc, dt))
+        phi_m = error_model.transition(lay, f_n, w_ie + w_en, c_s_n, flex_disc, dt)
+        qd = error_model.process_noise(lay, tun.q, c_s_n, flex_disc, dt)
         zs, hs, rs, cs = [], [], [], []
         c_s0_m = real.mount.c_s0_m
         if platform_master:
@@ -247,8 +264,17 @@ def build(study: Study):
             zs.append(z), hs.append(h), rs.append(r)
             if fc.shared_noise != "none":
                 cs.append(matching.noise_cross(lay, name, tun, c_s_n, f_n, dt))
-        s_upd, _ = kf.update(s, jnp.concatenate(zs), jnp.concatenate(hs),
-                             jnp.diag(jnp.concatenate(rs)),
+        z_all, h_all, r_all = jnp.concatenate(zs), jnp.concatenate(hs), jnp.diag(
+            jnp.concatenate(rs))
+        innov_cov = fcar.innov_cov
+        if fc.name == "fmkf":
+            lam, innov_cov = kf.fading_factor(fcar.kf, phi_m, qd, z_all, h_all, r_all,
+                                              fcar.innov_cov, fcar.k, fc.fading_forgetting,
+                                              fc.fading_max, fc.fading_threshold)
+            s = kf.predict(fcar.kf, phi_m, qd, lam)
+        else:
+            s = kf.predict(fcar.kf, phi_m, qd)
+        s_upd, _ = kf.update(s, z_all, h_all, r_all,
                              None if fc.shared_noise == "none" else jnp.concatenate(cs, axis=1))
         if latency:  # the first master windows reach before t = 0, where it sent nothing
             s = jax.tree.map(lambda a, b: jnp.where(out.t > skip_until, a, b), s_upd, s)
@@ -280,8 +306,8 @@ def build(study: Study):
         err = s.x - _truth_state(lay, real, c, out, r_surveyed,
                                  cfg.errors.delay_s - delay_hat)
         sigma = jnp.sqrt(jnp.diag(s.p))
-        return (FilterCarry(s, ins.v, master_rate, delay_hat), c, err, sigma,
-                kf.nees(err, s.p))
+        return (FilterCarry(s, ins.v, master_rate, delay_hat, innov_cov, fcar.k + 1.0), c, err,
+                sigma, kf.nees(err, s.p))
 
     class Carry(NamedTuple):
         real: chain.Realisation

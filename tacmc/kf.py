@@ -1,4 +1,5 @@
-"""Kalman filter primitives on NamedTuple state: predict, Joseph-form update, NEES.
+"""Kalman filter primitives on NamedTuple state: predict (optionally with a fading factor),
+Joseph-form update, NEES.
 
 Pure functions for one realisation (batch with vmap). The covariance is symmetrised after
 every step. ``diverged`` is sticky: set when P or x stop being finite or P stops being
@@ -36,10 +37,41 @@ def healthy(x, p) -> Array:
     return jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(chol))
 
 
-def predict(s: KfState, phi, qd) -> KfState:
+def predict(s: KfState, phi, qd, fading=None) -> KfState:
+    """x⁻ = Φx, P⁻ = λ ΦPΦᵀ + Q_d; ``fading`` λ ≥ 1 (None: the plain KF, λ = 1)."""
     x = phi @ s.x
-    p = _sym(phi @ s.p @ phi.T + qd)
+    pp = phi @ s.p @ phi.T
+    if fading is not None:
+        pp = fading * pp
+    p = _sym(pp + qd)
     return _guard(s, x, p)
+
+
+def fading_factor(s: KfState, phi, qd, z, h, r, innov_cov, k, forgetting: float,
+                  max_factor: float, threshold: float):
+    """Adaptive fading factor of the fading-memory KF (Xia et al.'s suboptimal rule, gated).
+
+    With the innovation ν = z − HΦx of this epoch, its running covariance
+    C_k = (1 − d_k) C_{k−1} + d_k ννᵀ, d_k = (1 − b)/(1 − b^{k+1}) (Sage–Husa weights,
+    forgetting factor b; C_0 = ν₀ν₀ᵀ), N = C_k − HQ_dHᵀ − R and M = HΦPΦᵀHᵀ, the factor
+    is λ = clip(tr N / tr M, 1, max_factor) — but only while the innovations are
+    significantly larger than the filter predicts, tr(S⁻¹C_k)/m > ``threshold`` with
+    S = M + HQ_dHᵀ + R; otherwise λ = 1. (Ungated, the single-epoch noise of tr N, large
+    against tr M when R dominates, keeps λ > 1 half the time and the filter forgets its
+    constants: measured, μ 68′ instead of 3′.) ``k``: epochs so far (0-based).
+    Returns (λ, C_k).
+    """
+    nu = z - h @ (phi @ s.x)
+    d = (1.0 - forgetting) / (1.0 - forgetting ** (k + 1.0))
+    c = (1.0 - d) * innov_cov + d * jnp.outer(nu, nu)
+    hqr = h @ qd @ h.T + r
+    m_mat = h @ phi @ s.p @ phi.T @ h.T
+    s_mat = _sym(m_mat + hqr)
+    nis = jnp.trace(cho_solve((jnp.linalg.cholesky(s_mat), True), c)) / z.shape[0]
+    tr_m = jnp.trace(m_mat)
+    ratio = jnp.where(tr_m > 0, jnp.trace(c - hqr) / jnp.where(tr_m > 0, tr_m, 1.0), 1.0)
+    lam = jnp.where(nis > threshold, jnp.clip(ratio, 1.0, max_factor), 1.0)
+    return lam, c
 
 
 def update(s: KfState, z, h, r, c=None) -> tuple[KfState, Array]:

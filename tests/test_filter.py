@@ -355,3 +355,26 @@ def test_streamed_statistics_equal_those_of_the_full_histories():
     thr = engine.converged_threshold(full["quantities"], s.filter.converged_arcmin)
     np.testing.assert_array_equal(sm["convergence_time_s"],
                                   results.convergence_time(full["t_s"], full["err"], thr))
+
+
+def test_fading_memory_kf_is_the_kf_at_factor_one_and_recovers_a_too_small_p0():
+    """fmkf with fading_max=1 is the KF bit for bit; with P₀ 10× too small (σ × 0.316) the
+    KF stays overconfident (final NEES 63 for 21 dof) while the fading factor, gated on the
+    windowed NIS, brings NEES back to its dof (22; μ_y RMS/σ 2.94 → 0.95) (vel_rate,
+    32 × 120 s)."""
+    s = _consistency_study(60.0)
+    s.chain.sensors.master_imu = "master_navigation"
+    base = engine.run(s, 16, seed=4, progress=False)
+    s.filter.name, s.filter.fading_max = "fmkf", 1.0
+    same = engine.run(s, 16, seed=4, progress=False)
+    np.testing.assert_array_equal(same["err"], base["err"])
+    np.testing.assert_array_equal(same["sigma"], base["sigma"])
+    s = _consistency_study(120.0)
+    s.chain.sensors.master_imu = "master_navigation"
+    s.filter.p0_sigma_scale = 10 ** -0.5
+    over = engine.run(s, 32, seed=1, progress=False)
+    s.filter.name = "fmkf"
+    fm = engine.run(s, 32, seed=1, progress=False)
+    dof = base["dof"]
+    assert np.mean(over["nees"][:, -1]) > 2.0 * dof
+    assert np.mean(fm["nees"][:, -1]) < 1.3 * dof
