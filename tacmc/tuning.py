@@ -129,7 +129,7 @@ def physical(lay: Layout, cfg, dt: float, filt=None) -> Tuning:
     else:
         aid = cfg.master.aiding_vel_noise_mps if cfg.master.aiding == "velocity" else 0.0
         # + the flexure lever-arm velocity where the model does not carry it
-        r_vel = aid**2 + (0.0 if integrated else flex_arm_v2) + 1e-4**2
+        r_vel = aid**2 + (np.zeros(3) if integrated else flex_arm_v2) + 1e-4**2
         r_att = np.full(3, ARCSEC**2)
     q = NoiseDensities(jnp.asarray(q_acc), jnp.asarray(q_gyr),
                        flexure.FlexureParams(jnp.asarray(np.maximum(sig, 1e-3 * ARCSEC)),

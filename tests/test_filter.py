@@ -378,3 +378,15 @@ def test_fading_memory_kf_is_the_kf_at_factor_one_and_recovers_a_too_small_p0():
     dof = base["dof"]
     assert np.mean(over["nees"][:, -1]) > 2.0 * dof
     assert np.mean(fm["nees"][:, -1]) < 1.3 * dof
+
+
+@pytest.mark.parametrize("model", ["integrated", "rigid"])
+def test_every_model_runs_with_each_tuning(model):
+    """A smoke run of each model × tuning (the integrated model's tuning once returned a
+    scalar velocity R and failed at trace time)."""
+    for tun in ("physical", "paper"):
+        s = engine.Study()
+        s.chain.duration_s, s.filter.chunk_s = 2.0, 2.0
+        s.filter.model, s.filter.tuning = model, tun
+        r = engine.run(s, 2, seed=0, progress=False)
+        assert np.isfinite(r["err"]).all() and not r["diverged"].any()
