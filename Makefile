@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test run bench lint clean
+.PHONY: install test run bench bench-quick lint clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -20,8 +20,13 @@ test: $(STAMP)
 run: $(STAMP)
 	$(BIN)/python -m tacmc
 
+# the full suite (B1, B2, scaling, baseline, roofline); long on 2 cores: see README "Speed"
 bench: $(STAMP)
-	$(BIN)/python experiments/bench_chain.py
+	$(BIN)/python experiments/bench.py
+
+# every case at small sizes, to check that the suite works (a few minutes)
+bench-quick: $(STAMP)
+	$(BIN)/python experiments/bench.py --quick
 
 lint: $(STAMP)
 	$(BIN)/ruff check tacmc tests experiments

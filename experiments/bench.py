@@ -1,0 +1,643 @@
+"""tacmc benchmark suite (``make bench``): speed, scale, a side-by-side baseline, a roofline.
+
+    python experiments/bench.py [--quick] [--cases B1,B2,scaling,baseline,roofline,stacking]
+                                [--n 1000] [--duration 600] [--scaling-n 100,1000,10000]
+                                [--scaling-t 300,600,1200] [--repeats 1] [--out bench_results]
+
+Cases (every timed case runs in its own spawned Python process, so that its peak RSS —
+``resource.getrusage`` of that process — is its own and compilation state does not leak):
+
+* **B1** — the paper's §7 case, the default ``engine.Study()`` (vel_rate matching, 15-state
+  KF, physical tuning), N realisations × T s, 100 Hz IMU, 10 Hz filter. Four programs side
+  by side, each on every host device as the engine runs (blocks split over devices, one
+  single-device program each, dispatched together): truth (inverse mechanisation, flexure),
+  truth + both IMU error models with their RNG, the physical chain (+ both strapdowns and
+  the delay line), and the whole study through ``engine.run(histories=False)``. Stage
+  figures are differences: strapdowns = chain − (truth + sensors), filter = study − chain.
+  Compile time is separate: the stage programs are compiled ahead of time
+  (``lower().compile()``, timed); for the study, ``engine.run`` reports no per-chunk times,
+  so the time of each chunk is taken from its progress line (a timestamped stderr) and the
+  compile time is the first chunk less the median of the others.
+* **B2** — the study with ``filter.name=ukf`` and ``ssukf``; skipped, with the reason, while
+  ``engine.validate_study`` rejects the name.
+* **scaling** — the study at every N × T of ``--scaling-n`` × ``--scaling-t``: run time
+  (compile excluded), the doubling ratio t(2T)/t(T) and t(10N)/t(N), peak RSS against T.
+* **baseline** — the KF alone on identical recorded inputs (Φ, Q_d, z, H, R of the B1
+  study, see ``kf_baseline.py``): a per-realisation NumPy loop against tacmc.kf under
+  vmap + scan, and their ratio, measured in the same run.
+* **roofline** — FLOPs per filter step by formula and by XLA's cost analysis; achieved
+  fraction of the machine's FP64 peak for the KF alone and for the filter stage of B1.
+* **stacking** — a scan stacking small outputs at doubling lengths stays linear
+  (DESIGN.md §5: quadratic in jaxlib ≥ 0.11.1).
+
+``--quick`` runs every case at small sizes, to check that the suite works (seconds to a
+few minutes); the figures it prints are not the README's. Results: ``bench_results/
+bench[_quick].json`` (everything, with machine info) and ``bench[_quick].parquet`` (one
+row per case × stage), each written atomically (temp file + rename).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+RESULT_TAG = "BENCH_RESULT "
+
+
+# --------------------------------------------------------------------------- workers
+# Each runs in its own process: ``bench.py --worker JSON``; prints one RESULT_TAG line.
+
+def _peak_rss_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+
+
+def _stage_fn(ch, stage: str):
+    """fn(key) -> a small final state of one realisation for one stage of the chain."""
+    import jax
+    import jax.numpy as jnp
+
+    import tacmc
+    from tacmc import flexure, imu_truth, platform, sensors
+
+    cfg = ch.cfg
+    h = ch.h
+    if stage == "chain":  # everything the chain computes stays live (no dead code)
+        return lambda k: ch.run(k)
+    ec = cfg.errors
+    fp = flexure.FlexureParams(jnp.asarray(ec.flexure_sigma_arcmin) * tacmc.units.ARCMIN,
+                               jnp.asarray(ec.flexure_tau_s, dtype=jnp.float64))
+    disc = flexure.discretise(fp, h)
+    r0 = jnp.asarray(ec.lever_arm_m, dtype=jnp.float64)
+    m_spec = sensors.preset(cfg.sensors.master_imu)
+    s_spec = sensors.preset(cfg.sensors.slave_imu)
+    n_imu = sensors.n_normals()
+    n_step = 6 + 2 * n_imu + platform.n_output_normals()  # the chain's draw per IMU step
+
+    def fn(key):
+        real = ch.draw(key)
+        c0 = ch.init(real)
+
+        def epoch(carry, j):
+            z = jax.random.normal(jax.random.fold_in(real.noise_key, j),
+                                  (ch.steps_per_epoch, n_step))
+
+            def step(c, zz):
+                k, node, fl, mi, si, acc = c
+                fl1 = flexure.step(disc, fl, zz[:6].reshape(3, 2))
+                inc = imu_truth.interval(real.motion, real.mount, r0, ec.flexure_lever_arm,
+                                         node, k * h, h, fl.theta, fl.theta_dot, fl1.theta,
+                                         fl1.theta_dot)
+                if stage == "truth":
+                    acc = acc + inc.dtheta_s + inc.dv_s + inc.dtheta_m + inc.dv_m
+                else:
+                    a, b, mi = sensors.measure(m_spec, real.master_errors, mi, inc.dtheta_m,
+                                               inc.dv_m, h, zz[6:6 + n_imu])
+                    c_, d, si = sensors.measure(s_spec, real.slave_errors, si, inc.dtheta_s,
+                                                inc.dv_s, h, zz[6 + n_imu:6 + 2 * n_imu])
+                    acc = acc + a + b + c_ + d
+                return (k + 1, inc.end, fl1, mi, si, acc), None
+
+            return jax.lax.scan(step, carry, z)[0], None
+
+        carry = (c0.k, c0.node, c0.flex, c0.master_imu, c0.slave_imu, jnp.zeros(3))
+        return jax.lax.scan(epoch, carry, jnp.arange(ch.n_epochs))[0][-1]
+
+    return fn
+
+
+def _device_groups(n: int):
+    """The engine's split of realisation blocks over the local devices (tacmc.engine.run):
+    padded to a multiple of the device count and to at least two blocks per device."""
+    import jax
+    import numpy as np
+
+    from tacmc import batch
+
+    devices = jax.local_devices()
+    ndev = len(devices)
+    ids = batch.blocks_for(np.arange(n))
+    n_pad = max(-len(ids) % ndev, 2 * ndev - len(ids))
+    ids = np.concatenate([ids, ids[-1] + 1 + np.arange(n_pad)])
+    return devices, np.split(ids, ndev)
+
+
+def worker_stages(a: dict) -> dict:
+    """Truth, truth + sensors and the chain: each compiled AOT per device and run on all
+    devices at once, ``repeats`` times."""
+    import jax
+    import jax.numpy as jnp
+
+    from tacmc import batch, chain, config
+
+    ch = chain.build(config.ChainConfig(duration_s=a["duration_s"]))
+    devices, groups = _device_groups(a["n"])
+    base = jax.random.key(a.get("seed", 0))
+    out = {}
+    for stage in a["stages"]:
+        fn = _stage_fn(ch, stage)
+        jitted = jax.jit(lambda k, ids, fn=fn: batch.map_blocks(fn, k, ids))
+        args = [(jax.device_put(base, d), jax.device_put(jnp.asarray(g, jnp.int64), d))
+                for d, g in zip(devices, groups, strict=True)]
+        t0 = time.perf_counter()
+        # the ids are traced: one program per group size (equal sizes: compiled once per
+        # device, the second from the persistent cache)
+        compiled = [jitted.lower(*x).compile() for x in args]
+        compile_s = time.perf_counter() - t0
+        times = []
+        for _ in range(a["repeats"]):
+            t0 = time.perf_counter()
+            jax.block_until_ready([c(*x) for c, x in zip(compiled, args, strict=True)])
+            times.append(time.perf_counter() - t0)
+        out[stage] = {"compile_s": compile_s, "times_s": times,
+                      "median_s": statistics.median(times)}
+    return {"stages": out, "devices": len(devices), "peak_rss_mb": _peak_rss_mb()}
+
+
+class _StampedStderr:
+    """stderr that records the time of every engine progress line (one per chunk)."""
+
+    def __init__(self, inner):
+        self.inner, self.stamps = inner, []
+
+    def write(self, s):
+        if "[tacmc]" in s:
+            self.stamps.append(time.perf_counter())
+        return self.inner.write(s)
+
+    def flush(self):
+        return self.inner.flush()
+
+
+def worker_study(a: dict) -> dict:
+    """engine.run(histories=False) of the default study (filter name / sizes from ``a``)."""
+    from tacmc import config, engine
+
+    study = engine.Study(chain=config.ChainConfig(duration_s=a["duration_s"]))
+    study.filter.name = a.get("filter", "kf")
+    study.filter.chunk_s = a["chunk_s"]
+    runs = []
+    for _ in range(a["repeats"]):
+        err = _StampedStderr(sys.stderr)
+        sys.stderr = err
+        t0 = time.perf_counter()
+        try:
+            r = engine.run(study, a["n"], seed=a.get("seed", 0), progress=True,
+                           histories=False)
+        finally:
+            sys.stderr = err.inner
+        stamps = [t0] + err.stamps
+        chunks = [b - c for b, c in zip(stamps[1:], stamps[:-1], strict=False)]
+        rest = chunks[1:]
+        # compile (with tracing and build) ≈ first chunk − a typical later chunk; the run
+        # is every chunk at that typical time (needs ≥ 2 chunks)
+        typical = statistics.median(rest) if rest else float("nan")
+        runs.append({"wall_s": r["wall_s"], "first_chunk_s": r["first_chunk_s"],
+                     "chunk_s_wall": chunks, "compile_s": chunks[0] - typical,
+                     "run_s": sum(rest) + typical,
+                     "diverged": int(r["diverged"].sum()), "devices": r["devices"],
+                     "n_blocks": r["n_blocks"]})
+    return {"runs": runs, "run_s": statistics.median(x["run_s"] for x in runs),
+            "compile_s": runs[0]["compile_s"], "devices": runs[0]["devices"],
+            "peak_rss_mb": _peak_rss_mb()}
+
+
+def worker_baseline(a: dict) -> dict:
+    """The KF alone on recorded inputs: NumPy per-realisation loop vs tacmc.kf (vmap+scan,
+    realisations split over the devices), same inputs, same run; plus XLA's FLOP count."""
+    import jax
+    import numpy as np
+
+    sys.path.insert(0, str(HERE))
+    import kf_baseline
+
+    t0 = time.perf_counter()
+    x0, p0, phis, qds, zs, hs, rs = kf_baseline.record_inputs(a["n_real"], a["duration_s"])
+    record_s = time.perf_counter() - t0
+    m_real, k_n = phis.shape[:2]
+    n, m = phis.shape[-1], zs.shape[-1]
+    inp = (x0, p0, phis, qds, zs, hs, rs)
+    # NumPy: one realisation after another (what a user would write), over a subset that
+    # takes a few seconds
+    n_np = min(m_real, a["n_numpy"])
+    t_np = []
+    for _ in range(a["repeats"]):
+        t0 = time.perf_counter()
+        ref = [kf_baseline.numpy_kf(*(v[i] for v in inp)) for i in range(n_np)]
+        t_np.append(time.perf_counter() - t0)
+    np_steps_s = n_np * k_n / statistics.median(t_np)
+    # JAX: the realisations split over the devices, one program each, dispatched together
+    devices = jax.local_devices()
+    parts = np.array_split(np.arange(m_real), len(devices))
+    fn = jax.jit(kf_baseline.jax_kf)
+    args = [tuple(jax.device_put(v[idx], d) for v in inp) for idx, d in zip(parts, devices,
+                                                                         strict=True)]
+    t0 = time.perf_counter()
+    compiled = [fn.lower(*x).compile() for x in args]
+    compile_s = time.perf_counter() - t0
+    t_jx = []
+    for _ in range(a["repeats"]):
+        t0 = time.perf_counter()
+        res = jax.block_until_ready([c(*x) for c, x in zip(compiled, args, strict=True)])
+        t_jx.append(time.perf_counter() - t0)
+    jx_steps_s = m_real * k_n / statistics.median(t_jx)
+    x_jax = np.concatenate([np.asarray(r[0]) for r in res])
+    max_rel = max(float(np.max(np.abs(ref[i][0] - x_jax[i])) / np.max(np.abs(ref[i][0])))
+                  for i in range(n_np))
+    # XLA's count for one step, unbatched
+    from tacmc import kf as kf_mod
+
+    s0 = kf_mod.init(x0[0], p0[0])
+    cost = jax.jit(kf_baseline.jax_kf_step).lower(s0, phis[0, 0], qds[0, 0], zs[0, 0],
+                                                  hs[0, 0], rs[0, 0]).compile().cost_analysis()
+    if isinstance(cost, list):
+        cost = cost[0]
+    return {"n_state": n, "n_meas": m, "epochs": k_n, "realisations_jax": m_real,
+            "realisations_numpy": n_np, "record_s": record_s,
+            "numpy_times_s": t_np, "numpy_steps_per_s": np_steps_s,
+            "jax_compile_s": compile_s, "jax_times_s": t_jx, "jax_steps_per_s": jx_steps_s,
+            "jax_devices": len(devices), "ratio": jx_steps_s / np_steps_s,
+            "max_rel_diff_x": max_rel,
+            "flops_formula": kf_baseline.flops_per_step(n, m),
+            "flops_xla": float(cost.get("flops", float("nan"))),
+            "peak_rss_mb": _peak_rss_mb()}
+
+
+def worker_stacking(a: dict) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    out = {}
+    for n_s in a["n_steps"]:
+        f = jax.jit(lambda x, n_s=n_s: jax.lax.scan(lambda c, _: (c * 0.999 + 1.0, c), x,
+                                                    None, length=n_s)[1])
+        x = jnp.ones(3)
+        jax.block_until_ready(f(x))
+        ts = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(x))
+            ts.append(time.perf_counter() - t0)
+        out[str(n_s)] = statistics.median(ts)
+    v = list(out.values())
+    return {"times_s": out, "doubling_ratios": [b / a_ for a_, b in zip(v, v[1:], strict=False)]}
+
+
+WORKERS = {"stages": worker_stages, "study": worker_study, "baseline": worker_baseline,
+           "stacking": worker_stacking}
+
+
+def _worker_main(spec: str) -> int:
+    a = json.loads(spec)
+    import tacmc  # noqa: F401  (first: host devices, x64, compilation cache)
+
+    res = WORKERS[a["kind"]](a)
+    print(RESULT_TAG + json.dumps(res), flush=True)
+    return 0
+
+
+def spawn(kind: str, **a) -> dict:
+    """Run one worker in a fresh process; return its result (or an error entry)."""
+    a["kind"] = kind
+    t0 = time.perf_counter()
+    p = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--worker",
+                        json.dumps(a)], capture_output=True, text=True,
+                       env=os.environ.copy())
+    for line in p.stdout.splitlines():
+        if line.startswith(RESULT_TAG):
+            res = json.loads(line[len(RESULT_TAG):])
+            res["process_s"] = time.perf_counter() - t0
+            return res
+    tail = "\n".join(p.stderr.strip().splitlines()[-15:])
+    print(f"  worker {kind} failed (rc {p.returncode}):\n{tail}", flush=True)
+    return {"error": tail, "returncode": p.returncode}
+
+
+# --------------------------------------------------------------------------- machine
+
+def machine_info() -> dict:
+    """CPU, cores, FP64 peak (with the assumption it rests on), JAX set-up."""
+    info = {"python": platform.python_version(), "platform": platform.platform(),
+            "hostname": platform.node()}
+    flags, model, mhz = set(), platform.processor(), None
+    try:
+        with open("/proc/cpuinfo") as f:
+            for ln in f:
+                if ln.startswith("model name"):
+                    model = ln.split(":", 1)[1].strip()
+                elif ln.startswith("cpu MHz") and mhz is None:
+                    mhz = float(ln.split(":", 1)[1])
+                elif ln.startswith("flags") and not flags:
+                    flags = set(ln.split(":", 1)[1].split())
+    except OSError:
+        pass
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    width = 8 if "avx512f" in flags else 4 if "avx2" in flags or "avx" in flags else 2
+    fma = 2 if "fma" in flags else 1
+    units = 2  # assumed: two vector FP pipes per core that each take an FMA
+    per_cycle = width * fma * units
+    ghz = (mhz or 0.0) / 1e3
+    simd = "avx512f" if width == 8 else "avx2" if width == 4 else "sse2"
+    info.update({
+        "cpu_model": model, "cores": cores, "cpu_mhz": mhz, "simd": simd, "fma": fma == 2,
+        "fp64_flops_per_cycle_per_core": per_cycle,
+        "fp64_peak_gflops": cores * ghz * per_cycle,
+        "peak_assumption": (f"{cores} cores × {ghz:.3f} GHz (cpu MHz, no turbo) × {per_cycle} "
+                            f"FP64 FLOP/cycle = {width} lanes ({simd}) × {fma} (FMA) × "
+                            f"{units} FMA pipes; a core that splits 512-bit ops into two "
+                            f"256-bit halves (AMD Zen 4) reaches half of it"),
+    })
+    import jax
+    import jaxlib
+
+    info.update({"jax": jax.__version__, "jaxlib": jaxlib.__version__,
+                 "backend": jax.default_backend(), "device_count": jax.device_count(),
+                 "x64": bool(jax.config.jax_enable_x64),
+                 "tacmc_block": int(os.environ.get("TACMC_BLOCK", "16")),
+                 "xla_flags": os.environ.get("XLA_FLAGS", "")})
+    try:
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                             cwd=HERE).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "tacmc"],
+                               capture_output=True, text=True, cwd=HERE).stdout.strip()
+        info["git_rev"] = rev + ("+dirty" if dirty else "")
+    except OSError:
+        pass
+    return info
+
+
+# --------------------------------------------------------------------------- cases
+
+def _study_row(case, res, n, t, filt, stage="study"):
+    steps = n * t * 100.0
+    run_s = res.get("run_s", float("nan"))
+    return {"case": case, "stage": stage, "filter": filt, "n": n, "duration_s": t,
+            "compile_s": res.get("compile_s"), "run_s": run_s,
+            "realisation_steps_per_s": steps / run_s, "filter_epochs_per_s": n * t * 10 / run_s,
+            "peak_rss_mb": res.get("peak_rss_mb"), "devices": res.get("devices")}
+
+
+def case_b1(a, rows, report):
+    n, t = a.n, a.duration
+    chunk = min(a.chunk_s, t / 2)
+    print(f"B1: {n} realisations × {t:g} s (100 Hz IMU, 10 Hz 15-state KF, vel_rate)",
+          flush=True)
+    st = spawn("stages", n=n, duration_s=t, repeats=a.repeats,
+               stages=["truth", "truth+sensors", "chain"])
+    sd = spawn("study", n=n, duration_s=t, chunk_s=chunk, repeats=a.repeats)
+    report["B1"] = {"stages": st, "study": sd, "n": n, "duration_s": t, "chunk_s": chunk}
+    if "error" in st or "error" in sd:
+        return
+    steps = n * t * 100.0
+    med = {k: v["median_s"] for k, v in st["stages"].items()}
+    med["study"] = sd["run_s"]
+    parts = {"truth": med["truth"], "sensors (IMU errors + RNG)": med["truth+sensors"]
+             - med["truth"], "strapdowns + delay line": med["chain"] - med["truth+sensors"],
+             "filter (15-state KF, vel_rate)": med["study"] - med["chain"]}
+    for k in ("truth", "truth+sensors", "chain"):
+        v = st["stages"][k]
+        rows.append({"case": "B1", "stage": k, "filter": "", "n": n, "duration_s": t,
+                     "compile_s": v["compile_s"], "run_s": v["median_s"],
+                     "realisation_steps_per_s": steps / v["median_s"],
+                     "filter_epochs_per_s": None, "peak_rss_mb": st["peak_rss_mb"],
+                     "devices": st["devices"]})
+    rows.append(_study_row("B1", sd, n, t, "kf"))
+    report["B1"]["parts_s"] = parts
+    print(f"  {'program':34s} {'compile':>8s} {'run':>9s} {'M real.-steps/s':>16s}")
+    for k in ("truth", "truth+sensors", "chain"):
+        v = st["stages"][k]
+        print(f"  {k:34s} {v['compile_s']:7.1f}s {v['median_s']:8.2f}s "
+              f"{steps / v['median_s'] / 1e6:16.3f}")
+    print(f"  {'study (engine.run, histories=False)':34s} {sd['compile_s']:7.1f}s "
+          f"{sd['run_s']:8.2f}s {steps / sd['run_s'] / 1e6:16.3f}   "
+          f"peak RSS {sd['peak_rss_mb']:.0f} MB, {sd['devices']} devices")
+    print("  by difference:")
+    for k, v in parts.items():
+        rate = (n * t * 10 if k.startswith("filter") else steps) / v if v > 0 else float("nan")
+        unit = "filter epochs/s" if k.startswith("filter") else "realisation-steps/s"
+        print(f"    {k:32s} {v:8.2f} s  {rate / 1e6:8.3f} M {unit}")
+    print(f"  B1 target ≤ 10 s (run, excl. compile): {sd['run_s']:.1f} s", flush=True)
+
+
+def case_b2(a, rows, report):
+    from tacmc import config, engine
+
+    n, t = a.n, a.duration
+    report["B2"] = {}
+    for name in ("ukf", "ssukf"):
+        s = engine.Study(chain=config.ChainConfig(duration_s=t))
+        s.filter.name = name
+        try:
+            engine.validate_study(s)
+        except config.ConfigError as e:
+            msg = f"skipped: engine.validate_study rejects filter.name={name!r} ({e})"
+            print(f"B2 {name}: {msg}", flush=True)
+            report["B2"][name] = {"skipped": msg}
+            continue
+        print(f"B2 {name}: {n} × {t:g} s", flush=True)
+        sd = spawn("study", n=n, duration_s=t, chunk_s=min(a.chunk_s, t / 2),
+                   repeats=a.repeats, filter=name)
+        report["B2"][name] = sd
+        if "error" not in sd:
+            rows.append(_study_row("B2", sd, n, t, name))
+            print(f"  compile {sd['compile_s']:.1f} s, run {sd['run_s']:.2f} s, "
+                  f"peak RSS {sd['peak_rss_mb']:.0f} MB", flush=True)
+
+
+def case_scaling(a, rows, report):
+    ns = [int(x) for x in a.scaling_n.split(",")]
+    ts = [float(x) for x in a.scaling_t.split(",")]
+    print(f"scaling: N {ns} × T {ts} (engine.run, histories=False)", flush=True)
+    grid = {}
+    for n in ns:
+        for t in ts:
+            sd = spawn("study", n=n, duration_s=t, chunk_s=min(a.chunk_s, t / 2), repeats=1)
+            grid[(n, t)] = sd
+            if "error" in sd:
+                continue
+            rows.append(_study_row("scaling", sd, n, t, "kf"))
+            print(f"  N {n:6d} T {t:7g} s: run {sd['run_s']:8.2f} s (compile "
+                  f"{sd['compile_s']:5.1f} s), {n * t * 100 / sd['run_s'] / 1e6:6.3f} M "
+                  f"realisation-steps/s, peak RSS {sd['peak_rss_mb']:7.0f} MB", flush=True)
+    ratios_t, ratios_n = {}, {}
+    for n in ns:
+        for t0, t1 in zip(ts, ts[1:], strict=False):
+            a0, a1 = grid.get((n, t0), {}), grid.get((n, t1), {})
+            if "run_s" in a0 and "run_s" in a1:
+                ratios_t[f"N={n} T {t0:g}->{t1:g}"] = a1["run_s"] / a0["run_s"] * (t0 / t1) * 2
+    for t in ts:
+        for n0, n1 in zip(ns, ns[1:], strict=False):
+            a0, a1 = grid.get((n0, t), {}), grid.get((n1, t), {})
+            if "run_s" in a0 and "run_s" in a1:
+                ratios_n[f"T={t:g} N {n0}->{n1}"] = a1["run_s"] / a0["run_s"]
+    for k, v in ratios_t.items():
+        print(f"  doubling ratio (time per 2× T) {k}: {v:.2f} (target ≤ 2.2)")
+    for k, v in ratios_n.items():
+        print(f"  ratio {k}: {v:.2f}")
+    report["scaling"] = {"grid": [{"n": n, "duration_s": t, **v} for (n, t), v in grid.items()],
+                         "doubling_ratio_T": ratios_t, "ratio_N": ratios_n}
+
+
+def case_baseline(a, rows, report, machine):
+    print(f"baseline: KF alone on recorded inputs, {a.baseline_n} realisations × "
+          f"{a.baseline_t:g} s, NumPy loop over {a.baseline_numpy_n} of them", flush=True)
+    b = spawn("baseline", n_real=a.baseline_n, duration_s=a.baseline_t,
+              n_numpy=a.baseline_numpy_n, repeats=max(a.repeats, 3))
+    report["baseline"] = b
+    if "error" in b:
+        return
+    fl = b["flops_formula"]["total"]
+    peak = machine["fp64_peak_gflops"] * 1e9
+    for impl, key in (("numpy-loop", "numpy_steps_per_s"),
+                      ("tacmc.kf vmap+scan", "jax_steps_per_s")):
+        rows.append({"case": "baseline", "stage": impl, "filter": "kf",
+                     "n": b["realisations_numpy" if impl == "numpy-loop" else "realisations_jax"],
+                     "duration_s": a.baseline_t, "compile_s": b["jax_compile_s"] if
+                     impl != "numpy-loop" else None, "run_s": None,
+                     "realisation_steps_per_s": None, "filter_epochs_per_s": b[key],
+                     "peak_rss_mb": b["peak_rss_mb"], "devices": b["jax_devices"]})
+    print(f"  NumPy per-realisation loop : {b['numpy_steps_per_s'] / 1e3:9.1f} k filter steps/s")
+    print(f"  tacmc.kf, vmap+scan, {b['jax_devices']} dev: {b['jax_steps_per_s'] / 1e3:9.1f} k "
+          f"filter steps/s   ratio {b['ratio']:.0f}×  (max rel. diff of x̂ "
+          f"{b['max_rel_diff_x']:.1e})", flush=True)
+    report["baseline"]["fraction_of_peak_kf"] = b["jax_steps_per_s"] * fl / peak
+
+
+def case_roofline(a, report, machine):
+    b = report.get("baseline", {})
+    if "flops_formula" not in b:
+        sys.path.insert(0, str(HERE))
+        import kf_baseline
+
+        b = {"flops_formula": kf_baseline.flops_per_step(15, 6)}
+    ff = b["flops_formula"]
+    peak = machine["fp64_peak_gflops"] * 1e9
+    out = {"flops_per_step_formula": ff["total"], "flops_per_step_xla": b.get("flops_xla"),
+           "peak_flops": peak, "peak_assumption": machine["peak_assumption"]}
+    print("roofline: FLOPs per filter step (15 states, 6 measurements, dense, Joseph form)")
+    for k, v in ff.items():
+        if k != "total":
+            print(f"    {k:36s} {v:8.0f}")
+    print(f"    {'total (formula)':36s} {ff['total']:8.0f}   XLA cost analysis: "
+          f"{b.get('flops_xla', float('nan')):.0f}")
+    print(f"  FP64 peak {peak / 1e9:.1f} GFLOP/s: {machine['peak_assumption']}")
+    if "jax_steps_per_s" in b:
+        f_kf = b["jax_steps_per_s"] * ff["total"] / peak
+        out["fraction_kf_alone"] = f_kf
+        print(f"  KF alone (tacmc.kf vmap+scan): {b['jax_steps_per_s'] * ff['total'] / 1e9:.2f} "
+              f"GFLOP/s = {100 * f_kf:.2f} % of peak")
+    b1 = report.get("B1", {})
+    if "parts_s" in b1:
+        t_f = b1["parts_s"]["filter (15-state KF, vel_rate)"]
+        eps = b1["n"] * b1["duration_s"] * 10 / t_f if t_f > 0 else float("nan")
+        f_st = eps * ff["total"] / peak
+        out["fraction_filter_stage_B1"] = f_st
+        print(f"  filter stage of B1 (study − chain): {eps / 1e3:.0f} k epochs/s = "
+              f"{100 * f_st:.2f} % of peak (target ≥ 20 %)")
+    report["roofline"] = out
+
+
+def _write_atomic(path: Path, data: bytes):
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def write_results(out_dir: Path, stem: str, report: dict, rows: list, machine: dict):
+    import io
+
+    import pandas as pd
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _write_atomic(out_dir / f"{stem}.json",
+                  json.dumps(report, indent=2, default=str).encode())
+    df = pd.DataFrame(rows)
+    for k in ("cpu_model", "cores", "fp64_peak_gflops", "jax", "jaxlib", "device_count",
+              "tacmc_block", "git_rev"):
+        df[k] = machine.get(k)
+    df["timestamp_utc"] = report["timestamp_utc"]
+    df["command"] = report["command"]
+    buf = io.BytesIO()
+    df.to_parquet(buf, index=False)
+    _write_atomic(out_dir / f"{stem}.parquet", buf.getvalue())
+    print(f"written {out_dir / stem}.json, .parquet")
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--worker"]:
+        return _worker_main(argv[1])
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="small sizes: check the suite works")
+    ap.add_argument("--cases", default="B1,B2,scaling,baseline,roofline,stacking")
+    ap.add_argument("--n", type=int, default=None, help="B1/B2 realisations (1000)")
+    ap.add_argument("--duration", type=float, default=None, help="B1/B2 seconds (600)")
+    ap.add_argument("--chunk-s", type=float, default=60.0, help="engine chunk (s)")
+    ap.add_argument("--scaling-n", default=None, help="(100,1000,10000)")
+    ap.add_argument("--scaling-t", default=None, help="(300,600,1200)")
+    ap.add_argument("--baseline-n", type=int, default=None, help="(64) JAX realisations")
+    ap.add_argument("--baseline-numpy-n", type=int, default=None, help="(8) NumPy loop")
+    ap.add_argument("--baseline-t", type=float, default=None, help="(60) s of inputs")
+    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--out", default="bench_results")
+    a = ap.parse_args(argv)
+    q = a.quick
+    defaults = {"n": 64 if q else 1000, "duration": 20.0 if q else 600.0,
+                "scaling_n": "32,64" if q else "100,1000,10000",
+                "scaling_t": "10,20,40" if q else "300,600,1200",
+                "baseline_n": 32 if q else 64, "baseline_numpy_n": 4 if q else 8,
+                "baseline_t": 20.0 if q else 60.0}
+    for k, v in defaults.items():
+        if getattr(a, k) is None:
+            setattr(a, k, v)
+    if q:
+        a.chunk_s = min(a.chunk_s, 5.0)
+    cases = [c.strip() for c in a.cases.split(",") if c.strip()]
+    unknown = set(cases) - {"B1", "B2", "scaling", "baseline", "roofline", "stacking"}
+    if unknown:
+        ap.error(f"unknown cases {sorted(unknown)}")
+    import tacmc  # noqa: F401  (host devices before JAX starts, as the workers do)
+
+    machine = machine_info()
+    print(f"{machine['cpu_model']}, {machine['cores']} cores, jax {machine['jax']}, "
+          f"{machine['device_count']} devices, block {machine['tacmc_block']}", flush=True)
+    report = {"timestamp_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+              "command": "python experiments/bench.py " + " ".join(argv),
+              "machine": machine, "quick": q, "args": vars(a)}
+    rows: list = []
+    t0 = time.perf_counter()
+    if "B1" in cases:
+        case_b1(a, rows, report)
+    if "B2" in cases:
+        case_b2(a, rows, report)
+    if "baseline" in cases:
+        case_baseline(a, rows, report, machine)
+    if "roofline" in cases:
+        case_roofline(a, report, machine)
+    if "scaling" in cases:
+        case_scaling(a, rows, report)
+    if "stacking" in cases:
+        s = spawn("stacking", n_steps=[30_000, 60_000, 120_000])
+        report["stacking"] = s
+        if "times_s" in s:
+            print("scan stacking, doubling T: " + ", ".join(
+                f"{k}: {v * 1e3:.2f} ms" for k, v in s["times_s"].items())
+                + f"; ratios {', '.join(f'{r:.2f}' for r in s['doubling_ratios'])} "
+                  "(linear = 2)", flush=True)
+    report["total_s"] = time.perf_counter() - t0
+    stem = "bench_quick" if q else "bench"
+    write_results(Path(a.out), stem, report, rows, machine)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
