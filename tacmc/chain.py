@@ -37,11 +37,12 @@ from tacmc import (
     strapdown,
 )
 from tacmc.config import ChainConfig, validate
-from tacmc.rotation import dcm_to_quat
+from tacmc.rotation import dcm_to_quat, quat_mul, rotvec_to_quat
 from tacmc.units import ARCMIN, DEG, MRAD
 
 # Stream tags for fold_in: fixed forever, so adding a stream never changes the others.
-_TAG_MOTION, _TAG_MU, _TAG_FLEX, _TAG_IMU, _TAG_PLATFORM, _TAG_NOISE, _TAG_ARM = range(7)
+_TAG_MOTION, _TAG_MU, _TAG_FLEX, _TAG_IMU, _TAG_PLATFORM, _TAG_NOISE, _TAG_ARM, _TAG_ATT = \
+    range(8)
 
 
 class Realisation(NamedTuple):
@@ -56,6 +57,7 @@ class Realisation(NamedTuple):
     platform0: platform.PlatformState
     noise_key: Array
     lever_arm: Array  # (3,) m, master axes: the true arm (surveyed lever_arm_m + its error)
+    slave_att_error: Array  # (3,) rad, ENU: the slave's initial attitude error φ₀
 
 
 class Carry(NamedTuple):
@@ -199,7 +201,14 @@ def build(cfg: ChainConfig, slave_delay_line: bool = False) -> Chain:
             platform_errors=plat_err, platform0=plat0,
             noise_key=jax.random.fold_in(key, _TAG_NOISE),
             lever_arm=r0 + _vec(ec.lever_arm_sigma_m) * jax.random.normal(
-                jax.random.fold_in(key, _TAG_ARM), (3,)))
+                jax.random.fold_in(key, _TAG_ARM), (3,)),
+            slave_att_error=draw_att_error(jax.random.fold_in(key, _TAG_ATT)))
+
+    def draw_att_error(key):
+        scale = _vec(cfg.slave_att_error_deg, DEG)
+        if cfg.slave_att_error_dist == "uniform":
+            return scale * jax.random.uniform(key, (3,), minval=-1.0, maxval=1.0)
+        return scale * jax.random.normal(key, (3,))
 
     def init(real: Realisation) -> Carry:
         arm = real.lever_arm
@@ -216,6 +225,9 @@ def build(cfg: ChainConfig, slave_delay_line: bool = False) -> Chain:
             v = lever_arm.slave_velocity_n(node.llh_m, node.c_m_n, node.v_m, node.w_m, r0,
                                            jnp.zeros(3))
             slave_ins = strapdown.init(c, v, lever_arm.slave_position(node.llh_m, node.c_m_n, r0))
+        # the initial attitude error on top: Ĉ = exp(−[φ₀×]) C_init (docs/conventions.md §3)
+        slave_ins = slave_ins._replace(q=quat_mul(rotvec_to_quat(-real.slave_att_error),
+                                                  slave_ins.q))
         zero3 = jnp.zeros(3)
         first = jnp.concatenate([dcm_to_quat(node.c_m_n), node.v_m, zero3, node.w_m, zero3])
         return Carry(jnp.zeros((), jnp.int64), node, real.flex0, real.master_imu0,

@@ -88,6 +88,12 @@ class ChainConfig:
     filter_rate_hz: float = 10.0
     slave_position: str = "free"  # free | slaved (to master position + lever arm)
     slave_init: str = "from_master"  # from_master (master attitude × nominal mounting) | truth
+    # the slave's initial attitude error on top of its initialisation, ENU rotation vector
+    # [east, north, up] (deg): Ĉ_s^n(0) = exp(−[φ₀×]) C_init; large values (tens of degrees
+    # of heading) are the large-misalignment case of the nonlinear filters. ``uniform``:
+    # each component uniform in ±value; ``normal``: each N(0, value²)
+    slave_att_error_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    slave_att_error_dist: str = "uniform"  # uniform | normal
     seed: int = 0
 
 
@@ -204,6 +210,15 @@ def validate(cfg: ChainConfig) -> ChainConfig:
               f"must be a whole number (>= 1) of filter epochs at {cfg.filter_rate_hz} Hz")
     _choice("slave_position", cfg.slave_position, {"free", "slaved"})
     _choice("slave_init", cfg.slave_init, {"from_master", "truth"})
+    _vec3("slave_att_error_deg", cfg.slave_att_error_deg, _nonneg)
+    _choice("slave_att_error_dist", cfg.slave_att_error_dist, {"uniform", "normal"})
+    # |φ₀| must stay below 180° (a rotation vector); normal draws reach 4σ
+    reach = (1.0 if cfg.slave_att_error_dist == "uniform" else 4.0) * math.sqrt(
+        sum(float(x) ** 2 for x in cfg.slave_att_error_deg))
+    if reach >= 180.0:
+        _fail("slave_att_error_deg", cfg.slave_att_error_deg,
+              f"the initial attitude error must stay below 180° (its {'bound' if reach else ''}"
+              f" reaches {reach:.0f}° with slave_att_error_dist={cfg.slave_att_error_dist})")
     if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or cfg.seed < 0:
         _fail("seed", cfg.seed, "must be an integer >= 0")
     return cfg

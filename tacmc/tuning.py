@@ -6,17 +6,19 @@ Two presets:
   Q = diag((10⁻⁴ g)², (0.1 °/h)², 0, 0, 4β³σ²) with β = 2.146/60 s, σ = 10′ (read as
   continuous densities), R = diag((0.1 m/s)², (0.01 °/h)²); the paper gives no attitude R,
   (1′)² is assumed. Its rate R is ~240× too small in σ for a 0.01 °/√h gyro at 10 Hz.
-* ``physical`` — derived from the configured sensors, error factors and filter rate:
-  P₀ from the priors actually simulated (μ: RMS of nominal and σ; θ, θ̇: flexure stationary
-  σ, βσ; φ₀ = Ĉ_s^n(μ + θ₀) with its cross-covariances, since the slave starts from master ×
-  nominal mounting), Q from the slave's ARW/VRW (constant biases that are not states are
-  added as white noise of density b²·τ_b, τ_b = 60 s), flexure from its configured σ, τ, and
-  R_ω = (ARW_s² + ARW_m²)/T + q_θ T/3 (the θ̇ wander inside an interval), R_v and R_a from
-  the master's output noise with floors of 0.01 m/s and 1″. The slave's ARW and VRW,
-  and the θ̇ wander, sit both in the state and in the same interval's rate / specific-force
-  measurement: that shared part is declared (``shared_*``) so that the KF carries the
-  cross-covariance; treated as independent, the filter counts the same noise twice and is
-  overconfident in ε (measured: final RMS/σ of ε_x, ε_y 1.2–1.35 with vel_rate, static).
+* ``physical`` — derived from the configured sensors, error factors and filter rate: P₀
+  from the priors actually simulated (μ: RMS of nominal and σ; θ, θ̇: flexure stationary
+  σ, βσ; φ₀ = Ĉ_s^n(μ + θ₀) with its cross-covariances, since the slave starts from master
+  × nominal mounting, plus the variance of a configured initial attitude error
+  ``chain.slave_att_error_deg``), Q from the slave's ARW/VRW (constant biases that are not
+  states are added as white noise of density b²·τ_b, τ_b = 60 s), flexure from its
+  configured σ, τ, and R_ω = (ARW_s² + ARW_m²)/T + q_θ T/3 (the θ̇ wander inside an
+  interval), R_v and R_a from the master's output noise with floors of 0.01 m/s and 1″.
+  The slave's ARW and VRW, and the θ̇ wander, sit both in the state and in the same
+  interval's rate / specific-force measurement: that shared part is declared
+  (``shared_*``) so that the KF carries the cross-covariance; treated as independent, the
+  filter counts the same noise twice and is overconfident in ε (measured: final RMS/σ of
+  ε_x, ε_y 1.2–1.35 with vel_rate, static).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from jax import Array
 
 from tacmc import flexure, platform, sensors
 from tacmc.error_model import Layout, NoiseDensities
+from tacmc.rotation import skew
 from tacmc.units import ARCMIN, ARCSEC, DEG, DEG_PER_H, G
 
 
@@ -69,8 +72,15 @@ def _extra_p0(lay: Layout, cfg, filt) -> list:
     return out
 
 
+def att_error_var(cfg) -> np.ndarray:
+    """(3,) rad²: variance of the slave's configured initial attitude error φ₀ (ENU)."""
+    a = np.asarray(cfg.slave_att_error_deg, dtype=float) * DEG
+    return a**2 / 3.0 if cfg.slave_att_error_dist == "uniform" else a**2
+
+
 def paper(lay: Layout, cfg, dt: float, filt=None) -> Tuning:
-    p0 = [np.full(3, 0.1**2), np.full(3, DEG**2), np.full(3, DEG**2), np.full(3, DEG**2),
+    p0 = [np.full(3, 0.1**2), np.maximum(np.full(3, DEG**2), att_error_var(cfg)),
+          np.full(3, DEG**2), np.full(3, DEG**2),
           np.full(3, (10 * ARCSEC) ** 2)]
     if lay.has("eps"):
         g, a = _bias_p0(lay, sensors.preset(cfg.sensors.slave_imu))
@@ -105,7 +115,7 @@ def physical(lay: Layout, cfg, dt: float, filt=None) -> Tuning:
     flex_arm_v2 = ((beta * sig) ** 2 + (0.2 * sig) ** 2) * arm**2 if ec.flexure_lever_arm \
         else np.zeros(3)
     # δv₀: the slave starts from the master's velocity + the rigid lever-arm velocity
-    p0 = [flex_arm_v2 + 1e-3**2, np.zeros(3), mu_var + floor, sig**2 + floor,
+    p0 = [flex_arm_v2 + 1e-3**2, att_error_var(cfg), mu_var + floor, sig**2 + floor,
           (beta * sig) ** 2 + floor]
     tau_b = 60.0
     gb, ab = _bias_p0(lay, s_spec)
@@ -156,7 +166,16 @@ def initial_covariance(lay: Layout, t: Tuning, c_s_n) -> Array:
         phi, mu, th = lay.sl("phi"), lay.sl("mu"), lay.sl("theta")
         p_mu = jnp.diag(t.p0_diag[mu])
         p_th = jnp.diag(t.p0_diag[th])
-        p = p.at[phi, phi].set(c_s_n @ (p_mu + p_th) @ c_s_n.T
+        # + the slave's own initial attitude error φ_h (independent of μ, θ), ENU. With it
+        # the true φ = log(exp([φ_h×]) exp([Ĉm×])), m = μ + θ₀, ≈ φ_h + J_r(φ_h)⁻¹ Ĉ m: the
+        # tilt tied to m is turned by ≈ ½ φ_h × Ĉm, a part of φ not correlated with m of
+        # covariance ¼ Σ_k var(φ_h,k) [e_k×] Ĉ P_m Ĉᵀ [e_k×]ᵀ (zero without φ_h; a heading
+        # error of ±30° and m ≈ 45′ make it ~7′ of tilt, which a filter that took φ as
+        # exactly Ĉm would never learn)
+        a = c_s_n @ (p_mu + p_th) @ c_s_n.T
+        turned = sum(t.p0_diag[phi][k] * skew(e) @ a @ skew(e).T
+                     for k, e in enumerate(jnp.eye(3)))
+        p = p.at[phi, phi].set(a + jnp.diag(t.p0_diag[phi]) + 0.25 * turned
                                + jnp.eye(3) * (1e-3 * ARCSEC) ** 2)
         p = p.at[phi, mu].set(c_s_n @ p_mu).at[mu, phi].set(p_mu @ c_s_n.T)
         p = p.at[phi, th].set(c_s_n @ p_th).at[th, phi].set(p_th @ c_s_n.T)
