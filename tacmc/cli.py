@@ -187,7 +187,8 @@ def config_hash(app: AppConfig) -> str:
 def cell_of(app: AppConfig, swept: dict) -> dict:
     """Config keys recorded as columns of every table row."""
     cell = {"scenario": app.scenario, "matching": app.filter.matching,
-            "filter": app.filter.name, "lever_arm_compensation": app.lever_arm_compensation,
+            "filter": app.filter.name, "misalignment": app.filter.misalignment,
+            "lever_arm_compensation": app.lever_arm_compensation,
             "rate_h": app.filter.rate_h, "model": app.filter.model,
             "tuning": app.filter.tuning, "feedback": app.filter.feedback,
             "master_type": app.chain.master.type, "slave_imu": app.chain.sensors.slave_imu}

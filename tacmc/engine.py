@@ -23,24 +23,42 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tacmc import batch, chain, earth, error_model, flexure, kf, matching, results, tuning
+from tacmc import (
+    batch,
+    chain,
+    earth,
+    error_model,
+    flexure,
+    kf,
+    matching,
+    nnkf,
+    results,
+    sigma_point,
+    tuning,
+)
 from tacmc.config import ChainConfig, ConfigError, validate
 from tacmc.rotation import (
     attitude_error,
     quat_mul,
     quat_normalize,
     quat_to_dcm,
+    right_jacobian,
     rotvec_to_quat,
     skew,
 )
 from tacmc.units import ARCMIN
 
+FILTERS = ("kf", "fmkf", "ukf", "ssukf", "nnkf")
+SIGMA_POINT = ("ukf", "ssukf")
+
 
 @dataclass
 class FilterConfig:
-    """The alignment filter: ``kf``, or ``fmkf`` (fading-memory adaptive KF)."""
+    """The alignment filter: ``kf``, ``fmkf`` (fading-memory adaptive KF), ``ukf`` (scaled
+    unscented, 2n+1 points), ``ssukf`` (spherical simplex unscented, n+2 points) or ``nnkf``
+    (neural-network gain, :mod:`tacmc.nnkf`)."""
 
-    name: str = "kf"
+    name: str = "kf"  # kf | fmkf | ukf | ssukf | nnkf
     matching: str = "vel_rate"  # a key of tacmc.matching.SCHEMES
     lever_arm_compensation: bool = True  # rigid lever-arm velocity removed from z_v
     rate_h: str = "nominal"  # nominal (no φ column) | paper (the paper's H, φ open-loop)
@@ -57,14 +75,22 @@ class FilterConfig:
     shared_noise: str = "none"  # none | flexure (θ̇ wander only) | all (+ slave ARW, VRW)
     store_every_s: float = 1.0  # decimation of the stored histories
     chunk_s: float = 60.0  # simulated time per compiled chunk (progress, memory)
-    converged_arcmin: float = 1.0
+    converged_arcmin: float = 1.0  # |error| of μ, θ, φ below this until the end = converged
     # fmkf: forgetting factor b of the innovation covariance, and the largest fading factor
     fading_forgetting: float = 0.95
     fading_max: float = 10.0
     fading_threshold: float = 2.0  # windowed mean NIS per dof above which λ may exceed 1
     # scale of the initial σ (1 = the tuning's P₀; 0.1 = a P₀ 100× too small, for studies of
     # a wrong prior)
-    p0_sigma_scale: float = 1.0  # |error| of μ, θ below this until the end = converged
+    p0_sigma_scale: float = 1.0
+    # error model of the sigma-point filters: small (the linear model, as the KF) | large
+    # (φ composed as a rotation in the process and the attitude channel: large misalignment)
+    misalignment: str = "small"
+    ukf_alpha: float = 1.0  # scaled unscented transform: spread α, prior β, κ
+    ukf_beta: float = 2.0
+    ukf_kappa: float = 0.0
+    ssukf_w0: float = 0.0  # centre weight of the spherical simplex set, in [0, 1)
+    nnkf_weights: str = ""  # nnkf: weights file written by ``python -m tacmc.nnkf train``
 
 
 @dataclass
@@ -76,7 +102,8 @@ class Study:
 def validate_study(s: Study) -> Study:
     validate(s.chain)
     f = s.filter
-    allowed = {"name": {"kf", "fmkf"}, "matching": set(matching.SCHEMES),
+    allowed = {"name": set(FILTERS), "matching": set(matching.SCHEMES),
+               "misalignment": {"small", "large"},
                "rate_h": {"nominal", "paper"}, "model": {"rigid", "integrated"},
                "feedback": {"closed", "open"},
                "tuning": set(tuning.PRESETS), "shared_noise": {"none", "flexure", "all"}}
@@ -140,6 +167,31 @@ def validate_study(s: Study) -> Study:
     if f.delay_state and f.feedback != "closed":
         raise ConfigError("filter.delay_state=true: needs filter.feedback=closed (Δ̂ is fed "
                           "back into the filter's own read delay)")
+    if f.misalignment == "large" and f.name not in SIGMA_POINT:
+        raise ConfigError(f"filter.misalignment='large': the nonlinear large-misalignment model "
+                          f"needs a sigma-point filter, filter.name one of {sorted(SIGMA_POINT)} "
+                          f"(filter.name={f.name!r} uses the linear model)")
+    if f.name in SIGMA_POINT and f.shared_noise != "none":
+        raise ConfigError(f"filter.shared_noise={f.shared_noise!r}: the sigma-point filters "
+                          f"treat process and measurement noise as independent; use "
+                          f"filter.shared_noise=none with filter.name={f.name!r}")
+    for key in ("ukf_alpha", "ukf_beta", "ukf_kappa", "ssukf_w0"):
+        v = getattr(f, key)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+            raise ConfigError(f"filter.{key}={v!r}: must be a finite number")
+    if f.ukf_alpha <= 0 or f.ukf_beta < 0:
+        raise ConfigError(f"filter.ukf_alpha={f.ukf_alpha}, filter.ukf_beta={f.ukf_beta}: "
+                          "need α > 0 and β >= 0")
+    n_states = error_model.layout(f.bias_states, f.lever_arm_states, f.delay_state).n
+    if f.name == "ukf" and n_states + f.ukf_kappa <= 0:
+        raise ConfigError(f"filter.ukf_kappa={f.ukf_kappa}: n + κ must be > 0 ({n_states} "
+                          "states)")
+    if not 0.0 <= f.ssukf_w0 < 1.0:
+        raise ConfigError(f"filter.ssukf_w0={f.ssukf_w0}: must be in [0, 1)")
+    if f.name == "nnkf":
+        from tacmc import nnkf
+
+        nnkf.check(s)  # the weights file exists and was trained for this study's filter
     # rate_h=paper with feedback=closed is accepted: φ then stays open-loop (tacmc.matching).
     # Lever-arm compensation with a platform master uses the slave's own rate through the
     # nominal mounting (the platform outputs no body rate).
@@ -179,9 +231,14 @@ def _truth_state(lay, real, c: chain.Carry, out: chain.EpochOutput, r_hat, delay
     return jnp.concatenate([parts[g] for g in lay.groups])
 
 
-def build(study: Study):
-    """Close the engine's functions over a validated study."""
+def build(study: Study, record_gain: bool = False):
+    """Close the engine's functions over a validated study.
+
+    ``record_gain`` (KF only, for :func:`tacmc.nnkf.collect`): ``advance_one`` also returns,
+    for every epoch, the NN-aided KF's features and the KF's gain K (n·m, flattened)."""
     validate_study(study)
+    if record_gain and study.filter.name != "kf":
+        raise ValueError("record_gain needs filter.name='kf'")
     cfg, fc = study.chain, study.filter
     ch = chain.build(cfg, slave_delay_line=fc.delay_state)
     lay = error_model.layout(fc.bias_states, fc.lever_arm_states, fc.delay_state)
@@ -202,6 +259,14 @@ def build(study: Study):
     # longest delay the line serves plus one interval has passed
     latency = fc.delay_state or cfg.errors.delay_s > 0 or cfg.errors.delay_jitter_s > 0
     skip_until = cfg.errors.max_delay_s + dt + 1e-9
+    if fc.name == "ukf":
+        sp = sigma_point.scaled(lay.n, fc.ukf_alpha, fc.ukf_beta, fc.ukf_kappa)
+    elif fc.name == "ssukf":
+        sp = sigma_point.simplex(lay.n, fc.ssukf_w0)
+    else:
+        sp = None
+    large = fc.misalignment == "large"
+    net = nnkf.check(study) if fc.name == "nnkf" else None
 
     def filter_init(c: chain.Carry) -> FilterCarry:
         p0 = tuning.initial_covariance(lay, tun, quat_to_dcm(c.slave_ins.q))
@@ -224,7 +289,7 @@ def build(study: Study):
         f_n = (v - fcar.v_prev) / dt - earth.gravity_n(llh) + jnp.cross(2 * w_ie + w_en, v)
         phi_m = error_model.transition(lay, f_n, w_ie + w_en, c_s_n, flex_disc, dt)
         qd = error_model.process_noise(lay, tun.q, c_s_n, flex_disc, dt)
-        zs, hs, rs, cs = [], [], [], []
+        zs, hs, rs, cs, hfuns = [], [], [], [], []
         c_s0_m = real.mount.c_s0_m
         if platform_master:
             master_rate = c_s0_m @ out.slave_rate
@@ -261,21 +326,55 @@ def build(study: Study):
             else:
                 z, h = matching.attitude(lay, out, c_s0_m)
                 r = tun.r_att
+            if name == "att" and large:
+                hfuns.append(lambda x: matching.attitude_large(lay, x, c_s_n))
+            else:
+                hfuns.append(lambda x, h=h: h @ x)
             zs.append(z), hs.append(h), rs.append(r)
             if fc.shared_noise != "none":
                 cs.append(matching.noise_cross(lay, name, tun, c_s_n, f_n, dt))
         z_all, h_all, r_all = jnp.concatenate(zs), jnp.concatenate(hs), jnp.diag(
             jnp.concatenate(rs))
         innov_cov = fcar.innov_cov
-        if fc.name == "fmkf":
+        if net is not None or record_gain:
+            w_ref = c_s0_m.T @ master_rate
+            feat = nnkf.features(out.t, net.meta["trained_duration_s"] if net is not None
+                                 else cfg.duration_s, w_ref, f_n, c_s_n)
+        if net is not None:  # x⁻ = Φx, x⁺ = x⁻ + K(z − Hx⁻), K from the network
+            x_pred = phi_m @ fcar.kf.x
+            k_nn = net.gain(feat).reshape(lay.n, n_meas)
+            x_new = x_pred + k_nn @ (z_all - h_all @ x_pred)
+            p_new = jnp.diag(net.sigma_at(out.t) ** 2)
+            ok = jnp.all(jnp.isfinite(x_new)) & ~fcar.kf.diverged
+            s = kf.KfState(jnp.where(ok, x_pred, fcar.kf.x), p_new, ~ok)
+            s_upd = kf.KfState(jnp.where(ok, x_new, fcar.kf.x), p_new, ~ok)
+        elif sp is not None:
+            if large:
+                def fx(x):
+                    return error_model.propagate_large(lay, x, phi_m, f_n, w_ie + w_en, c_s_n,
+                                                       dt)
+            else:
+                def fx(x):
+                    return phi_m @ x
+            s = sigma_point.predict(fcar.kf, fx, qd, sp)
+            s_upd, _ = sigma_point.update(
+                s, z_all, lambda x: jnp.concatenate([hf(x) for hf in hfuns]), r_all, sp)
+        elif fc.name == "fmkf":
             lam, innov_cov = kf.fading_factor(fcar.kf, phi_m, qd, z_all, h_all, r_all,
                                               fcar.innov_cov, fcar.k, fc.fading_forgetting,
                                               fc.fading_max, fc.fading_threshold)
             s = kf.predict(fcar.kf, phi_m, qd, lam)
         else:
             s = kf.predict(fcar.kf, phi_m, qd)
-        s_upd, _ = kf.update(s, z_all, h_all, r_all,
-                             None if fc.shared_noise == "none" else jnp.concatenate(cs, axis=1))
+        if record_gain:
+            k_kf, _ = kf.gain(s.p, h_all, r_all, None if fc.shared_noise == "none"
+                              else jnp.concatenate(cs, axis=1))
+            aux = (feat, k_kf.reshape(-1))
+        else:
+            aux = None
+        if sp is None and net is None:
+            s_upd, _ = kf.update(s, z_all, h_all, r_all, None if fc.shared_noise == "none"
+                                 else jnp.concatenate(cs, axis=1))
         if latency:  # the first master windows reach before t = 0, where it sent nothing
             s = jax.tree.map(lambda a, b: jnp.where(out.t > skip_until, a, b), s_upd, s)
         else:
@@ -299,6 +398,10 @@ def build(study: Study):
         if feed_phi:
             ins = ins._replace(q=quat_normalize(quat_mul(rotvec_to_quat(x[lay.sl("phi")]),
                                                          ins.q)))
+            if large:  # the error after the reset, φ' = J_l(φ̂) (φ − φ̂): P ← G P Gᵀ
+                ph = lay.sl("phi")
+                g = jnp.eye(lay.n).at[ph, ph].set(right_jacobian(x[ph]).T)
+                s = s._replace(p=g @ s.p @ g.T)
             x = x.at[lay.sl("phi")].set(0.0)
         c = c._replace(slave_ins=ins)
         out = out._replace(slave_v=ins.v, slave_q=ins.q)
@@ -307,7 +410,7 @@ def build(study: Study):
                                  cfg.errors.delay_s - delay_hat)
         sigma = jnp.sqrt(jnp.diag(s.p))
         return (FilterCarry(s, ins.v, master_rate, delay_hat, innov_cov, fcar.k + 1.0), c, err,
-                sigma, kf.nees(err, s.p))
+                sigma, kf.nees(err, s.p), aux)
 
     class Carry(NamedTuple):
         real: chain.Realisation
@@ -324,12 +427,13 @@ def build(study: Study):
     def advance_one(carry: Carry, j0, n_store: int):
         def one(cc, j):
             c, out = ch.epoch(cc.real, cc.chain, j, cc.filt.delay_hat)
-            f, c, err, sig, ne = filter_epoch(cc.real, cc.filt, c, out)
-            return Carry(cc.real, c, f), (err, sig, ne, f.kf.diverged)
+            f, c, err, sig, ne, aux = filter_epoch(cc.real, cc.filt, c, out)
+            return Carry(cc.real, c, f), ((err, sig, ne, f.kf.diverged), aux)
 
         def block(cc, b):
-            cc, hist = jax.lax.scan(one, cc, j0 + b * every + jnp.arange(every))
-            return cc, Histories(*jax.tree.map(lambda x: x[-1], hist))
+            cc, (hist, aux) = jax.lax.scan(one, cc, j0 + b * every + jnp.arange(every))
+            last = Histories(*jax.tree.map(lambda x: x[-1], hist))
+            return cc, ((last, aux) if record_gain else last)
 
         return jax.lax.scan(block, carry, jnp.arange(n_store))
 

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from tacmc import flexure
-from tacmc.rotation import skew
+from tacmc.rotation import exp_so3, log_so3, skew
 
 BASE_GROUPS = ("dv", "phi", "mu", "theta", "theta_dot")
 BIAS_GROUPS = ("eps", "nabla")
@@ -91,6 +91,34 @@ def transition(lay: Layout, f_n, w_in_n, c_s_n, flex_disc: flexure.FlexureDiscre
     phi_m = phi_m.at[th, th].set(jnp.diag(p[:, 0, 0])).at[th, thd].set(jnp.diag(p[:, 0, 1]))
     phi_m = phi_m.at[thd, th].set(jnp.diag(p[:, 1, 0])).at[thd, thd].set(jnp.diag(p[:, 1, 1]))
     return phi_m
+
+
+def propagate_large(lay: Layout, x, phi_m, f_n, w_in_n, c_s_n, dt):
+    """Nonlinear error-state propagation over dt (s) for a large attitude error φ.
+
+    The large-misalignment model composes φ as a rotation, C_s^n = exp([φ×]) Ĉ_s^n, where
+    the linear model of :func:`transition` uses (I + [φ×]):
+
+        φ' = log( exp([(exp(−[ω_in^n T×]) φ)×]) exp(−[(Ĉ ε T)×]) )
+        δv' = δv + T (I − exp([φ̄×])) f^n + T Ĉ ∇,          φ̄ = (φ + φ')/2
+
+    (Ṙ = −[ω_in×]R + R[ω_in×] − R[(Ĉε)×] for R = C Ĉᵀ: the transport by ω_in rotates the
+    axis of φ exactly, the gyro bias composes on the right; the velocity error of a slave
+    that resolves its specific force through the wrong attitude is f̂^n − R f̂^n). Every
+    other block is linear and is taken from Φ (``phi_m``). For small φ this is Φx to second
+    order in T; the unmodelled noise is additive (Q_d as in the linear model).
+    """
+    y = phi_m @ x
+    dv, ph = lay.sl("dv"), lay.sl("phi")
+    phi0 = x[ph]
+    phi1 = exp_so3(-w_in_n * dt) @ phi0
+    if lay.has("eps"):
+        phi1 = log_so3(exp_so3(phi1) @ exp_so3(-(c_s_n @ x[lay.sl("eps")]) * dt))
+    phi_bar = 0.5 * (phi0 + phi1)
+    dv1 = x[dv] + dt * (f_n - exp_so3(phi_bar) @ f_n)
+    if lay.has("nabla"):
+        dv1 = dv1 + dt * (c_s_n @ x[lay.sl("nabla")])
+    return y.at[dv].set(dv1).at[ph].set(phi1)
 
 
 def process_noise(lay: Layout, q: NoiseDensities, c_s_n, flex_disc: flexure.FlexureDiscrete,

@@ -74,6 +74,19 @@ def fading_factor(s: KfState, phi, qd, z, h, r, innov_cov, k, forgetting: float,
     return lam, c
 
 
+def gain(p, h, r, c=None) -> tuple[Array, Array]:
+    """K = (P Hᵀ + C) S⁻¹ with S = HPHᵀ + R (+ HC + CᵀHᵀ), through the Cholesky factor of S
+    (no explicit inverse); returns (K, lower Cholesky factor of S)."""
+    pht = p @ h.T
+    if c is not None:
+        pht = pht + c
+        s_mat = _sym(h @ pht + c.T @ h.T + r)
+    else:
+        s_mat = _sym(h @ pht + r)
+    chol = jnp.linalg.cholesky(s_mat)
+    return cho_solve((chol, True), pht.T).T, chol
+
+
 def update(s: KfState, z, h, r, c=None) -> tuple[KfState, Array]:
     """Joseph-form update with measurement z = H x + v, v ~ N(0, R).
 
@@ -87,15 +100,7 @@ def update(s: KfState, z, h, r, c=None) -> tuple[KfState, Array]:
     Returns the new state and the normalised innovation squared νᵀ S⁻¹ ν.
     """
     nu = z - h @ s.x
-    pht = s.p @ h.T
-    if c is not None:
-        pht = pht + c
-        s_mat = _sym(h @ pht + c.T @ h.T + r)
-    else:
-        s_mat = _sym(h @ pht + r)
-    chol = jnp.linalg.cholesky(s_mat)
-    # K = (P Hᵀ + C) S⁻¹ through the Cholesky factor of S (no explicit inverse)
-    k = cho_solve((chol, True), pht.T).T
+    k, chol = gain(s.p, h, r, c)
     a = jnp.eye(s.x.shape[0]) - k @ h
     p = a @ s.p @ a.T + k @ r @ k.T
     if c is not None:

@@ -51,7 +51,7 @@ import jax.numpy as jnp
 
 from tacmc import earth, flexure
 from tacmc.error_model import Layout
-from tacmc.rotation import attitude_error, quat_to_dcm, skew
+from tacmc.rotation import attitude_error, exp_so3, log_so3, quat_to_dcm, skew
 
 CHANNELS = ("vel", "rate", "att", "sf")
 SCHEMES = {
@@ -108,6 +108,18 @@ def attitude(lay: Layout, out, c_s0_m):
     h = h.at[:, lay.sl("phi")].set(jnp.eye(3))
     h = h.at[:, lay.sl("mu")].set(-c_s_n).at[:, lay.sl("theta")].set(-c_s_n)
     return z, h
+
+
+def attitude_large(lay: Layout, x, c_s_n):
+    """The attitude channel's measurement function for a large attitude error φ:
+
+        z_a = log( exp([φ×]) exp(−[(Ĉ θ)×]) exp(−[(Ĉ μ)×]) ),    Ĉ = Ĉ_s^n
+
+    (C_s^m = C_{s0}^m exp([μ×]) exp([θ×]) (tacmc.mounting) and C_s^n = exp([φ×]) Ĉ give
+    Ĉ_m^n C_{s0}^m Ĉᵀ = exp([φ×]) Ĉ exp(−[θ×]) exp(−[μ×]) Ĉᵀ, exact for any φ); its Jacobian
+    at x = 0 is H_a."""
+    m_th, m_mu = c_s_n @ x[lay.sl("theta")], c_s_n @ x[lay.sl("mu")]
+    return log_so3(exp_so3(x[lay.sl("phi")]) @ exp_so3(-m_th) @ exp_so3(-m_mu))
 
 
 def specific_force(lay: Layout, out, dt, c_s0_m, r0, master_rate, master_rate_prev,
