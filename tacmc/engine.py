@@ -188,6 +188,22 @@ def validate_study(s: Study) -> Study:
                           "states)")
     if not 0.0 <= f.ssukf_w0 < 1.0:
         raise ConfigError(f"filter.ssukf_w0={f.ssukf_w0}: must be in [0, 1)")
+    if f.name in SIGMA_POINT and f.misalignment == "large":
+        # the points' attitude parts are rotation vectors: they must stay below 180°
+        sigma_att = float(np.sqrt(np.max(tuning.att_error_var(s.chain)))) * f.p0_sigma_scale
+        n = n_states
+        radius = f.ukf_alpha * np.sqrt(n + f.ukf_kappa) if f.name == "ukf" else np.sqrt(
+            n * (n + 1) / ((n + 1) * (1.0 - f.ssukf_w0)))
+        reach = np.degrees(radius * sigma_att)
+        if reach >= 180.0:
+            key = "ukf_alpha" if f.name == "ukf" else "ssukf_w0"
+            raise ConfigError(f"filter.{key}={getattr(f, key)}: the sigma points reach "
+                              f"{reach:.0f}° of attitude error ({radius:.2f} σ × "
+                              f"{np.degrees(sigma_att):.1f}°), beyond the rotation-vector "
+                              f"range of 180°; allowed: "
+                              + ("a smaller filter.ukf_alpha" if f.name == "ukf" else
+                                 "filter=ukf with a small filter.ukf_alpha")
+                              + " or a smaller chain.slave_att_error_deg")
     if f.name == "nnkf":
         from tacmc import nnkf
 
@@ -437,7 +453,7 @@ def build(study: Study, record_gain: bool = False):
 
         return jax.lax.scan(block, carry, jnp.arange(n_store))
 
-    return Engine(study, ch, lay, dt, every, init_one, advance_one)
+    return Engine(study, ch, lay, dt, every, init_one, advance_one, filter_init, filter_epoch)
 
 
 class Engine(NamedTuple):
@@ -448,6 +464,11 @@ class Engine(NamedTuple):
     store_every: int
     init_one: object
     advance_one: object
+    # the filter alone (benchmarks): filter_init(chain carry) -> FilterCarry;
+    # filter_epoch(real, FilterCarry, chain carry, EpochOutput) -> (FilterCarry, chain carry,
+    # err, σ, NEES, aux)
+    filter_init: object
+    filter_epoch: object
 
 
 def run(study: Study, n_realisations: int, seed: int = 0, progress: bool = True,

@@ -194,3 +194,29 @@ def test_large_model_needs_a_sigma_point_filter_and_independent_noise():
         engine.validate_study(Study(filter=FilterConfig(name="ssukf", ssukf_w0=1.0)))
     with pytest.raises(ConfigError, match="slave_att_error_deg"):
         engine.validate_study(Study(chain=ChainConfig(slave_att_error_deg=[0, 0, 200.0])))
+    # ±90° heading: σ 52°, the 2n+1 points at 3.87σ would pass 180°
+    wide = ChainConfig(slave_att_error_deg=[0, 0, 90.0])
+    with pytest.raises(ConfigError, match="reach 201°"):
+        engine.validate_study(Study(wide, FilterConfig(name="ukf", misalignment="large")))
+    engine.validate_study(Study(wide, FilterConfig(name="ukf", misalignment="large",
+                                                   ukf_alpha=0.5)))
+
+
+def test_open_loop_large_heading_error_defeats_the_linear_kf_not_the_ukf():
+    """Heading known to ±30°, open loop (the error state carries the whole misalignment):
+    after 30 s the KF on the linear model is ~30′ off in heading while claiming ~15′, the
+    UKF on the nonlinear model is ~5′ off and within its σ (measured: 31′ vs 4.9′ over 16
+    realisations; 30.5′ vs 2.9′ at 120 s)."""
+    out = {}
+    for name, mis in (("kf", "small"), ("ukf", "large")):
+        st = Study(ChainConfig(duration_s=30.0, slave_att_error_deg=[0, 0, 30.0]),
+                   FilterConfig(name=name, misalignment=mis, feedback="open", chunk_s=30.0))
+        r = engine.run(st, 16, seed=0, progress=False)
+        i = r["quantities"].index("phi_z")
+        assert not r["diverged"].any()
+        out[name] = (np.sqrt(np.mean(r["err"][:, -1, i] ** 2)),
+                     np.sqrt(np.mean(r["sigma"][:, -1, i] ** 2)))
+    (e_kf, s_kf), (e_ukf, s_ukf) = out["kf"], out["ukf"]
+    assert e_ukf < 0.3 * e_kf, (e_ukf / ARCMIN, e_kf / ARCMIN)
+    assert e_kf > 1.5 * s_kf  # the KF is overconfident
+    assert e_ukf < 1.0 * s_ukf  # the UKF is not
