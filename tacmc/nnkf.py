@@ -12,7 +12,11 @@ features (17, dimensionless): t / T_train, log(1 + t/10 s) / log(1 + T_train/10 
 C_m^{s0}ᵀ ω_m / (0.2 rad/s) (the master rate in slave axes, the rate rows' [ω̄×]),
 f^n / g (the velocity rows' [f×] coupling), vec Ĉ_s^n (the bias and noise directions).
 g_θ: 17 → H → H → n·m multilayer perceptron, tanh, on standardised inputs and outputs,
-trained (Adam, :mod:`optax`) by least squares against the KF's gain recorded every epoch.
+trained (Adam, :mod:`optax`) by least squares against the KF's gain in σ units,
+K_ij √R_j / σ⁻_i (σ⁻ the predicted σ of state i): the raw gains fall by orders of magnitude
+as the filter converges, so a fit to them is a fit to the first seconds only; in σ units
+they stay O(1). The filter turns them back with the training ensemble's mean σ⁻ at that
+epoch (the ``sigma_pred`` schedule in the weights file) and the R of the epoch.
 
 Its σ (for tables and NEES) is not propagated: it is the training ensemble's RMS KF σ at
 that time, per state, as a diagonal P — stated in every result as "σ from the KF schedule".
@@ -82,9 +86,10 @@ class Network:
         self.y_mean, self.y_std = np.asarray(data["y_mean"]), np.asarray(data["y_std"])
         self.sigma_t = np.asarray(data["sigma_t"])  # (T_s,) s
         self.sigma = np.asarray(data["sigma"])  # (T_s, n)
+        self.sigma_pred = np.asarray(data["sigma_pred"])  # (epochs, n) mean σ⁻ per epoch
 
-    def gain(self, feat):
-        """K (flattened n·m) for a feature vector (JAX, traceable)."""
+    def normalised_gain(self, feat):
+        """K in σ units, K_ij √R_j / σ⁻_i (flattened n·m), for a feature vector (JAX)."""
         import jax.numpy as jnp
 
         h = (feat - self.x_mean) / self.x_std
@@ -93,6 +98,19 @@ class Network:
             if i < len(self.weights) - 1:
                 h = jnp.tanh(h)
         return h * self.y_std + self.y_mean
+
+    def gain(self, feat, sigma_pred, sqrt_r):
+        """K (n, m) from the features, the predicted σ (n,) and √diag R (m,)."""
+        g = self.normalised_gain(feat).reshape(sigma_pred.shape[0], sqrt_r.shape[0])
+        return g * sigma_pred[:, None] / sqrt_r[None, :]
+
+    def sigma_pred_at(self, k):
+        """(n,) the training ensemble's mean predicted σ at epoch index k (0-based; the
+        last one beyond the trained duration)."""
+        import jax.numpy as jnp
+
+        i = jnp.clip(jnp.asarray(k).astype(jnp.int32), 0, self.sigma_pred.shape[0] - 1)
+        return jnp.asarray(self.sigma_pred)[i]
 
     def sigma_at(self, t):
         """(n,) the KF schedule σ at time t (s): the last stored time ≤ t (first before)."""
@@ -147,7 +165,8 @@ def check(study) -> Network:
 
 def collect(study, n: int, seed: int, every: int = 1):
     """Run the KF of ``study`` on n realisations; return (X (samples, 17), Y (samples,
-    n·m), σ time (T_s,), RMS σ (T_s, n)) with every ``every``-th epoch's gain."""
+    n·m) the gains in σ units, σ time (T_s,), RMS σ (T_s, n), mean σ⁻ per epoch
+    (epochs, n)), with every ``every``-th epoch's gain."""
     import jax
     import jax.numpy as jnp
 
@@ -161,18 +180,23 @@ def collect(study, n: int, seed: int, every: int = 1):
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(jnp.arange(n))
     carry = jax.jit(jax.vmap(eng.init_one))(keys)
     step = jax.jit(jax.vmap(lambda c, j0: eng.advance_one(c, j0, n_store), in_axes=(0, None)))
-    xs, ys, sig = [], [], []
+    xs, ys, sig, sig_pred = [], [], [], []
     for k in range(n_epochs // chunk):
-        carry, (hist, (feat, gain)) = step(carry, jnp.asarray(k * chunk, dtype=jnp.int64))
-        f = np.asarray(feat).reshape(n, -1, N_FEATURES)[:, ::every]
-        g = np.asarray(gain).reshape(n, f.shape[1] * every, -1)[:, ::every]
-        xs.append(f.reshape(-1, N_FEATURES)), ys.append(g.reshape(-1, g.shape[-1]))
+        carry, (hist, aux) = step(carry, jnp.asarray(k * chunk, dtype=jnp.int64))
+        feat, gain, s_pred, sqrt_r = (np.asarray(a).reshape((n, chunk) + a.shape[3:])
+                                      for a in aux)
+        g = gain.reshape(n, chunk, s_pred.shape[-1], sqrt_r.shape[-1])
+        g = g * sqrt_r[:, :, None, :] / s_pred[:, :, :, None]
+        xs.append(feat[:, ::every].reshape(-1, N_FEATURES))
+        ys.append(g[:, ::every].reshape(-1, g.shape[2] * g.shape[3]))
         sig.append(np.asarray(hist.sigma))  # (n, n_store, states)
+        sig_pred.append(s_pred.mean(axis=0))
     sigma = np.concatenate(sig, axis=1)
     t_s = (np.arange(sigma.shape[1]) + 1) * eng.store_every * eng.dt
     # σ at t is the schedule's last entry ≤ t; t = 0 takes the first stored σ
     rms = np.sqrt((np.concatenate([sigma[:, :1], sigma], axis=1) ** 2).mean(axis=0))
-    return np.concatenate(xs), np.concatenate(ys), np.concatenate([[0.0], t_s]), rms
+    return (np.concatenate(xs), np.concatenate(ys), np.concatenate([[0.0], t_s]), rms,
+            np.concatenate(sig_pred))
 
 
 def fit(x, y, hidden: int = 32, steps: int = 4000, batch: int = 4096, lr: float = 3e-3,
@@ -220,7 +244,7 @@ def fit(x, y, hidden: int = 32, steps: int = 4000, batch: int = 4096, lr: float 
     return params, (x_mean, x_std, y_mean, y_std), final
 
 
-def save(path: Path, params, stats, sigma_t, sigma, meta: dict) -> None:
+def save(path: Path, params, stats, sigma_t, sigma, sigma_pred, meta: dict) -> None:
     """Write the weights file atomically (temp file in the same directory, then rename)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {f"w{i}": np.asarray(w) for i, (w, _) in enumerate(params)}
@@ -231,7 +255,8 @@ def save(path: Path, params, stats, sigma_t, sigma, meta: dict) -> None:
     os.close(fd)
     try:
         with open(tmp, "wb") as fh:
-            np.savez(fh, sigma_t=sigma_t, sigma=sigma, meta=np.asarray(json.dumps(meta)),
+            np.savez(fh, sigma_t=sigma_t, sigma=sigma, sigma_pred=sigma_pred,
+                     meta=np.asarray(json.dumps(meta)),
                      **arrays)
         os.replace(tmp, path)
     finally:
@@ -286,7 +311,7 @@ def main(argv=None) -> int:
         return 2
     out = Path(a.out)
     t0 = time.perf_counter()
-    x, y, sigma_t, sigma = collect(study, a.n, a.seed, a.every)
+    x, y, sigma_t, sigma, sigma_pred = collect(study, a.n, a.seed, a.every)
     t_collect = time.perf_counter() - t0
     params, stats, loss = fit(x, y, a.hidden, a.steps)
     t_fit = time.perf_counter() - t0 - t_collect
@@ -294,7 +319,7 @@ def main(argv=None) -> int:
             "n_train": a.n, "train_seed": a.seed, "samples": int(x.shape[0]),
             "hidden": a.hidden, "steps": a.steps, "train_loss": loss,
             "overrides": a.overrides, "collect_s": t_collect, "fit_s": t_fit}
-    save(out, params, stats, sigma_t, sigma, meta)
+    save(out, params, stats, sigma_t, sigma, sigma_pred, meta)
     print(f"tacmc.nnkf: {x.shape[0]} gains from {a.n} KF runs ({t_collect:.0f} s), fit "
           f"{a.steps} steps ({t_fit:.0f} s), standardised loss {loss:.4f} → {out}")
     if a.eval:

@@ -1,0 +1,119 @@
+"""Studies of the filter family that the closing tables quote.
+
+    python experiments/filter_family.py p0 [--n 256] [--duration 300]
+    python experiments/filter_family.py large SWEEP_DIR
+
+``p0``: the paper's case (vel_rate) with the initial covariance right and 10× too small
+(σ × 10^-½), KF against the fading-memory KF: final mean NEES (with its 95 % χ² interval
+for the ensemble mean), the fraction of stored times inside it, and the final RMS and σ of
+φ_z, μ (arcmin). Writes ``docs/results/fmkf_p0.md``.
+
+``large``: reads the sweep of ``python -m tacmc -m scenario=moored_large_heading
+filter=kf,ukf,ssukf filter.feedback=open,closed mc.n_realisations=1000 chain.duration_s=300
+hydra.sweep.dir=SWEEP_DIR`` and writes ``docs/results/large_heading.md``: final RMS and σ of
+φ and μ (arcmin), mean NEES, median convergence time of φ_z per filter and feedback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+# isort: off
+import tacmc  # noqa: F401
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+from tacmc import engine, report
+from tacmc.config import ChainConfig
+from tacmc.engine import FilterConfig, Study
+from tacmc.units import ARCMIN
+# isort: on
+
+OUT = Path(__file__).resolve().parent.parent / "docs" / "results"
+
+
+def _nees_bounds(dof: int, n: int):
+    lo, hi = stats.chi2.ppf([0.025, 0.975], dof * n)
+    return lo / n, hi / n
+
+
+def p0_study(n: int, duration: float) -> str:
+    rows = []
+    for scale_name, scale in (("right", 1.0), ("10× too small", 10 ** -0.5)):
+        for name in ("kf", "fmkf"):
+            st = Study(ChainConfig(duration_s=duration),
+                       FilterConfig(name=name, matching="vel_rate", p0_sigma_scale=scale))
+            r = engine.run(st, n, seed=0, progress=False)
+            ok = ~r["diverged"]
+            q = r["quantities"]
+            lo, hi = _nees_bounds(r["dof"], int(ok.sum()))
+            mean_nees = r["nees"][ok].mean(axis=0)
+            row = {"P₀": scale_name, "filter": name, "n": int(ok.sum()),
+                   "final mean NEES": mean_nees[-1], "95 % interval": f"{lo:.1f}–{hi:.1f}",
+                   "times inside": float(np.mean((mean_nees > lo) & (mean_nees < hi)))}
+            for g in ("phi_z", "mu_x", "mu_y", "mu_z"):
+                i = q.index(g)
+                row[f"{g} RMS′"] = np.sqrt(np.mean(r["err"][ok, -1, i] ** 2)) / ARCMIN
+                row[f"{g} σ′"] = np.sqrt(np.mean(r["sigma"][ok, -1, i] ** 2)) / ARCMIN
+            rows.append(row)
+            print(row, file=sys.stderr, flush=True)
+    df = pd.DataFrame(rows)
+    text = (f"# Fading-memory KF against a too-small P₀ ({n} realisations × {duration:g} s, "
+            f"vel_rate, 15 states)\n\n`python experiments/filter_family.py p0 --n {n} "
+            f"--duration {duration:g}`\n\n" + report.to_markdown(df, ".3g") + "\n")
+    (OUT / "fmkf_p0.md").write_text(text)
+    return text
+
+
+def large_study(sweep: Path) -> str:
+    real, ts = report.load([sweep])
+    by = ["filter", "filter__feedback"]
+    comp = report.comparison_table(real, by)
+    keep = ["phi_x", "phi_y", "phi_z", "mu_x", "mu_y", "mu_z"]
+    rows = []
+    for key, g in comp.groupby(by, sort=False):
+        g = g.set_index("quantity")
+        row = dict(zip(["filter", "feedback"], key, strict=True))
+        row["n"], row["diverged"] = int(g["n"].iloc[0]), int(g["diverged"].iloc[0])
+        for q in keep:
+            row[f"{q} RMS′"] = g.loc[q, "rms"]
+            row[f"{q} σ′"] = g.loc[q, "sigma_rms"]
+        row["φ_z conv. s"] = g.loc["phi_z", "conv_median_s"]
+        cell = ts
+        for c, v in zip(by, key, strict=True):
+            cell = cell[cell[c] == v]
+        if "nees_mean" in cell.columns:
+            last = cell[cell["t_s"] == cell["t_s"].max()]
+            row["final mean NEES"] = float(last["nees_mean"].dropna().iloc[0])
+        rows.append(row)
+    df = pd.DataFrame(rows)
+    text = ("# Large heading misalignment (±30°): kf, ukf, ssukf, open and closed loop\n\n"
+            "```\npython -m tacmc -m scenario=moored_large_heading filter=kf,ukf,ssukf "
+            "filter.feedback=open,closed mc.n_realisations=1000 chain.duration_s=300 "
+            f"hydra.sweep.dir={sweep}\npython experiments/filter_family.py large {sweep}\n```"
+            "\n\nFinal RMS error and RMS filter σ (arcmin) at 300 s; convergence = median "
+            "time after which |φ_z| stays below 1′ (inf: most never did); the 95 % interval "
+            "of the mean NEES for 15 states and 1000 realisations is about 14.3–15.7.\n\n"
+            + report.to_markdown(df, ".3g") + "\n")
+    (OUT / "large_heading.md").write_text(text)
+    return text
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    sub = ap.add_subparsers(dest="study", required=True)
+    a1 = sub.add_parser("p0")
+    a1.add_argument("--n", type=int, default=256)
+    a1.add_argument("--duration", type=float, default=300.0)
+    a2 = sub.add_parser("large")
+    a2.add_argument("sweep", type=Path)
+    a = ap.parse_args(argv)
+    print(p0_study(a.n, a.duration) if a.study == "p0" else large_study(a.sweep))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
