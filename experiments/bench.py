@@ -131,9 +131,30 @@ def _device_groups(n: int):
     return devices, np.split(ids, ndev)
 
 
+def _dispatch(compiled, args, mode: str):
+    """Run one program per device and wait for all. ``serial``: called one after the other
+    from this thread, as ``engine.run`` does; on this JAX's CPU backend each call executes
+    inline in the calling thread (measured), so the devices run one after the other.
+    ``threads``: one calling thread per device, so they run at the same time."""
+    import jax
+
+    if mode == "serial":
+        t0 = time.perf_counter()
+        outs = [c(*x) for c, x in zip(compiled, args, strict=True)]
+        _dispatch.returned_s = time.perf_counter() - t0  # the loop returns after the runs
+        return jax.block_until_ready(outs)
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(len(compiled)) as pool:
+        return list(pool.map(lambda cx: jax.block_until_ready(cx[0](*cx[1])),
+                             zip(compiled, args, strict=True)))
+
+
 def worker_stages(a: dict) -> dict:
     """Truth, truth + sensors and the chain: each compiled AOT per device and run on all
-    devices at once, ``repeats`` times."""
+    devices (dispatched as the engine does: serially), ``repeats`` times. With
+    ``a["dispatch"]`` = ["serial", "threads"], each repeat runs both modes alternately on the
+    same compiled programs and checks that their outputs are bit-identical."""
     import jax
     import jax.numpy as jnp
 
@@ -153,13 +174,32 @@ def worker_stages(a: dict) -> dict:
         # device, the second from the persistent cache)
         compiled = [jitted.lower(*x).compile() for x in args]
         compile_s = time.perf_counter() - t0
-        times = []
+        modes = a.get("dispatch", ["serial"])
+        times, cpu, res = {m: [] for m in modes}, {m: [] for m in modes}, {}
+        returned = []
         for _ in range(a["repeats"]):
-            t0 = time.perf_counter()
-            jax.block_until_ready([c(*x) for c, x in zip(compiled, args, strict=True)])
-            times.append(time.perf_counter() - t0)
-        out[stage] = {"compile_s": compile_s, "times_s": times,
-                      "median_s": statistics.median(times)}
+            for m in modes:
+                t0, c0 = time.perf_counter(), time.process_time()
+                res[m] = _dispatch(compiled, args, m)
+                times[m].append(time.perf_counter() - t0)
+                cpu[m].append(time.process_time() - c0)
+                if m == "serial":
+                    returned.append(_dispatch.returned_s)
+        m0 = modes[0]
+        out[stage] = {"compile_s": compile_s, "times_s": times[m0], "cpu_s": cpu[m0],
+                      "serial_dispatch_returned_s": returned,
+                      "median_s": statistics.median(times[m0]),
+                      "median_cpu_s": statistics.median(cpu[m0])}
+        if len(modes) > 1:
+            import numpy as np
+
+            leaves = [jax.tree.leaves(res[m]) for m in modes]
+            out[stage]["modes"] = {m: {"times_s": times[m], "cpu_s": cpu[m],
+                                       "median_s": statistics.median(times[m])}
+                                   for m in modes}
+            out[stage]["bit_identical"] = all(
+                np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
+                for other in leaves[1:] for x, y in zip(leaves[0], other, strict=True))
     return {"stages": out, "devices": len(devices), "peak_rss_mb": _peak_rss_mb()}
 
 
@@ -167,11 +207,12 @@ class _StampedStderr:
     """stderr that records the time of every engine progress line (one per chunk)."""
 
     def __init__(self, inner):
-        self.inner, self.stamps = inner, []
+        self.inner, self.stamps, self.cpu = inner, [], []
 
     def write(self, s):
         if "[tacmc]" in s:
             self.stamps.append(time.perf_counter())
+            self.cpu.append(time.process_time())
         return self.inner.write(s)
 
     def flush(self):
@@ -189,24 +230,29 @@ def worker_study(a: dict) -> dict:
     for _ in range(a["repeats"]):
         err = _StampedStderr(sys.stderr)
         sys.stderr = err
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             r = engine.run(study, a["n"], seed=a.get("seed", 0), progress=True,
                            histories=False)
         finally:
             sys.stderr = err.inner
-        stamps = [t0] + err.stamps
+        stamps, cpus = [t0] + err.stamps, [c0] + err.cpu
         chunks = [b - c for b, c in zip(stamps[1:], stamps[:-1], strict=False)]
+        chunks_cpu = [b - c for b, c in zip(cpus[1:], cpus[:-1], strict=False)]
         rest = chunks[1:]
+        typical_cpu = statistics.median(chunks_cpu[1:]) if rest else float("nan")
         # compile (with tracing and build) ≈ first chunk − a typical later chunk; the run
         # is every chunk at that typical time (needs ≥ 2 chunks)
         typical = statistics.median(rest) if rest else float("nan")
         runs.append({"wall_s": r["wall_s"], "first_chunk_s": r["first_chunk_s"],
                      "chunk_s_wall": chunks, "compile_s": chunks[0] - typical,
                      "run_s": sum(rest) + typical,
+                     "chunk_cpu_s": chunks_cpu,
+                     "run_cpu_s": sum(chunks_cpu[1:]) + typical_cpu,
                      "diverged": int(r["diverged"].sum()), "devices": r["devices"],
                      "n_blocks": r["n_blocks"]})
     return {"runs": runs, "run_s": statistics.median(x["run_s"] for x in runs),
+            "run_cpu_s": statistics.median(x["run_cpu_s"] for x in runs),
             "compile_s": runs[0]["compile_s"], "devices": runs[0]["devices"],
             "peak_rss_mb": _peak_rss_mb()}
 
@@ -229,11 +275,12 @@ def worker_baseline(a: dict) -> dict:
     # NumPy: one realisation after another (what a user would write), over a subset that
     # takes a few seconds
     n_np = min(m_real, a["n_numpy"])
-    t_np = []
+    t_np, c_np = [], []
     for _ in range(a["repeats"]):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         ref = [kf_baseline.numpy_kf(*(v[i] for v in inp)) for i in range(n_np)]
         t_np.append(time.perf_counter() - t0)
+        c_np.append(time.process_time() - c0)
     np_steps_s = n_np * k_n / statistics.median(t_np)
     # JAX: the realisations split over the devices, one program each, dispatched together
     devices = jax.local_devices()
@@ -244,11 +291,12 @@ def worker_baseline(a: dict) -> dict:
     t0 = time.perf_counter()
     compiled = [fn.lower(*x).compile() for x in args]
     compile_s = time.perf_counter() - t0
-    t_jx = []
+    t_jx, c_jx = [], []
     for _ in range(a["repeats"]):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = jax.block_until_ready([c(*x) for c, x in zip(compiled, args, strict=True)])
         t_jx.append(time.perf_counter() - t0)
+        c_jx.append(time.process_time() - c0)
     jx_steps_s = m_real * k_n / statistics.median(t_jx)
     x_jax = np.concatenate([np.asarray(r[0]) for r in res])
     max_rel = max(float(np.max(np.abs(ref[i][0] - x_jax[i])) / np.max(np.abs(ref[i][0])))
@@ -263,7 +311,9 @@ def worker_baseline(a: dict) -> dict:
         cost = cost[0]
     return {"n_state": n, "n_meas": m, "epochs": k_n, "realisations_jax": m_real,
             "realisations_numpy": n_np, "record_s": record_s,
-            "numpy_times_s": t_np, "numpy_steps_per_s": np_steps_s,
+            "numpy_times_s": t_np, "numpy_cpu_s": c_np, "numpy_steps_per_s": np_steps_s,
+            "numpy_steps_per_cpu_s": n_np * k_n / statistics.median(c_np),
+            "jax_cpu_s": c_jx, "jax_steps_per_cpu_s": m_real * k_n / statistics.median(c_jx),
             "jax_compile_s": compile_s, "jax_times_s": t_jx, "jax_steps_per_s": jx_steps_s,
             "jax_devices": len(devices), "ratio": jx_steps_s / np_steps_s,
             "max_rel_diff_x": max_rel,
@@ -308,6 +358,7 @@ def _worker_main(spec: str) -> int:
 def spawn(kind: str, **a) -> dict:
     """Run one worker in a fresh process; return its result (or an error entry)."""
     a["kind"] = kind
+    load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     p = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--worker",
                         json.dumps(a)], capture_output=True, text=True,
@@ -316,6 +367,8 @@ def spawn(kind: str, **a) -> dict:
         if line.startswith(RESULT_TAG):
             res = json.loads(line[len(RESULT_TAG):])
             res["process_s"] = time.perf_counter() - t0
+            # other work on the machine slows a case down: the 1-min load before and after
+            res["loadavg_1min"] = [load0, os.getloadavg()[0]]
             return res
     tail = "\n".join(p.stderr.strip().splitlines()[-15:])
     print(f"  worker {kind} failed (rc {p.returncode}):\n{tail}", flush=True)
@@ -382,13 +435,24 @@ def _study_row(case, res, n, t, filt, stage="study"):
     run_s = res.get("run_s", float("nan"))
     return {"case": case, "stage": stage, "filter": filt, "n": n, "duration_s": t,
             "compile_s": res.get("compile_s"), "run_s": run_s,
+            "run_cpu_s": res.get("run_cpu_s"),
             "realisation_steps_per_s": steps / run_s, "filter_epochs_per_s": n * t * 10 / run_s,
-            "peak_rss_mb": res.get("peak_rss_mb"), "devices": res.get("devices")}
+            "peak_rss_mb": res.get("peak_rss_mb"), "devices": res.get("devices"),
+            "loadavg_1min_end": (res.get("loadavg_1min") or [None, None])[1]}
+
+
+def _chunk(a, t: float) -> float:
+    """The engine chunk: the largest whole number of seconds ≤ min(--chunk-s, T/4) that
+    divides T (≥ 4 chunks when T allows: the first one carries the compilation)."""
+    c = max(1, int(min(a.chunk_s, t / 4)))
+    while c > 1 and (t / c) % 1:
+        c -= 1
+    return float(c)
 
 
 def case_b1(a, rows, report):
     n, t = a.n, a.duration
-    chunk = min(a.chunk_s, t / 2)
+    chunk = _chunk(a, t)
     print(f"B1: {n} realisations × {t:g} s (100 Hz IMU, 10 Hz 15-state KF, vel_rate)",
           flush=True)
     st = spawn("stages", n=n, duration_s=t, repeats=a.repeats,
@@ -400,6 +464,12 @@ def case_b1(a, rows, report):
     steps = n * t * 100.0
     med = {k: v["median_s"] for k, v in st["stages"].items()}
     med["study"] = sd["run_s"]
+    cpu = {k: v["median_cpu_s"] for k, v in st["stages"].items()}
+    cpu["study"] = sd["run_cpu_s"]
+    report["B1"]["parts_cpu_s"] = {
+        "truth": cpu["truth"], "sensors (IMU errors + RNG)": cpu["truth+sensors"] - cpu["truth"],
+        "strapdowns + delay line": cpu["chain"] - cpu["truth+sensors"],
+        "filter (15-state KF, vel_rate)": cpu["study"] - cpu["chain"]}
     parts = {"truth": med["truth"], "sensors (IMU errors + RNG)": med["truth+sensors"]
              - med["truth"], "strapdowns + delay line": med["chain"] - med["truth+sensors"],
              "filter (15-state KF, vel_rate)": med["study"] - med["chain"]}
@@ -407,20 +477,21 @@ def case_b1(a, rows, report):
         v = st["stages"][k]
         rows.append({"case": "B1", "stage": k, "filter": "", "n": n, "duration_s": t,
                      "compile_s": v["compile_s"], "run_s": v["median_s"],
+                     "run_cpu_s": v["median_cpu_s"],
                      "realisation_steps_per_s": steps / v["median_s"],
                      "filter_epochs_per_s": None, "peak_rss_mb": st["peak_rss_mb"],
-                     "devices": st["devices"]})
+                     "devices": st["devices"], "loadavg_1min_end": st["loadavg_1min"][1]})
     rows.append(_study_row("B1", sd, n, t, "kf"))
     report["B1"]["parts_s"] = parts
-    print(f"  {'program':34s} {'compile':>8s} {'run':>9s} {'M real.-steps/s':>16s}")
+    print(f"  {'program':36s} {'compile':>8s} {'run':>9s} {'CPU':>9s} {'M steps/s':>10s}")
     for k in ("truth", "truth+sensors", "chain"):
         v = st["stages"][k]
-        print(f"  {k:34s} {v['compile_s']:7.1f}s {v['median_s']:8.2f}s "
-              f"{steps / v['median_s'] / 1e6:16.3f}")
-    print(f"  {'study (engine.run, histories=False)':34s} {sd['compile_s']:7.1f}s "
-          f"{sd['run_s']:8.2f}s {steps / sd['run_s'] / 1e6:16.3f}   "
+        print(f"  {k:36s} {v['compile_s']:7.1f}s {v['median_s']:8.2f}s "
+              f"{v['median_cpu_s']:8.2f}s {steps / v['median_s'] / 1e6:10.3f}")
+    print(f"  {'study (engine.run, histories=False)':36s} {sd['compile_s']:7.1f}s "
+          f"{sd['run_s']:8.2f}s {sd['run_cpu_s']:8.2f}s {steps / sd['run_s'] / 1e6:10.3f}   "
           f"peak RSS {sd['peak_rss_mb']:.0f} MB, {sd['devices']} devices")
-    print("  by difference:")
+    print("  by difference (wall; CPU seconds, less sensitive to other load, in the JSON):")
     for k, v in parts.items():
         rate = (n * t * 10 if k.startswith("filter") else steps) / v if v > 0 else float("nan")
         unit = "filter epochs/s" if k.startswith("filter") else "realisation-steps/s"
@@ -444,8 +515,8 @@ def case_b2(a, rows, report):
             report["B2"][name] = {"skipped": msg}
             continue
         print(f"B2 {name}: {n} × {t:g} s", flush=True)
-        sd = spawn("study", n=n, duration_s=t, chunk_s=min(a.chunk_s, t / 2),
-                   repeats=a.repeats, filter=name)
+        sd = spawn("study", n=n, duration_s=t, chunk_s=_chunk(a, t), repeats=a.repeats,
+                   filter=name)
         report["B2"][name] = sd
         if "error" not in sd:
             rows.append(_study_row("B2", sd, n, t, name))
@@ -453,14 +524,52 @@ def case_b2(a, rows, report):
                   f"peak RSS {sd['peak_rss_mb']:.0f} MB", flush=True)
 
 
+def case_dispatch(a, rows, report):
+    """Both cores: the chain program on every device, dispatched serially (as engine.run
+    does) and from one thread per device, alternately, same compiled programs."""
+    n, t = a.dispatch_n, a.dispatch_t
+    print(f"dispatch: chain program, {n} realisations × {t:g} s, serial vs one thread per "
+          f"device, {max(a.repeats, 3)} alternating repeats", flush=True)
+    st = spawn("stages", n=n, duration_s=t, repeats=max(a.repeats, 3), stages=["chain"],
+               dispatch=["serial", "threads"])
+    report["dispatch"] = st
+    if "error" in st:
+        return
+    v = st["stages"]["chain"]
+    steps = n * t * 100.0
+    for m, r in v["modes"].items():
+        rows.append({"case": "dispatch", "stage": f"chain/{m}", "filter": "", "n": n,
+                     "duration_s": t, "compile_s": v["compile_s"], "run_s": r["median_s"],
+                     "run_cpu_s": statistics.median(r["cpu_s"]),
+                     "realisation_steps_per_s": steps / r["median_s"],
+                     "filter_epochs_per_s": None, "peak_rss_mb": st["peak_rss_mb"],
+                     "devices": st["devices"], "loadavg_1min_end": st["loadavg_1min"][1]})
+        runs = ", ".join(f"{x:.2f}" for x in r["times_s"])
+        print(f"  {m:8s} median {r['median_s']:7.2f} s (runs {runs}); "
+              f"CPU {statistics.median(r['cpu_s']):.2f} s", flush=True)
+    ret = v["serial_dispatch_returned_s"]
+    print(f"  serial: the dispatch loop returned after {', '.join(f'{x:.2f}' for x in ret)} s "
+          f"of {', '.join(f'{x:.2f}' for x in v['modes']['serial']['times_s'])} s (async "
+          f"dispatch would return at once)", flush=True)
+    ratio = v["modes"]["serial"]["median_s"] / v["modes"]["threads"]["median_s"]
+    print(f"  speed-up {ratio:.2f}×, outputs bit-identical: {v['bit_identical']}", flush=True)
+    report["dispatch"]["speedup"] = ratio
+
+
 def case_scaling(a, rows, report):
     ns = [int(x) for x in a.scaling_n.split(",")]
     ts = [float(x) for x in a.scaling_t.split(",")]
-    print(f"scaling: N {ns} × T {ts} (engine.run, histories=False)", flush=True)
+    cells = [(n, t) for n in ns for t in ts]
+    if a.scaling_grid:  # "N:T,T,T;N:T,T" — per-N durations (full grids are long)
+        cells = [(int(n_), float(t_)) for part in a.scaling_grid.split(";")
+                 for n_, ts_ in [part.split(":")] for t_ in ts_.split(",")]
+        ns = sorted({c[0] for c in cells})
+        ts = sorted({c[1] for c in cells})
+    print(f"scaling: cells {cells} (engine.run, histories=False)", flush=True)
     grid = {}
-    for n in ns:
-        for t in ts:
-            sd = spawn("study", n=n, duration_s=t, chunk_s=min(a.chunk_s, t / 2), repeats=1)
+    for n, t in cells:
+        if True:
+            sd = spawn("study", n=n, duration_s=t, chunk_s=_chunk(a, t), repeats=1)
             grid[(n, t)] = sd
             if "error" in sd:
                 continue
@@ -470,13 +579,15 @@ def case_scaling(a, rows, report):
                   f"realisation-steps/s, peak RSS {sd['peak_rss_mb']:7.0f} MB", flush=True)
     ratios_t, ratios_n = {}, {}
     for n in ns:
-        for t0, t1 in zip(ts, ts[1:], strict=False):
-            a0, a1 = grid.get((n, t0), {}), grid.get((n, t1), {})
-            if "run_s" in a0 and "run_s" in a1:
+        tn = sorted(t for n_, t in grid if n_ == n)
+        for t0, t1 in zip(tn, tn[1:], strict=False):
+            a0, a1 = grid[(n, t0)], grid[(n, t1)]
+            if "run_s" in a0 and "run_s" in a1:  # time per doubling of T
                 ratios_t[f"N={n} T {t0:g}->{t1:g}"] = a1["run_s"] / a0["run_s"] * (t0 / t1) * 2
     for t in ts:
-        for n0, n1 in zip(ns, ns[1:], strict=False):
-            a0, a1 = grid.get((n0, t), {}), grid.get((n1, t), {})
+        nt = sorted(n_ for n_, t_ in grid if t_ == t)
+        for n0, n1 in zip(nt, nt[1:], strict=False):
+            a0, a1 = grid[(n0, t)], grid[(n1, t)]
             if "run_s" in a0 and "run_s" in a1:
                 ratios_n[f"T={t:g} N {n0}->{n1}"] = a1["run_s"] / a0["run_s"]
     for k, v in ratios_t.items():
@@ -505,7 +616,10 @@ def case_baseline(a, rows, report, machine):
                      impl != "numpy-loop" else None, "run_s": None,
                      "realisation_steps_per_s": None, "filter_epochs_per_s": b[key],
                      "peak_rss_mb": b["peak_rss_mb"], "devices": b["jax_devices"]})
-    print(f"  NumPy per-realisation loop : {b['numpy_steps_per_s'] / 1e3:9.1f} k filter steps/s")
+    print(f"  NumPy per-realisation loop : {b['numpy_steps_per_s'] / 1e3:9.1f} k filter steps/s "
+          f"({b['numpy_steps_per_cpu_s'] / 1e3:.1f} k per CPU-s)")
+    print(f"  tacmc.kf per CPU-s         : {b['jax_steps_per_cpu_s'] / 1e3:9.1f} k "
+          f"(ratio {b['jax_steps_per_cpu_s'] / b['numpy_steps_per_cpu_s']:.0f}× per CPU-s)")
     print(f"  tacmc.kf, vmap+scan, {b['jax_devices']} dev: {b['jax_steps_per_s'] / 1e3:9.1f} k "
           f"filter steps/s   ratio {b['ratio']:.0f}×  (max rel. diff of x̂ "
           f"{b['max_rel_diff_x']:.1e})", flush=True)
@@ -565,6 +679,7 @@ def write_results(out_dir: Path, stem: str, report: dict, rows: list, machine: d
               "tacmc_block", "git_rev"):
         df[k] = machine.get(k)
     df["timestamp_utc"] = report["timestamp_utc"]
+    df["loadavg_1min_start"] = report["loadavg_1min_start"]
     df["command"] = report["command"]
     buf = io.BytesIO()
     df.to_parquet(buf, index=False)
@@ -578,31 +693,36 @@ def main(argv=None):
         return _worker_main(argv[1])
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small sizes: check the suite works")
-    ap.add_argument("--cases", default="B1,B2,scaling,baseline,roofline,stacking")
+    ap.add_argument("--cases", default="B1,B2,dispatch,baseline,roofline,scaling,stacking")
+    ap.add_argument("--dispatch-n", type=int, default=None, help="(256) dispatch case N")
+    ap.add_argument("--dispatch-t", type=float, default=None, help="(60) dispatch case T")
     ap.add_argument("--n", type=int, default=None, help="B1/B2 realisations (1000)")
     ap.add_argument("--duration", type=float, default=None, help="B1/B2 seconds (600)")
     ap.add_argument("--chunk-s", type=float, default=60.0, help="engine chunk (s)")
     ap.add_argument("--scaling-n", default=None, help="(100,1000,10000)")
     ap.add_argument("--scaling-t", default=None, help="(300,600,1200)")
+    ap.add_argument("--scaling-grid", default="", help='per-N durations, "100:300,600;1000:30,60"'
+                    ' (overrides --scaling-n/-t)')
     ap.add_argument("--baseline-n", type=int, default=None, help="(64) JAX realisations")
     ap.add_argument("--baseline-numpy-n", type=int, default=None, help="(8) NumPy loop")
     ap.add_argument("--baseline-t", type=float, default=None, help="(60) s of inputs")
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--out", default="bench_results")
+    ap.add_argument("--tag", default="", help="results file bench[_quick][_TAG].json")
     a = ap.parse_args(argv)
     q = a.quick
     defaults = {"n": 64 if q else 1000, "duration": 20.0 if q else 600.0,
                 "scaling_n": "32,64" if q else "100,1000,10000",
                 "scaling_t": "10,20,40" if q else "300,600,1200",
                 "baseline_n": 32 if q else 64, "baseline_numpy_n": 4 if q else 8,
-                "baseline_t": 20.0 if q else 60.0}
+                "baseline_t": 20.0 if q else 60.0,
+                "dispatch_n": 64 if q else 256, "dispatch_t": 10.0 if q else 60.0}
     for k, v in defaults.items():
         if getattr(a, k) is None:
             setattr(a, k, v)
-    if q:
-        a.chunk_s = min(a.chunk_s, 5.0)
     cases = [c.strip() for c in a.cases.split(",") if c.strip()]
-    unknown = set(cases) - {"B1", "B2", "scaling", "baseline", "roofline", "stacking"}
+    unknown = set(cases) - {"B1", "B2", "scaling", "baseline", "roofline", "stacking",
+                            "dispatch"}
     if unknown:
         ap.error(f"unknown cases {sorted(unknown)}")
     import tacmc  # noqa: F401  (host devices before JAX starts, as the workers do)
@@ -612,7 +732,8 @@ def main(argv=None):
           f"{machine['device_count']} devices, block {machine['tacmc_block']}", flush=True)
     report = {"timestamp_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
               "command": "python experiments/bench.py " + " ".join(argv),
-              "machine": machine, "quick": q, "args": vars(a)}
+              "machine": machine, "quick": q, "args": vars(a),
+              "loadavg_1min_start": os.getloadavg()[0]}
     rows: list = []
     t0 = time.perf_counter()
     if "B1" in cases:
@@ -623,6 +744,8 @@ def main(argv=None):
         case_baseline(a, rows, report, machine)
     if "roofline" in cases:
         case_roofline(a, report, machine)
+    if "dispatch" in cases:
+        case_dispatch(a, rows, report)
     if "scaling" in cases:
         case_scaling(a, rows, report)
     if "stacking" in cases:
@@ -634,7 +757,7 @@ def main(argv=None):
                 + f"; ratios {', '.join(f'{r:.2f}' for r in s['doubling_ratios'])} "
                   "(linear = 2)", flush=True)
     report["total_s"] = time.perf_counter() - t0
-    stem = "bench_quick" if q else "bench"
+    stem = ("bench_quick" if q else "bench") + (f"_{a.tag}" if a.tag else "")
     write_results(Path(a.out), stem, report, rows, machine)
     return 0
 
