@@ -412,6 +412,10 @@ def machine_info() -> dict:
     import jax
     import jaxlib
 
+    import tacmc
+
+    # the tacmc that ran (a clean export of a commit, or this checkout)
+    info["tacmc_path"] = str(Path(tacmc.__file__).resolve().parent)
     info.update({"jax": jax.__version__, "jaxlib": jaxlib.__version__,
                  "backend": jax.default_backend(), "device_count": jax.device_count(),
                  "x64": bool(jax.config.jax_enable_x64),
@@ -500,28 +504,49 @@ def case_b1(a, rows, report):
 
 
 def case_b2(a, rows, report):
+    """The study with the UKF and the spherical-simplex UKF, beside the KF at the same size
+    (same run), so that the sigma-point filters' cost is a measured ratio."""
     from tacmc import config, engine
 
     n, t = a.n, a.duration
     report["B2"] = {}
+    ok = []
     for name in ("ukf", "ssukf"):
         s = engine.Study(chain=config.ChainConfig(duration_s=t))
         s.filter.name = name
         try:
             engine.validate_study(s)
+            ok.append(name)
         except config.ConfigError as e:
             msg = f"skipped: engine.validate_study rejects filter.name={name!r} ({e})"
             print(f"B2 {name}: {msg}", flush=True)
             report["B2"][name] = {"skipped": msg}
-            continue
+    if not ok:
+        return
+    b1 = report.get("B1", {}).get("study")
+    names = ok if b1 and "run_s" in b1 else ["kf"] + ok
+    if b1 and "run_s" in b1:
+        report["B2"]["kf"] = b1
+    for name in names:
         print(f"B2 {name}: {n} × {t:g} s", flush=True)
         sd = spawn("study", n=n, duration_s=t, chunk_s=_chunk(a, t), repeats=a.repeats,
                    filter=name)
         report["B2"][name] = sd
         if "error" not in sd:
             rows.append(_study_row("B2", sd, n, t, name))
-            print(f"  compile {sd['compile_s']:.1f} s, run {sd['run_s']:.2f} s, "
-                  f"peak RSS {sd['peak_rss_mb']:.0f} MB", flush=True)
+    ref = report["B2"].get("kf", {})
+    for name in ["kf"] + ok:
+        sd = report["B2"].get(name, {})
+        if "run_s" not in sd:
+            continue
+        extra = ""
+        if "run_s" in ref and name != "kf":
+            t_f = ref["run_s"]
+            extra = (f", {sd['run_s'] / t_f:.2f}× the KF study; filter stage ≈ "
+                     f"{(sd['run_s'] - t_f):.1f} s more than the KF's")
+        print(f"  {name:6s} compile {sd['compile_s']:6.1f} s, run {sd['run_s']:8.2f} s "
+              f"(CPU {sd['run_cpu_s']:.2f} s), peak RSS {sd['peak_rss_mb']:.0f} MB{extra}",
+              flush=True)
 
 
 def case_dispatch(a, rows, report):
