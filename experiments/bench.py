@@ -592,14 +592,18 @@ def case_scaling(a, rows, report):
         ts = sorted({c[1] for c in cells})
     print(f"scaling: cells {cells} (engine.run, histories=False)", flush=True)
     grid = {}
+    # one chunk length per N (that of its shortest T): the same compiled program at every
+    # T, so that peak memory and time compare like with like (longer T = more chunks)
+    chunk_of = {n: _chunk(a, min(t for n_, t in cells if n_ == n)) for n in ns}
     for n, t in cells:
         if True:
-            sd = spawn("study", n=n, duration_s=t, chunk_s=_chunk(a, t), repeats=1)
+            sd = spawn("study", n=n, duration_s=t, chunk_s=chunk_of[n], repeats=1)
             grid[(n, t)] = sd
             if "error" in sd:
                 continue
             rows.append(_study_row("scaling", sd, n, t, "kf"))
-            print(f"  N {n:6d} T {t:7g} s: run {sd['run_s']:8.2f} s (compile "
+            print(f"  N {n:6d} T {t:7g} s: run {sd['run_s']:8.2f} s, CPU {sd['run_cpu_s']:8.2f} s "
+                  f"(compile "
                   f"{sd['compile_s']:5.1f} s), {n * t * 100 / sd['run_s'] / 1e6:6.3f} M "
                   f"realisation-steps/s, peak RSS {sd['peak_rss_mb']:7.0f} MB", flush=True)
     ratios_t, ratios_n = {}, {}
@@ -607,14 +611,17 @@ def case_scaling(a, rows, report):
         tn = sorted(t for n_, t in grid if n_ == n)
         for t0, t1 in zip(tn, tn[1:], strict=False):
             a0, a1 = grid[(n, t0)], grid[(n, t1)]
-            if "run_s" in a0 and "run_s" in a1:  # time per doubling of T
+            if "run_s" in a0 and "run_s" in a1:  # time per doubling of T (wall; CPU-s)
                 ratios_t[f"N={n} T {t0:g}->{t1:g}"] = a1["run_s"] / a0["run_s"] * (t0 / t1) * 2
+                ratios_t[f"N={n} T {t0:g}->{t1:g} (CPU)"] = (
+                    a1["run_cpu_s"] / a0["run_cpu_s"] * (t0 / t1) * 2)
     for t in ts:
         nt = sorted(n_ for n_, t_ in grid if t_ == t)
         for n0, n1 in zip(nt, nt[1:], strict=False):
             a0, a1 = grid[(n0, t)], grid[(n1, t)]
             if "run_s" in a0 and "run_s" in a1:
                 ratios_n[f"T={t:g} N {n0}->{n1}"] = a1["run_s"] / a0["run_s"]
+                ratios_n[f"T={t:g} N {n0}->{n1} (CPU)"] = a1["run_cpu_s"] / a0["run_cpu_s"]
     for k, v in ratios_t.items():
         print(f"  doubling ratio (time per 2× T) {k}: {v:.2f} (target ≤ 2.2)")
     for k, v in ratios_n.items():
