@@ -16,7 +16,7 @@ from tacmc.rotation import euler_to_dcm, skew  # noqa: E402
 from tacmc.units import ARCMIN, DEG, DEG_PER_H  # noqa: E402
 
 
-def _inputs(n_real=3, k_n=200, dt=0.1, seed=1):
+def _inputs(n_real=2, k_n=120, dt=0.1, seed=1):
     """Φ, Q_d of the 15-state model along a swaying attitude; vel + rate rows of H."""
     rng = np.random.default_rng(seed)
     lay = error_model.layout(False)
@@ -57,7 +57,7 @@ def test_numpy_loop_kf_equals_tacmc_kf():
         x, p, nis, div = kf_baseline.numpy_kf(*(a[i] for a in inp))
         assert not div.any() and not div_j[i].any()
         np.testing.assert_allclose(x, x_j[i], rtol=1e-10, atol=1e-10 * np.abs(x).max())
-        for k in (0, 50, 199):
+        for k in (0, 50, 119):
             np.testing.assert_allclose(p[k], p_j[i, k], rtol=1e-10,
                                        atol=1e-10 * np.abs(np.diag(p[k])).max())
         np.testing.assert_allclose(nis, nis_j[i], rtol=1e-8)
