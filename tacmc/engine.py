@@ -251,8 +251,7 @@ def build(study: Study, record_gain: bool = False):
     """Close the engine's functions over a validated study.
 
     ``record_gain`` (KF only, for :func:`tacmc.nnkf.collect`): ``advance_one`` also returns,
-    for every epoch, the NN-aided KF's features, the KF's gain K (n·m, flattened), the
-    predicted σ (√diag P⁻, n) and √diag R (m)."""
+    for every epoch, the NN-aided KF's features and the KF's gain K (n·m, flattened)."""
     validate_study(study)
     if record_gain and study.filter.name != "kf":
         raise ValueError("record_gain needs filter.name='kf'")
@@ -359,7 +358,7 @@ def build(study: Study, record_gain: bool = False):
                                  else cfg.duration_s, w_ref, f_n, c_s_n)
         if net is not None:  # x⁻ = Φx, x⁺ = x⁻ + K(z − Hx⁻), K from the network
             x_pred = phi_m @ fcar.kf.x
-            k_nn = net.gain(feat, net.sigma_pred_at(fcar.k), jnp.sqrt(jnp.diag(r_all)))
+            k_nn = net.gain(feat, fcar.k).reshape(lay.n, n_meas)
             x_new = x_pred + k_nn @ (z_all - h_all @ x_pred)
             p_new = jnp.diag(net.sigma_at(out.t) ** 2)
             ok = jnp.all(jnp.isfinite(x_new)) & ~fcar.kf.diverged
@@ -386,7 +385,7 @@ def build(study: Study, record_gain: bool = False):
         if record_gain:
             k_kf, _ = kf.gain(s.p, h_all, r_all, None if fc.shared_noise == "none"
                               else jnp.concatenate(cs, axis=1))
-            aux = (feat, k_kf.reshape(-1), jnp.sqrt(jnp.diag(s.p)), jnp.sqrt(jnp.diag(r_all)))
+            aux = (feat, k_kf.reshape(-1))
         else:
             aux = None
         if sp is None and net is None:

@@ -11,12 +11,20 @@ only the state part:
 features (17, dimensionless): t / T_train, log(1 + t/10 s) / log(1 + T_train/10 s),
 C_m^{s0}ᵀ ω_m / (0.2 rad/s) (the master rate in slave axes, the rate rows' [ω̄×]),
 f^n / g (the velocity rows' [f×] coupling), vec Ĉ_s^n (the bias and noise directions).
-g_θ: 17 → H → H → n·m multilayer perceptron, tanh, on standardised inputs and outputs,
-trained (Adam, :mod:`optax`) by least squares against the KF's gain in σ units,
-K_ij √R_j / σ⁻_i (σ⁻ the predicted σ of state i): the raw gains fall by orders of magnitude
-as the filter converges, so a fit to them is a fit to the first seconds only; in σ units
-they stay O(1). The filter turns them back with the training ensemble's mean σ⁻ at that
-epoch (the ``sigma_pred`` schedule in the weights file) and the R of the epoch.
+The gain is learnt as a residual on the training ensemble's gain schedule:
+
+    K_k = K̄_k + S_k ⊙ g_θ(features)
+
+with K̄_k, S_k the mean and standard deviation over the training realisations of the KF's
+gain at epoch k (element by element; the schedule in the weights file), and g_θ a
+17 → H → H → n·m multilayer perceptron (tanh, H = 32) trained (Adam, :mod:`optax`) by least
+squares on the standardised residual (K − K̄_k)/S_k. The raw gains fall by orders of
+magnitude as the filter converges: a network fit to them (first version) fitted the first
+seconds only (held out, heading 13.4′ where the KF has 1.85′); fit in σ units K√R/σ⁻ it
+turned small relative errors into gains that made the loop unstable (μ diverged). On the
+schedule, an imperfect network can only move the gain by about the spread the KF's own
+gains have at that epoch. ``K̄_k`` alone (the network's output zeroed) is the
+"schedule only" ablation the train command evaluates too.
 
 Its σ (for tables and NEES) is not propagated: it is the training ensemble's RMS KF σ at
 that time, per state, as a diagonal P — stated in every result as "σ from the KF schedule".
@@ -24,9 +32,10 @@ that time, per state, as a diagonal P — stated in every result as "σ from the
 ``python -m tacmc.nnkf train [--out FILE] [--n N] [--seed S] [--hidden H] [--steps K]
 [--eval M] [hydra overrides…]`` runs the KF on N realisations (seeds S…, distinct from the
 studies' default mc.seed=0), trains, writes the weights file (``.npz``: parameters,
-normalisation, σ schedule and the study identity it is valid for) atomically, then runs the
-KF and the NN-aided KF on M fresh realisations (mc.seed=0) and writes
-``FILE.eval.json`` with both filters' final RMS errors. ``filter=nnkf
+normalisation, gain and σ schedules and the study identity it is valid for) and its
+schedule-only ablation ``FILE.schedule_only.npz`` atomically, then runs the KF, the NN-aided
+KF and the ablation on M fresh realisations (mc.seed=0) and writes ``FILE.eval.json`` with
+their final RMS errors. ``filter=nnkf
 filter.nnkf_weights=FILE`` then runs it like any filter.
 """
 
@@ -86,10 +95,11 @@ class Network:
         self.y_mean, self.y_std = np.asarray(data["y_mean"]), np.asarray(data["y_std"])
         self.sigma_t = np.asarray(data["sigma_t"])  # (T_s,) s
         self.sigma = np.asarray(data["sigma"])  # (T_s, n)
-        self.sigma_pred = np.asarray(data["sigma_pred"])  # (epochs, n) mean σ⁻ per epoch
+        self.k_mean = np.asarray(data["k_mean"], dtype=np.float64)  # (epochs, n·m)
+        self.k_std = np.asarray(data["k_std"], dtype=np.float64)  # (epochs, n·m)
 
-    def normalised_gain(self, feat):
-        """K in σ units, K_ij √R_j / σ⁻_i (flattened n·m), for a feature vector (JAX)."""
+    def residual(self, feat):
+        """The network's standardised gain residual (n·m,) for a feature vector (JAX)."""
         import jax.numpy as jnp
 
         h = (feat - self.x_mean) / self.x_std
@@ -99,18 +109,13 @@ class Network:
                 h = jnp.tanh(h)
         return h * self.y_std + self.y_mean
 
-    def gain(self, feat, sigma_pred, sqrt_r):
-        """K (n, m) from the features, the predicted σ (n,) and √diag R (m,)."""
-        g = self.normalised_gain(feat).reshape(sigma_pred.shape[0], sqrt_r.shape[0])
-        return g * sigma_pred[:, None] / sqrt_r[None, :]
-
-    def sigma_pred_at(self, k):
-        """(n,) the training ensemble's mean predicted σ at epoch index k (0-based; the
-        last one beyond the trained duration)."""
+    def gain(self, feat, k):
+        """K (n·m, flattened row-major (n, m)) at epoch index k (0-based; beyond the trained
+        duration the last epoch's schedule) for a feature vector (JAX, traceable)."""
         import jax.numpy as jnp
 
-        i = jnp.clip(jnp.asarray(k).astype(jnp.int32), 0, self.sigma_pred.shape[0] - 1)
-        return jnp.asarray(self.sigma_pred)[i]
+        i = jnp.clip(jnp.asarray(k).astype(jnp.int32), 0, self.k_mean.shape[0] - 1)
+        return jnp.asarray(self.k_mean)[i] + jnp.asarray(self.k_std)[i] * self.residual(feat)
 
     def sigma_at(self, t):
         """(n,) the KF schedule σ at time t (s): the last stored time ≤ t (first before)."""
@@ -164,9 +169,9 @@ def check(study) -> Network:
 
 
 def collect(study, n: int, seed: int, every: int = 1):
-    """Run the KF of ``study`` on n realisations; return (X (samples, 17), Y (samples,
-    n·m) the gains in σ units, σ time (T_s,), RMS σ (T_s, n), mean σ⁻ per epoch
-    (epochs, n)), with every ``every``-th epoch's gain."""
+    """Run the KF of ``study`` on n realisations. Returns (X (samples, 17), Y (samples, n·m)
+    the standardised gain residuals (K − K̄_k)/S_k, σ time (T_s,), RMS σ (T_s, n), K̄ and S
+    (epochs, n·m)), with every ``every``-th epoch's sample (the schedule has every epoch)."""
     import jax
     import jax.numpy as jnp
 
@@ -180,23 +185,24 @@ def collect(study, n: int, seed: int, every: int = 1):
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(jnp.arange(n))
     carry = jax.jit(jax.vmap(eng.init_one))(keys)
     step = jax.jit(jax.vmap(lambda c, j0: eng.advance_one(c, j0, n_store), in_axes=(0, None)))
-    xs, ys, sig, sig_pred = [], [], [], []
+    xs, ys, sig, k_mean, k_std = [], [], [], [], []
     for k in range(n_epochs // chunk):
-        carry, (hist, aux) = step(carry, jnp.asarray(k * chunk, dtype=jnp.int64))
-        feat, gain, s_pred, sqrt_r = (np.asarray(a).reshape((n, chunk) + a.shape[3:])
-                                      for a in aux)
-        g = gain.reshape(n, chunk, s_pred.shape[-1], sqrt_r.shape[-1])
-        g = g * sqrt_r[:, :, None, :] / s_pred[:, :, :, None]
+        carry, (hist, (feat, gain)) = step(carry, jnp.asarray(k * chunk, dtype=jnp.int64))
+        feat = np.asarray(feat).reshape(n, chunk, N_FEATURES)
+        gain = np.asarray(gain).reshape(n, chunk, -1)
+        mean, std = gain.mean(axis=0), gain.std(axis=0)
+        std = np.where(std > 0, std, 1.0)  # a gain the same in every realisation
+        y = (gain - mean) / std
         xs.append(feat[:, ::every].reshape(-1, N_FEATURES))
-        ys.append(g[:, ::every].reshape(-1, g.shape[2] * g.shape[3]))
+        ys.append(y[:, ::every].reshape(-1, y.shape[-1]))
         sig.append(np.asarray(hist.sigma))  # (n, n_store, states)
-        sig_pred.append(s_pred.mean(axis=0))
+        k_mean.append(mean), k_std.append(std)
     sigma = np.concatenate(sig, axis=1)
     t_s = (np.arange(sigma.shape[1]) + 1) * eng.store_every * eng.dt
     # σ at t is the schedule's last entry ≤ t; t = 0 takes the first stored σ
     rms = np.sqrt((np.concatenate([sigma[:, :1], sigma], axis=1) ** 2).mean(axis=0))
     return (np.concatenate(xs), np.concatenate(ys), np.concatenate([[0.0], t_s]), rms,
-            np.concatenate(sig_pred))
+            np.concatenate(k_mean), np.concatenate(k_std))
 
 
 def fit(x, y, hidden: int = 32, steps: int = 4000, batch: int = 4096, lr: float = 3e-3,
@@ -244,7 +250,7 @@ def fit(x, y, hidden: int = 32, steps: int = 4000, batch: int = 4096, lr: float 
     return params, (x_mean, x_std, y_mean, y_std), final
 
 
-def save(path: Path, params, stats, sigma_t, sigma, sigma_pred, meta: dict) -> None:
+def save(path: Path, params, stats, sigma_t, sigma, k_mean, k_std, meta: dict) -> None:
     """Write the weights file atomically (temp file in the same directory, then rename)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {f"w{i}": np.asarray(w) for i, (w, _) in enumerate(params)}
@@ -255,8 +261,8 @@ def save(path: Path, params, stats, sigma_t, sigma, sigma_pred, meta: dict) -> N
     os.close(fd)
     try:
         with open(tmp, "wb") as fh:
-            np.savez(fh, sigma_t=sigma_t, sigma=sigma, sigma_pred=sigma_pred,
-                     meta=np.asarray(json.dumps(meta)),
+            np.savez_compressed(fh, sigma_t=sigma_t, sigma=sigma, k_mean=k_mean,
+                                k_std=k_std, meta=np.asarray(json.dumps(meta)),
                      **arrays)
         os.replace(tmp, path)
     finally:
@@ -311,7 +317,7 @@ def main(argv=None) -> int:
         return 2
     out = Path(a.out)
     t0 = time.perf_counter()
-    x, y, sigma_t, sigma, sigma_pred = collect(study, a.n, a.seed, a.every)
+    x, y, sigma_t, sigma, k_mean, k_std = collect(study, a.n, a.seed, a.every)
     t_collect = time.perf_counter() - t0
     params, stats, loss = fit(x, y, a.hidden, a.steps)
     t_fit = time.perf_counter() - t0 - t_collect
@@ -319,19 +325,25 @@ def main(argv=None) -> int:
             "n_train": a.n, "train_seed": a.seed, "samples": int(x.shape[0]),
             "hidden": a.hidden, "steps": a.steps, "train_loss": loss,
             "overrides": a.overrides, "collect_s": t_collect, "fit_s": t_fit}
-    save(out, params, stats, sigma_t, sigma, sigma_pred, meta)
+    save(out, params, stats, sigma_t, sigma, k_mean, k_std, meta)
+    # the ablation: the schedule K̄_k alone (network output zeroed)
+    ablation = Path(str(out).removesuffix(".npz") + ".schedule_only.npz")
+    zero = [(np.zeros_like(w), np.zeros_like(b)) for w, b in params]
+    save(ablation, zero, (stats[0], stats[1], np.zeros_like(stats[2]), stats[3]), sigma_t,
+         sigma, k_mean, k_std, dict(meta, ablation="schedule only"))
     print(f"tacmc.nnkf: {x.shape[0]} gains from {a.n} KF runs ({t_collect:.0f} s), fit "
           f"{a.steps} steps ({t_fit:.0f} s), standardised loss {loss:.4f} → {out}")
     if a.eval:
         from tacmc import engine
 
         ev = {}
-        for name in ("kf", "nnkf"):
+        for label, name, weights in (("kf", "kf", out), ("nnkf", "nnkf", out),
+                                     ("schedule_only", "nnkf", ablation)):
             st = replace(study, filter=replace(study.filter, name=name,
-                                               nnkf_weights=str(out)))
+                                               nnkf_weights=str(weights)))
             r = engine.run(st, a.eval, seed=app.mc.seed, progress=False)
-            ev[name] = {"final_rms": final_rms(r), "diverged": int(r["diverged"].sum()),
-                        "wall_s": r["wall_s"]}
+            ev[label] = {"final_rms": final_rms(r), "diverged": int(r["diverged"].sum()),
+                         "wall_s": r["wall_s"]}
         ev["meta"] = meta
         ev["n_eval"], ev["eval_seed"] = a.eval, app.mc.seed
         Path(str(out) + ".eval.json").write_text(json.dumps(ev, indent=1))
@@ -341,7 +353,8 @@ def main(argv=None) -> int:
         for q in ev["kf"]["final_rms"]:
             if q.split("_")[0] in ("mu", "phi"):
                 print(f"  {q:6s} kf {ev['kf']['final_rms'][q] / ARCMIN:7.3f}   nnkf "
-                      f"{ev['nnkf']['final_rms'][q] / ARCMIN:7.3f}")
+                      f"{ev['nnkf']['final_rms'][q] / ARCMIN:7.3f}   schedule only "
+                      f"{ev['schedule_only']['final_rms'][q] / ARCMIN:7.3f}")
     return 0
 
 

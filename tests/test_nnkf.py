@@ -34,8 +34,9 @@ def _tiny_weights(tmp_path, study, n_out):
     y = rng.standard_normal((64, n_out)) * 1e-3
     params, stats, loss = nnkf.fit(x, y, hidden=4, steps=2, batch=8)
     path = tmp_path / "w.npz"
-    nnkf.save(path, params, stats, np.array([0.0, 1.0]), np.ones((2, 15)),
-              np.full((3, 15), 2.0),
+    k_mean = np.tile(np.arange(n_out, dtype=float), (3, 1)) * 1e-3
+    nnkf.save(path, params, stats, np.array([0.0, 1.0]), np.ones((2, 15)), k_mean,
+              np.full((3, n_out), 2.0),
               {"identity": nnkf.identity(study), "trained_duration_s": 600.0})
     return path, params, stats
 
@@ -50,12 +51,10 @@ def test_weights_file_round_trip_is_atomic_and_exact(tmp_path):
     for i, (w, b) in enumerate(params):
         h = h @ np.asarray(w) + np.asarray(b)
         h = np.tanh(h) if i < len(params) - 1 else h
-    np.testing.assert_allclose(np.asarray(net.normalised_gain(feat)), h * ys + ym, rtol=1e-12)
-    # the gain in state / measurement units: × σ⁻_i / √R_j
-    sqrt_r = jnp.arange(1.0, 7.0)
-    k = np.asarray(net.gain(feat, net.sigma_pred_at(10), sqrt_r))
-    np.testing.assert_allclose(k, (h * ys + ym).reshape(15, 6) * 2.0 / np.arange(1.0, 7.0),
-                               rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(net.residual(feat)), h * ys + ym, rtol=1e-12)
+    # K = K̄_k + S_k ⊙ residual; beyond the schedule its last epoch
+    k = np.asarray(net.gain(feat, 10))
+    np.testing.assert_allclose(k, np.arange(90) * 1e-3 + 2.0 * (h * ys + ym), rtol=1e-12)
     assert net.meta["identity"]["matching"] == "vel_rate"
     np.testing.assert_array_equal(np.asarray(net.sigma_at(0.5)), np.ones(15))
 
@@ -80,29 +79,27 @@ def test_recorded_gain_is_the_kfs_and_a_network_run_is_finite(tmp_path):
     gain the engine's KF epoch computes; a short nnkf run with a file fitted to those gains
     gives finite estimates and the schedule's σ."""
     study = Study(ChainConfig(duration_s=2.0), FilterConfig(matching="vel_rate", chunk_s=2.0))
-    x, y, sigma_t, sigma, sigma_pred = nnkf.collect(study, 2, seed=5, every=1)
+    x, y, sigma_t, sigma, k_mean, k_std = nnkf.collect(study, 2, seed=5, every=1)
     assert x.shape == (2 * 20, nnkf.N_FEATURES) and y.shape == (2 * 20, 15 * 6)
     assert np.all(np.isfinite(x)) and np.all(np.isfinite(y))
-    assert sigma.shape == (3, 15) and sigma_t[0] == 0.0 and sigma_pred.shape == (20, 15)
-    # the first sample is the engine's KF epoch 0, in σ units
+    assert sigma.shape == (3, 15) and sigma_t[0] == 0.0 and k_mean.shape == (20, 90)
+    # the first sample is the engine's KF epoch 0, as a residual on the schedule
     eng = engine.build(study, record_gain=True)
     real = eng.chain.draw(jax.random.fold_in(jax.random.key(5), 0))
     c0 = eng.chain.init(real)
     c1, out = eng.chain.epoch(real, c0, 0)
     f0 = eng.filter_init(c0)
-    *_, (feat, gain, s_pred, sqrt_r) = eng.filter_epoch(real, f0, c1, out)
+    *_, (feat, gain) = eng.filter_epoch(real, f0, c1, out)
     np.testing.assert_allclose(np.asarray(feat), x[0], rtol=1e-12, atol=0)
-    k = np.asarray(gain).reshape(15, 6)
-    np.testing.assert_allclose(k * np.asarray(sqrt_r)[None] / np.asarray(s_pred)[:, None],
-                               y[0].reshape(15, 6), rtol=1e-12, atol=0)
-    # σ⁻ at epoch 0 is that of P⁻ = ΦP₀Φᵀ + Q: at least P₀'s σ for the constant μ
-    mu = eng.layout.sl("mu")
-    assert np.all(np.asarray(s_pred)[mu] >= np.sqrt(np.diag(np.asarray(f0.kf.p)))[mu])
+    np.testing.assert_allclose(k_mean[0] + k_std[0] * y[0], np.asarray(gain), rtol=1e-9,
+                               atol=1e-15)
+    # two realisations: the standardised residuals are ±1 (or 0 where both agree)
+    assert np.all(np.isclose(np.abs(y), 1.0) | (y == 0.0))
     # the last sample of realisation 1 is its 20th epoch (the order of the reshape)
     assert np.all(x[20:, 0] > 0) and x[39, 0] == pytest.approx(2.0 / 2.0)
     params, stats, _ = nnkf.fit(x, y, hidden=8, steps=50, batch=32)
     path = tmp_path / "w.npz"
-    nnkf.save(path, params, stats, sigma_t, sigma, sigma_pred,
+    nnkf.save(path, params, stats, sigma_t, sigma, k_mean, k_std,
               {"identity": nnkf.identity(study), "trained_duration_s": 2.0})
     st = replace(study, filter=replace(study.filter, name="nnkf", nnkf_weights=str(path)))
     r = engine.run(st, 2, seed=9, progress=False)
