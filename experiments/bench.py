@@ -1,8 +1,9 @@
 """tacmc benchmark suite (``make bench``): speed, scale, a side-by-side baseline, a roofline.
 
-    python experiments/bench.py [--quick] [--cases B1,B2,scaling,baseline,roofline,stacking]
-                                [--n 1000] [--duration 600] [--scaling-n 100,1000,10000]
-                                [--scaling-t 300,600,1200] [--repeats 1] [--out bench_results]
+    python experiments/bench.py [--quick]
+        [--cases B1,B2,dispatch,baseline,roofline,scaling,stacking] [--n 1000]
+        [--duration 600] [--scaling-n 100,1000,10000] [--scaling-t 300,600,1200]
+        [--scaling-grid "100:300,600;1000:30,60"] [--repeats 1] [--out bench_results] [--tag X]
 
 Cases (every timed case runs in its own spawned Python process, so that its peak RSS —
 ``resource.getrusage`` of that process — is its own and compilation state does not leak):
@@ -27,8 +28,14 @@ Cases (every timed case runs in its own spawned Python process, so that its peak
   vmap + scan, and their ratio, measured in the same run.
 * **roofline** — FLOPs per filter step by formula and by XLA's cost analysis; achieved
   fraction of the machine's FP64 peak for the KF alone and for the filter stage of B1.
+* **dispatch** — both cores: the chain program on every device dispatched serially (as
+  ``engine.run`` does) and from one thread per device, alternately, outputs compared bit
+  for bit; prints when the serial dispatch loop returns (at once = asynchronous).
 * **stacking** — a scan stacking small outputs at doubling lengths stays linear
   (DESIGN.md §5: quadratic in jaxlib ≥ 0.11.1).
+
+Every timed region reports wall and CPU seconds (``time.process_time``, all threads) and
+the 1-min load average around it: on a shared machine CPU seconds are the steadier figure.
 
 ``--quick`` runs every case at small sizes, to check that the suite works (seconds to a
 few minutes); the figures it prints are not the README's. Results: ``bench_results/
