@@ -1,42 +1,37 @@
-"""Neural-network-aided Kalman filter: a small network in place of the KF's gain.
+"""Neural-network-aided Kalman filter: a small network in place of the KF's covariance.
 
-The KF spends most of its per-epoch work on the covariance (ΦPΦᵀ, HPHᵀ, the Joseph form,
-a Cholesky factor of S): O(n³) for n states. Once tuned, its gain K_k is a smooth function
-of how far the alignment has come and of the geometry the measurement and transition
-matrices see. ``nnkf`` learns that function from Monte Carlo runs of the KF and then runs
-only the state part:
+The KF spends most of its per-epoch work propagating its covariance (ΦPΦᵀ, the Joseph
+form, Cholesky factors): O(n³) for n states. ``nnkf`` runs only the state part and takes
+the predicted covariance from a network:
 
-    x⁻ = Φ x,    K = g_θ(features),    x⁺ = x⁻ + K (z − H x⁻)
+    x⁻ = Φ x,    P̂⁻ = D L Lᵀ D,    K = P̂⁻Hᵀ(HP̂⁻Hᵀ + R)⁻¹,    x⁺ = x⁻ + K (z − H x⁻)
 
-features (17, dimensionless): t / T_train, log(1 + t/10 s) / log(1 + T_train/10 s),
+with D = diag σ̄⁻_k (the training ensemble's mean predicted σ at epoch k, a schedule in the
+weights file) and L (lower triangular, n(n+1)/2 numbers) the network's estimate of the
+Cholesky factor of the KF's predicted correlation matrix D⁻¹P⁻D⁻¹ — so P̂⁻ is positive
+semi-definite by construction and K is the gain of some covariance, which keeps the loop
+stable where an imperfect gain need not be. The network g_θ: 17 → H → H → n(n+1)/2
+(tanh, H = 32) is trained (Adam, :mod:`optax`) by least squares on standardised targets,
+from the features (17, dimensionless): t / T_train, log(1 + t/10 s) / log(1 + T_train/10 s),
 C_m^{s0}ᵀ ω_m / (0.2 rad/s) (the master rate in slave axes, the rate rows' [ω̄×]),
-f^n / g (the velocity rows' [f×] coupling), vec Ĉ_s^n (the bias and noise directions).
-The gain is learnt as a residual on the training ensemble's gain schedule:
+f^n / g (the velocity rows' [f×] coupling), vec Ĉ_s^n.
 
-    K_k = K̄_k + S_k ⊙ g_θ(features)
-
-with K̄_k, S_k the mean and standard deviation over the training realisations of the KF's
-gain at epoch k (element by element; the schedule in the weights file), and g_θ a
-17 → H → H → n·m multilayer perceptron (tanh, H = 32) trained (Adam, :mod:`optax`) by least
-squares on the standardised residual (K − K̄_k)/S_k. The raw gains fall by orders of
-magnitude as the filter converges: a network fit to them (first version) fitted the first
-seconds only (held out, heading 13.4′ where the KF has 1.85′); fit in σ units K√R/σ⁻ it
-turned small relative errors into gains that made the loop unstable (μ diverged). On the
-schedule, an imperfect network can only move the gain by about the spread the KF's own
-gains have at that epoch. ``K̄_k`` alone (the network's output zeroed) is the
-"schedule only" ablation the train command evaluates too.
+Two designs that learnt the gain itself failed on held-out runs and are recorded in
+docs/filter.md: a fit to the raw gains fitted the first seconds only, and the gain's rate
+rows change sign with the sway phase, so a gain schedule plus a residual network, or gains
+in σ units, gave unstable loops.
 
 Its σ (for tables and NEES) is not propagated: it is the training ensemble's RMS KF σ at
-that time, per state, as a diagonal P — stated in every result as "σ from the KF schedule".
+that time, per state, as a diagonal P.
 
 ``python -m tacmc.nnkf train [--out FILE] [--n N] [--seed S] [--hidden H] [--steps K]
 [--eval M] [hydra overrides…]`` runs the KF on N realisations (seeds S…, distinct from the
 studies' default mc.seed=0), trains, writes the weights file (``.npz``: parameters,
-normalisation, gain and σ schedules and the study identity it is valid for) and its
-schedule-only ablation ``FILE.schedule_only.npz`` atomically, then runs the KF, the NN-aided
-KF and the ablation on M fresh realisations (mc.seed=0) and writes ``FILE.eval.json`` with
-their final RMS errors. ``filter=nnkf
-filter.nnkf_weights=FILE`` then runs it like any filter.
+normalisation, σ schedules and the study identity it is valid for) and its ablation
+``FILE.schedule_only.npz`` (network output zeroed: the training set's mean correlation with
+the σ̄⁻ schedule) atomically, then runs the KF, the NN-aided KF and the ablation on M fresh
+realisations (mc.seed=0) and writes ``FILE.eval.json`` with their final RMS errors.
+``filter=nnkf filter.nnkf_weights=FILE`` then runs it like any filter.
 """
 
 from __future__ import annotations
@@ -95,11 +90,10 @@ class Network:
         self.y_mean, self.y_std = np.asarray(data["y_mean"]), np.asarray(data["y_std"])
         self.sigma_t = np.asarray(data["sigma_t"])  # (T_s,) s
         self.sigma = np.asarray(data["sigma"])  # (T_s, n)
-        self.k_mean = np.asarray(data["k_mean"], dtype=np.float64)  # (epochs, n·m)
-        self.k_std = np.asarray(data["k_std"], dtype=np.float64)  # (epochs, n·m)
+        self.sigma_pred = np.asarray(data["sigma_pred"])  # (epochs, n) mean σ⁻ per epoch
 
-    def residual(self, feat):
-        """The network's standardised gain residual (n·m,) for a feature vector (JAX)."""
+    def output(self, feat):
+        """The network's estimate of the lower-triangular factor L, (n(n+1)/2,) (JAX)."""
         import jax.numpy as jnp
 
         h = (feat - self.x_mean) / self.x_std
@@ -109,13 +103,17 @@ class Network:
                 h = jnp.tanh(h)
         return h * self.y_std + self.y_mean
 
-    def gain(self, feat, k):
-        """K (n·m, flattened row-major (n, m)) at epoch index k (0-based; beyond the trained
-        duration the last epoch's schedule) for a feature vector (JAX, traceable)."""
+    def covariance(self, feat, k):
+        """P̂⁻ = D L Lᵀ D (n, n) at epoch index k (0-based; beyond the trained duration the
+        last epoch's σ̄⁻) for a feature vector (JAX, traceable)."""
         import jax.numpy as jnp
 
-        i = jnp.clip(jnp.asarray(k).astype(jnp.int32), 0, self.k_mean.shape[0] - 1)
-        return jnp.asarray(self.k_mean)[i] + jnp.asarray(self.k_std)[i] * self.residual(feat)
+        n = self.sigma_pred.shape[1]
+        rows, cols = np.tril_indices(n)
+        low = jnp.zeros((n, n)).at[rows, cols].set(self.output(feat))
+        i = jnp.clip(jnp.asarray(k).astype(jnp.int32), 0, self.sigma_pred.shape[0] - 1)
+        dl = jnp.asarray(self.sigma_pred)[i][:, None] * low
+        return dl @ dl.T
 
     def sigma_at(self, t):
         """(n,) the KF schedule σ at time t (s): the last stored time ≤ t (first before)."""
@@ -169,9 +167,10 @@ def check(study) -> Network:
 
 
 def collect(study, n: int, seed: int, every: int = 1):
-    """Run the KF of ``study`` on n realisations. Returns (X (samples, 17), Y (samples, n·m)
-    the standardised gain residuals (K − K̄_k)/S_k, σ time (T_s,), RMS σ (T_s, n), K̄ and S
-    (epochs, n·m)), with every ``every``-th epoch's sample (the schedule has every epoch)."""
+    """Run the KF of ``study`` on n realisations. Returns (X (samples, 17), Y (samples,
+    n(n+1)/2) the Cholesky factors of the predicted correlation D⁻¹P⁻D⁻¹ with D the
+    ensemble's mean σ⁻ at that epoch, σ time (T_s,), RMS σ (T_s, n), mean σ⁻ (epochs, n)),
+    with every ``every``-th epoch's sample (the schedule has every epoch)."""
     import jax
     import jax.numpy as jnp
 
@@ -185,24 +184,25 @@ def collect(study, n: int, seed: int, every: int = 1):
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(jnp.arange(n))
     carry = jax.jit(jax.vmap(eng.init_one))(keys)
     step = jax.jit(jax.vmap(lambda c, j0: eng.advance_one(c, j0, n_store), in_axes=(0, None)))
-    xs, ys, sig, k_mean, k_std = [], [], [], [], []
+    rows, cols = np.tril_indices(eng.layout.n)
+    xs, ys, sig, sig_pred = [], [], [], []
     for k in range(n_epochs // chunk):
-        carry, (hist, (feat, gain)) = step(carry, jnp.asarray(k * chunk, dtype=jnp.int64))
+        carry, (hist, (feat, p_pred)) = step(carry, jnp.asarray(k * chunk, dtype=jnp.int64))
         feat = np.asarray(feat).reshape(n, chunk, N_FEATURES)
-        gain = np.asarray(gain).reshape(n, chunk, -1)
-        mean, std = gain.mean(axis=0), gain.std(axis=0)
-        std = np.where(std > 0, std, 1.0)  # a gain the same in every realisation
-        y = (gain - mean) / std
+        p_pred = np.asarray(p_pred).reshape(n, chunk, eng.layout.n, eng.layout.n)
+        d = np.sqrt(np.diagonal(p_pred, axis1=2, axis2=3)).mean(axis=0)  # (chunk, n)
+        corr = p_pred / (d[None, :, :, None] * d[None, :, None, :])
+        low = np.linalg.cholesky(corr)[..., rows, cols]  # (n, chunk, n(n+1)/2)
         xs.append(feat[:, ::every].reshape(-1, N_FEATURES))
-        ys.append(y[:, ::every].reshape(-1, y.shape[-1]))
+        ys.append(low[:, ::every].reshape(-1, low.shape[-1]))
         sig.append(np.asarray(hist.sigma))  # (n, n_store, states)
-        k_mean.append(mean), k_std.append(std)
+        sig_pred.append(d)
     sigma = np.concatenate(sig, axis=1)
     t_s = (np.arange(sigma.shape[1]) + 1) * eng.store_every * eng.dt
     # σ at t is the schedule's last entry ≤ t; t = 0 takes the first stored σ
     rms = np.sqrt((np.concatenate([sigma[:, :1], sigma], axis=1) ** 2).mean(axis=0))
     return (np.concatenate(xs), np.concatenate(ys), np.concatenate([[0.0], t_s]), rms,
-            np.concatenate(k_mean), np.concatenate(k_std))
+            np.concatenate(sig_pred))
 
 
 def fit(x, y, hidden: int = 32, steps: int = 4000, batch: int = 4096, lr: float = 3e-3,
@@ -250,7 +250,7 @@ def fit(x, y, hidden: int = 32, steps: int = 4000, batch: int = 4096, lr: float 
     return params, (x_mean, x_std, y_mean, y_std), final
 
 
-def save(path: Path, params, stats, sigma_t, sigma, k_mean, k_std, meta: dict) -> None:
+def save(path: Path, params, stats, sigma_t, sigma, sigma_pred, meta: dict) -> None:
     """Write the weights file atomically (temp file in the same directory, then rename)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {f"w{i}": np.asarray(w) for i, (w, _) in enumerate(params)}
@@ -261,8 +261,8 @@ def save(path: Path, params, stats, sigma_t, sigma, k_mean, k_std, meta: dict) -
     os.close(fd)
     try:
         with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, sigma_t=sigma_t, sigma=sigma, k_mean=k_mean,
-                                k_std=k_std, meta=np.asarray(json.dumps(meta)),
+            np.savez_compressed(fh, sigma_t=sigma_t, sigma=sigma, sigma_pred=sigma_pred,
+                                meta=np.asarray(json.dumps(meta)),
                      **arrays)
         os.replace(tmp, path)
     finally:
@@ -317,7 +317,7 @@ def main(argv=None) -> int:
         return 2
     out = Path(a.out)
     t0 = time.perf_counter()
-    x, y, sigma_t, sigma, k_mean, k_std = collect(study, a.n, a.seed, a.every)
+    x, y, sigma_t, sigma, sigma_pred = collect(study, a.n, a.seed, a.every)
     t_collect = time.perf_counter() - t0
     params, stats, loss = fit(x, y, a.hidden, a.steps)
     t_fit = time.perf_counter() - t0 - t_collect
@@ -325,12 +325,11 @@ def main(argv=None) -> int:
             "n_train": a.n, "train_seed": a.seed, "samples": int(x.shape[0]),
             "hidden": a.hidden, "steps": a.steps, "train_loss": loss,
             "overrides": a.overrides, "collect_s": t_collect, "fit_s": t_fit}
-    save(out, params, stats, sigma_t, sigma, k_mean, k_std, meta)
-    # the ablation: the schedule K̄_k alone (network output zeroed)
+    save(out, params, stats, sigma_t, sigma, sigma_pred, meta)
+    # the ablation: the network output zeroed (the mean correlation with the σ̄⁻ schedule)
     ablation = Path(str(out).removesuffix(".npz") + ".schedule_only.npz")
     zero = [(np.zeros_like(w), np.zeros_like(b)) for w, b in params]
-    save(ablation, zero, (stats[0], stats[1], np.zeros_like(stats[2]), stats[3]), sigma_t,
-         sigma, k_mean, k_std, dict(meta, ablation="schedule only"))
+    save(ablation, zero, stats, sigma_t, sigma, sigma_pred, dict(meta, ablation="schedule only"))
     print(f"tacmc.nnkf: {x.shape[0]} gains from {a.n} KF runs ({t_collect:.0f} s), fit "
           f"{a.steps} steps ({t_fit:.0f} s), standardised loss {loss:.4f} → {out}")
     if a.eval:
