@@ -85,6 +85,12 @@ def large_study(sweep: Path) -> str:
         cell = ts
         for c, v in zip(by, key, strict=True):
             cell = cell[cell[c] == v]
+        phz = cell[cell["quantity"] == "phi_z"].sort_values("t_s")
+        above = phz["rms"].to_numpy() >= 5 * ARCMIN
+        t = phz["t_s"].to_numpy()
+        row["φ_z RMS < 5′ from s"] = (t[0] if not above.any() else
+                                      t[np.nonzero(above)[0][-1] + 1]
+                                      if np.nonzero(above)[0][-1] + 1 < len(t) else np.inf)
         if "nees_mean" in cell.columns:
             last = cell[cell["t_s"] == cell["t_s"].max()]
             row["final mean NEES"] = float(last["nees_mean"].dropna().iloc[0])
@@ -94,8 +100,10 @@ def large_study(sweep: Path) -> str:
             "```\npython -m tacmc -m scenario=moored_large_heading filter=kf,ukf,ssukf "
             "filter.feedback=open,closed mc.n_realisations=1000 chain.duration_s=300 "
             f"hydra.sweep.dir={sweep}\npython experiments/filter_family.py large {sweep}\n```"
-            "\n\nFinal RMS error and RMS filter σ (arcmin) at 300 s; convergence = median "
-            "time after which |φ_z| stays below 1′ (inf: most never did); the 95 % interval "
+            "\n\nFinal RMS error and RMS filter σ (arcmin) at 300 s; conv. = median time "
+            "after which a realisation's |φ_z| stays below 1′ (inf: most never did); "
+            "'φ_z RMS < 5′ from' = the time after which the ensemble RMS of φ_z stays below "
+            "5′ (inf: never); the 95 % interval "
             "of the mean NEES for 15 states and 1000 realisations is about 14.3–15.7.\n\n"
             + report.to_markdown(df, ".3g") + "\n")
     (OUT / "large_heading.md").write_text(text)
