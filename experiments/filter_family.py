@@ -1,12 +1,13 @@
 """Studies of the filter family that the closing tables quote.
 
-    python experiments/filter_family.py p0 [--n 256] [--duration 300]
+    python experiments/filter_family.py p0 [--setup matched|paper] [--n 256] [--duration 300]
     python experiments/filter_family.py large SWEEP_DIR
 
-``p0``: the paper's case (vel_rate) with the initial covariance right and 10× too small
-(σ × 10^-½), KF against the fading-memory KF: final mean NEES (with its 95 % χ² interval
-for the ensemble mean), the fraction of stored times inside it, and the final RMS and σ of
-φ_z, μ (arcmin). Writes ``docs/results/fmkf_p0.md``.
+``p0``: the initial covariance right and 10× too small (σ × 10^-½), KF against the
+fading-memory KF, in the set-up where the model matches the truth (``--setup matched``) or
+the paper's case (``--setup paper``): final mean NEES (with its 95 % χ² interval for the
+ensemble mean), the fraction of stored times inside it, and the final RMS and σ of φ_z, μ
+(arcmin). Writes ``docs/results/fmkf_p0_SETUP.md``.
 
 ``large``: reads the sweep of ``python -m tacmc -m scenario=moored_large_heading
 filter=kf,ukf,ssukf filter.feedback=open,closed mc.n_realisations=1000 chain.duration_s=300
@@ -40,12 +41,27 @@ def _nees_bounds(dof: int, n: int):
     return lo / n, hi / n
 
 
-def p0_study(n: int, duration: float) -> str:
+def _matched_chain(duration: float) -> ChainConfig:
+    """The model-matches-the-truth set-up of tests/test_filter.py's consistency checks: μ
+    drawn from the filter's prior, random-constant slave biases (estimated: 21 states),
+    flexure 5′ without its lever arm, navigation-grade master."""
+    c = ChainConfig(duration_s=duration)
+    c.sensors.master_imu = "master_navigation"
+    c.sensors.slave_imu = "paper_slave_random"
+    c.errors.mu_arcmin, c.errors.mu_sigma_arcmin = [0.0] * 3, [5.0] * 3
+    c.errors.flexure_sigma_arcmin = [5.0] * 3
+    c.errors.flexure_lever_arm = False
+    return c
+
+
+def p0_study(n: int, duration: float, setup: str) -> str:
     rows = []
     for scale_name, scale in (("right", 1.0), ("10× too small", 10 ** -0.5)):
         for name in ("kf", "fmkf"):
-            st = Study(ChainConfig(duration_s=duration),
-                       FilterConfig(name=name, matching="vel_rate", p0_sigma_scale=scale))
+            chain = _matched_chain(duration) if setup == "matched" else ChainConfig(
+                duration_s=duration)
+            st = Study(chain, FilterConfig(name=name, matching="vel_rate", p0_sigma_scale=scale,
+                                           bias_states=setup == "matched"))
             r = engine.run(st, n, seed=0, progress=False)
             ok = ~r["diverged"]
             q = r["quantities"]
@@ -61,10 +77,14 @@ def p0_study(n: int, duration: float) -> str:
             rows.append(row)
             print(row, file=sys.stderr, flush=True)
     df = pd.DataFrame(rows)
-    text = (f"# Fading-memory KF against a too-small P₀ ({n} realisations × {duration:g} s, "
-            f"vel_rate, 15 states)\n\n`python experiments/filter_family.py p0 --n {n} "
+    what = ("the model matches the simulated truth (21 states, μ from the prior, no flexure "
+            "lever arm, navigation master)" if setup == "matched" else
+            "the paper's case (15 states; its model does not match the truth: vel_rate is "
+            "inconsistent even with the right P₀)")
+    text = (f"## {setup}: {what}\n\n{n} realisations × {duration:g} s, vel_rate. "
+            f"`python experiments/filter_family.py p0 --setup {setup} --n {n} "
             f"--duration {duration:g}`\n\n" + report.to_markdown(df, ".3g") + "\n")
-    (OUT / "fmkf_p0.md").write_text(text)
+    (OUT / f"fmkf_p0_{setup}.md").write_text(text)
     return text
 
 
@@ -116,10 +136,11 @@ def main(argv=None) -> int:
     a1 = sub.add_parser("p0")
     a1.add_argument("--n", type=int, default=256)
     a1.add_argument("--duration", type=float, default=300.0)
+    a1.add_argument("--setup", choices=("matched", "paper"), default="matched")
     a2 = sub.add_parser("large")
     a2.add_argument("sweep", type=Path)
     a = ap.parse_args(argv)
-    print(p0_study(a.n, a.duration) if a.study == "p0" else large_study(a.sweep))
+    print(p0_study(a.n, a.duration, a.setup) if a.study == "p0" else large_study(a.sweep))
     return 0
 
 

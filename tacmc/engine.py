@@ -251,7 +251,7 @@ def build(study: Study, record_gain: bool = False):
     """Close the engine's functions over a validated study.
 
     ``record_gain`` (KF only, for :func:`tacmc.nnkf.collect`): ``advance_one`` also returns,
-    for every epoch, the NN-aided KF's features and the KF's predicted covariance P⁻."""
+    for every epoch, the NN-aided KF's features and the KF's gain K (n·m, flattened)."""
     validate_study(study)
     if record_gain and study.filter.name != "kf":
         raise ValueError("record_gain needs filter.name='kf'")
@@ -356,9 +356,9 @@ def build(study: Study, record_gain: bool = False):
             w_ref = c_s0_m.T @ master_rate
             feat = nnkf.features(out.t, net.meta["trained_duration_s"] if net is not None
                                  else cfg.duration_s, w_ref, f_n, c_s_n)
-        if net is not None:  # x⁻ = Φx, x⁺ = x⁻ + K(z − Hx⁻), K from the network's P̂⁻
+        if net is not None:  # x⁻ = Φx, x⁺ = x⁻ + K(z − Hx⁻), K from the network
             x_pred = phi_m @ fcar.kf.x
-            k_nn, _ = kf.gain(net.covariance(feat, fcar.k), h_all, r_all)
+            k_nn = net.gain(feat).reshape(lay.n, n_meas)
             x_new = x_pred + k_nn @ (z_all - h_all @ x_pred)
             p_new = jnp.diag(net.sigma_at(out.t) ** 2)
             ok = jnp.all(jnp.isfinite(x_new)) & ~fcar.kf.diverged
@@ -383,7 +383,9 @@ def build(study: Study, record_gain: bool = False):
         else:
             s = kf.predict(fcar.kf, phi_m, qd)
         if record_gain:
-            aux = (feat, s.p)
+            k_kf, _ = kf.gain(s.p, h_all, r_all, None if fc.shared_noise == "none"
+                              else jnp.concatenate(cs, axis=1))
+            aux = (feat, k_kf.reshape(-1))
         else:
             aux = None
         if sp is None and net is None:

@@ -1,37 +1,34 @@
-"""Neural-network-aided Kalman filter: a small network in place of the KF's covariance.
+"""Neural-network-aided Kalman filter: a small network in place of the KF's gain.
 
-The KF spends most of its per-epoch work propagating its covariance (ΦPΦᵀ, the Joseph
-form, Cholesky factors): O(n³) for n states. ``nnkf`` runs only the state part and takes
-the predicted covariance from a network:
+The KF spends most of its per-epoch work on the covariance (ΦPΦᵀ, HPHᵀ, the Joseph form,
+a Cholesky factor of S): O(n³) for n states. Once tuned, its gain K_k is a smooth function
+of how far the alignment has come and of the geometry the measurement and transition
+matrices see. ``nnkf`` learns that function from Monte Carlo runs of the KF and then runs
+only the state part:
 
-    x⁻ = Φ x,    P̂⁻ = D L Lᵀ D,    K = P̂⁻Hᵀ(HP̂⁻Hᵀ + R)⁻¹,    x⁺ = x⁻ + K (z − H x⁻)
+    x⁻ = Φ x,    K = g_θ(features),    x⁺ = x⁻ + K (z − H x⁻)
 
-with D = diag σ̄⁻_k (the training ensemble's mean predicted σ at epoch k, a schedule in the
-weights file) and L (lower triangular, n(n+1)/2 numbers) the network's estimate of the
-Cholesky factor of the KF's predicted correlation matrix D⁻¹P⁻D⁻¹ — so P̂⁻ is positive
-semi-definite by construction and K is the gain of some covariance, which keeps the loop
-stable where an imperfect gain need not be. The network g_θ: 17 → H → H → n(n+1)/2
-(tanh, H = 32) is trained (Adam, :mod:`optax`) by least squares on standardised targets,
-from the features (17, dimensionless): t / T_train, log(1 + t/10 s) / log(1 + T_train/10 s),
+features (17, dimensionless): t / T_train, log(1 + t/10 s) / log(1 + T_train/10 s),
 C_m^{s0}ᵀ ω_m / (0.2 rad/s) (the master rate in slave axes, the rate rows' [ω̄×]),
-f^n / g (the velocity rows' [f×] coupling), vec Ĉ_s^n.
+f^n / g (the velocity rows' [f×] coupling), vec Ĉ_s^n (the bias and noise directions).
+g_θ: 17 → H → H → n·m multilayer perceptron, tanh, on standardised inputs and outputs,
+trained (Adam, :mod:`optax`) by least squares against the KF's gain recorded every epoch.
 
-Two designs that learnt the gain itself failed on held-out runs and are recorded in
-docs/filter.md: a fit to the raw gains fitted the first seconds only, and the gain's rate
-rows change sign with the sway phase, so a gain schedule plus a residual network, or gains
-in σ units, gave unstable loops.
+Three designs that kept the gain closer to the KF's failed on held-out runs and are
+recorded in docs/filter.md (gains in σ units, a residual on the ensemble's gain schedule,
+a network covariance in the KF's gain formula: all gave loops that diverged); this one,
+least squares on the raw gains, is stable but fits the late, small gains loosely.
 
 Its σ (for tables and NEES) is not propagated: it is the training ensemble's RMS KF σ at
-that time, per state, as a diagonal P.
+that time, per state, as a diagonal P — stated in every result as "σ from the KF schedule".
 
 ``python -m tacmc.nnkf train [--out FILE] [--n N] [--seed S] [--hidden H] [--steps K]
 [--eval M] [hydra overrides…]`` runs the KF on N realisations (seeds S…, distinct from the
 studies' default mc.seed=0), trains, writes the weights file (``.npz``: parameters,
-normalisation, σ schedules and the study identity it is valid for) and its ablation
-``FILE.schedule_only.npz`` (network output zeroed: the training set's mean correlation with
-the σ̄⁻ schedule) atomically, then runs the KF, the NN-aided KF and the ablation on M fresh
-realisations (mc.seed=0) and writes ``FILE.eval.json`` with their final RMS errors.
-``filter=nnkf filter.nnkf_weights=FILE`` then runs it like any filter.
+normalisation, σ schedule and the study identity it is valid for) atomically, then runs the
+KF and the NN-aided KF on M fresh realisations (mc.seed=0) and writes
+``FILE.eval.json`` with both filters' final RMS errors. ``filter=nnkf
+filter.nnkf_weights=FILE`` then runs it like any filter.
 """
 
 from __future__ import annotations
@@ -90,10 +87,9 @@ class Network:
         self.y_mean, self.y_std = np.asarray(data["y_mean"]), np.asarray(data["y_std"])
         self.sigma_t = np.asarray(data["sigma_t"])  # (T_s,) s
         self.sigma = np.asarray(data["sigma"])  # (T_s, n)
-        self.sigma_pred = np.asarray(data["sigma_pred"])  # (epochs, n) mean σ⁻ per epoch
 
-    def output(self, feat):
-        """The network's estimate of the lower-triangular factor L, (n(n+1)/2,) (JAX)."""
+    def gain(self, feat):
+        """K (flattened n·m) for a feature vector (JAX, traceable)."""
         import jax.numpy as jnp
 
         h = (feat - self.x_mean) / self.x_std
@@ -102,18 +98,6 @@ class Network:
             if i < len(self.weights) - 1:
                 h = jnp.tanh(h)
         return h * self.y_std + self.y_mean
-
-    def covariance(self, feat, k):
-        """P̂⁻ = D L Lᵀ D (n, n) at epoch index k (0-based; beyond the trained duration the
-        last epoch's σ̄⁻) for a feature vector (JAX, traceable)."""
-        import jax.numpy as jnp
-
-        n = self.sigma_pred.shape[1]
-        rows, cols = np.tril_indices(n)
-        low = jnp.zeros((n, n)).at[rows, cols].set(self.output(feat))
-        i = jnp.clip(jnp.asarray(k).astype(jnp.int32), 0, self.sigma_pred.shape[0] - 1)
-        dl = jnp.asarray(self.sigma_pred)[i][:, None] * low
-        return dl @ dl.T
 
     def sigma_at(self, t):
         """(n,) the KF schedule σ at time t (s): the last stored time ≤ t (first before)."""
@@ -167,10 +151,8 @@ def check(study) -> Network:
 
 
 def collect(study, n: int, seed: int, every: int = 1):
-    """Run the KF of ``study`` on n realisations. Returns (X (samples, 17), Y (samples,
-    n(n+1)/2) the Cholesky factors of the predicted correlation D⁻¹P⁻D⁻¹ with D the
-    ensemble's mean σ⁻ at that epoch, σ time (T_s,), RMS σ (T_s, n), mean σ⁻ (epochs, n)),
-    with every ``every``-th epoch's sample (the schedule has every epoch)."""
+    """Run the KF of ``study`` on n realisations; return (X (samples, 17), Y (samples,
+    n·m), σ time (T_s,), RMS σ (T_s, n)) with every ``every``-th epoch's gain."""
     import jax
     import jax.numpy as jnp
 
@@ -184,25 +166,18 @@ def collect(study, n: int, seed: int, every: int = 1):
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(jnp.arange(n))
     carry = jax.jit(jax.vmap(eng.init_one))(keys)
     step = jax.jit(jax.vmap(lambda c, j0: eng.advance_one(c, j0, n_store), in_axes=(0, None)))
-    rows, cols = np.tril_indices(eng.layout.n)
-    xs, ys, sig, sig_pred = [], [], [], []
+    xs, ys, sig = [], [], []
     for k in range(n_epochs // chunk):
-        carry, (hist, (feat, p_pred)) = step(carry, jnp.asarray(k * chunk, dtype=jnp.int64))
-        feat = np.asarray(feat).reshape(n, chunk, N_FEATURES)
-        p_pred = np.asarray(p_pred).reshape(n, chunk, eng.layout.n, eng.layout.n)
-        d = np.sqrt(np.diagonal(p_pred, axis1=2, axis2=3)).mean(axis=0)  # (chunk, n)
-        corr = p_pred / (d[None, :, :, None] * d[None, :, None, :])
-        low = np.linalg.cholesky(corr)[..., rows, cols]  # (n, chunk, n(n+1)/2)
-        xs.append(feat[:, ::every].reshape(-1, N_FEATURES))
-        ys.append(low[:, ::every].reshape(-1, low.shape[-1]))
+        carry, (hist, (feat, gain)) = step(carry, jnp.asarray(k * chunk, dtype=jnp.int64))
+        f = np.asarray(feat).reshape(n, -1, N_FEATURES)[:, ::every]
+        g = np.asarray(gain).reshape(n, f.shape[1] * every, -1)[:, ::every]
+        xs.append(f.reshape(-1, N_FEATURES)), ys.append(g.reshape(-1, g.shape[-1]))
         sig.append(np.asarray(hist.sigma))  # (n, n_store, states)
-        sig_pred.append(d)
     sigma = np.concatenate(sig, axis=1)
     t_s = (np.arange(sigma.shape[1]) + 1) * eng.store_every * eng.dt
     # σ at t is the schedule's last entry ≤ t; t = 0 takes the first stored σ
     rms = np.sqrt((np.concatenate([sigma[:, :1], sigma], axis=1) ** 2).mean(axis=0))
-    return (np.concatenate(xs), np.concatenate(ys), np.concatenate([[0.0], t_s]), rms,
-            np.concatenate(sig_pred))
+    return np.concatenate(xs), np.concatenate(ys), np.concatenate([[0.0], t_s]), rms
 
 
 def fit(x, y, hidden: int = 32, steps: int = 4000, batch: int = 4096, lr: float = 3e-3,
@@ -250,7 +225,7 @@ def fit(x, y, hidden: int = 32, steps: int = 4000, batch: int = 4096, lr: float 
     return params, (x_mean, x_std, y_mean, y_std), final
 
 
-def save(path: Path, params, stats, sigma_t, sigma, sigma_pred, meta: dict) -> None:
+def save(path: Path, params, stats, sigma_t, sigma, meta: dict) -> None:
     """Write the weights file atomically (temp file in the same directory, then rename)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {f"w{i}": np.asarray(w) for i, (w, _) in enumerate(params)}
@@ -261,8 +236,7 @@ def save(path: Path, params, stats, sigma_t, sigma, sigma_pred, meta: dict) -> N
     os.close(fd)
     try:
         with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, sigma_t=sigma_t, sigma=sigma, sigma_pred=sigma_pred,
-                                meta=np.asarray(json.dumps(meta)),
+            np.savez(fh, sigma_t=sigma_t, sigma=sigma, meta=np.asarray(json.dumps(meta)),
                      **arrays)
         os.replace(tmp, path)
     finally:
@@ -317,7 +291,7 @@ def main(argv=None) -> int:
         return 2
     out = Path(a.out)
     t0 = time.perf_counter()
-    x, y, sigma_t, sigma, sigma_pred = collect(study, a.n, a.seed, a.every)
+    x, y, sigma_t, sigma = collect(study, a.n, a.seed, a.every)
     t_collect = time.perf_counter() - t0
     params, stats, loss = fit(x, y, a.hidden, a.steps)
     t_fit = time.perf_counter() - t0 - t_collect
@@ -325,24 +299,19 @@ def main(argv=None) -> int:
             "n_train": a.n, "train_seed": a.seed, "samples": int(x.shape[0]),
             "hidden": a.hidden, "steps": a.steps, "train_loss": loss,
             "overrides": a.overrides, "collect_s": t_collect, "fit_s": t_fit}
-    save(out, params, stats, sigma_t, sigma, sigma_pred, meta)
-    # the ablation: the network output zeroed (the mean correlation with the σ̄⁻ schedule)
-    ablation = Path(str(out).removesuffix(".npz") + ".schedule_only.npz")
-    zero = [(np.zeros_like(w), np.zeros_like(b)) for w, b in params]
-    save(ablation, zero, stats, sigma_t, sigma, sigma_pred, dict(meta, ablation="schedule only"))
+    save(out, params, stats, sigma_t, sigma, meta)
     print(f"tacmc.nnkf: {x.shape[0]} gains from {a.n} KF runs ({t_collect:.0f} s), fit "
           f"{a.steps} steps ({t_fit:.0f} s), standardised loss {loss:.4f} → {out}")
     if a.eval:
         from tacmc import engine
 
         ev = {}
-        for label, name, weights in (("kf", "kf", out), ("nnkf", "nnkf", out),
-                                     ("schedule_only", "nnkf", ablation)):
+        for name in ("kf", "nnkf"):
             st = replace(study, filter=replace(study.filter, name=name,
-                                               nnkf_weights=str(weights)))
+                                               nnkf_weights=str(out)))
             r = engine.run(st, a.eval, seed=app.mc.seed, progress=False)
-            ev[label] = {"final_rms": final_rms(r), "diverged": int(r["diverged"].sum()),
-                         "wall_s": r["wall_s"]}
+            ev[name] = {"final_rms": final_rms(r), "diverged": int(r["diverged"].sum()),
+                        "wall_s": r["wall_s"]}
         ev["meta"] = meta
         ev["n_eval"], ev["eval_seed"] = a.eval, app.mc.seed
         Path(str(out) + ".eval.json").write_text(json.dumps(ev, indent=1))
@@ -352,8 +321,7 @@ def main(argv=None) -> int:
         for q in ev["kf"]["final_rms"]:
             if q.split("_")[0] in ("mu", "phi"):
                 print(f"  {q:6s} kf {ev['kf']['final_rms'][q] / ARCMIN:7.3f}   nnkf "
-                      f"{ev['nnkf']['final_rms'][q] / ARCMIN:7.3f}   schedule only "
-                      f"{ev['schedule_only']['final_rms'][q] / ARCMIN:7.3f}")
+                      f"{ev['nnkf']['final_rms'][q] / ARCMIN:7.3f}")
     return 0
 
 

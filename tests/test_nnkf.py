@@ -28,21 +28,20 @@ def test_fit_recovers_a_smooth_map():
     assert loss < 0.01, loss
 
 
-def _tiny_weights(tmp_path, study, n_out=120):
+def _tiny_weights(tmp_path, study, n_out):
     rng = np.random.default_rng(1)
     x = rng.standard_normal((64, nnkf.N_FEATURES))
     y = rng.standard_normal((64, n_out)) * 1e-3
     params, stats, loss = nnkf.fit(x, y, hidden=4, steps=2, batch=8)
     path = tmp_path / "w.npz"
     nnkf.save(path, params, stats, np.array([0.0, 1.0]), np.ones((2, 15)),
-              np.full((3, 15), 2.0),
               {"identity": nnkf.identity(study), "trained_duration_s": 600.0})
     return path, params, stats
 
 
-def test_weights_file_round_trip_is_atomic_and_the_covariance_is_psd(tmp_path):
+def test_weights_file_round_trip_is_atomic_and_exact(tmp_path):
     study = Study(filter=FilterConfig(matching="vel_rate"))
-    path, params, (xm, xs, ym, ys) = _tiny_weights(tmp_path, study)
+    path, params, (xm, xs, ym, ys) = _tiny_weights(tmp_path, study, 15 * 6)
     assert [p.name for p in tmp_path.iterdir()] == ["w.npz"]  # no temp file left
     net = nnkf.load(str(path))
     feat = jnp.asarray(np.linspace(-1, 1, nnkf.N_FEATURES))
@@ -50,20 +49,14 @@ def test_weights_file_round_trip_is_atomic_and_the_covariance_is_psd(tmp_path):
     for i, (w, b) in enumerate(params):
         h = h @ np.asarray(w) + np.asarray(b)
         h = np.tanh(h) if i < len(params) - 1 else h
-    np.testing.assert_allclose(np.asarray(net.output(feat)), h * ys + ym, rtol=1e-12)
-    # P̂⁻ = D L Lᵀ D with L from the output (row-major lower triangle), D the σ̄⁻ schedule
-    low = np.zeros((15, 15))
-    low[np.tril_indices(15)] = h * ys + ym
-    p = np.asarray(net.covariance(feat, 10))  # beyond the schedule: its last epoch
-    np.testing.assert_allclose(p, 4.0 * low @ low.T, rtol=1e-12, atol=1e-300)
-    assert np.all(np.linalg.eigvalsh(p) >= -1e-15 * np.abs(p).max())
+    np.testing.assert_allclose(np.asarray(net.gain(feat)), h * ys + ym, rtol=1e-12)
     assert net.meta["identity"]["matching"] == "vel_rate"
     np.testing.assert_array_equal(np.asarray(net.sigma_at(0.5)), np.ones(15))
 
 
 def test_weights_for_another_filter_or_no_file_are_refused(tmp_path):
     study = Study(filter=FilterConfig(matching="vel_rate"))
-    path, *_ = _tiny_weights(tmp_path, study)
+    path, *_ = _tiny_weights(tmp_path, study, 15 * 6)
     other = Study(filter=FilterConfig(name="nnkf", matching="vel_att", nnkf_weights=str(path)))
     with pytest.raises(ConfigError, match="trained for matching='vel_rate'"):
         engine.validate_study(other)
@@ -81,29 +74,24 @@ def test_recorded_gain_is_the_kfs_and_a_network_run_is_finite(tmp_path):
     gain the engine's KF epoch computes; a short nnkf run with a file fitted to those gains
     gives finite estimates and the schedule's σ."""
     study = Study(ChainConfig(duration_s=2.0), FilterConfig(matching="vel_rate", chunk_s=2.0))
-    x, y, sigma_t, sigma, sigma_pred = nnkf.collect(study, 2, seed=5, every=1)
-    assert x.shape == (2 * 20, nnkf.N_FEATURES) and y.shape == (2 * 20, 120)
+    x, y, sigma_t, sigma = nnkf.collect(study, 2, seed=5, every=1)
+    assert x.shape == (2 * 20, nnkf.N_FEATURES) and y.shape == (2 * 20, 15 * 6)
     assert np.all(np.isfinite(x)) and np.all(np.isfinite(y))
-    assert sigma.shape == (3, 15) and sigma_t[0] == 0.0 and sigma_pred.shape == (20, 15)
-    # the first sample is the engine's KF epoch 0: D L Lᵀ D is its predicted covariance
+    assert sigma.shape == (3, 15) and sigma_t[0] == 0.0
+    # the gain at the first epoch from P⁻ = ΦP₀Φᵀ + Q: same as kf.gain on the engine's P₀
     eng = engine.build(study, record_gain=True)
     real = eng.chain.draw(jax.random.fold_in(jax.random.key(5), 0))
     c0 = eng.chain.init(real)
     c1, out = eng.chain.epoch(real, c0, 0)
     f0 = eng.filter_init(c0)
-    *_, (feat, p_pred) = eng.filter_epoch(real, f0, c1, out)
+    *_, (feat, gain) = eng.filter_epoch(real, f0, c1, out)
     np.testing.assert_allclose(np.asarray(feat), x[0], rtol=1e-12, atol=0)
-    low = np.zeros((15, 15))
-    low[np.tril_indices(15)] = y[0]
-    dl = sigma_pred[0][:, None] * low
-    p_pred = np.asarray(p_pred)
-    scale = np.sqrt(np.outer(np.diag(p_pred), np.diag(p_pred)))
-    assert np.max(np.abs(dl @ dl.T - p_pred) / scale) < 1e-10
+    np.testing.assert_allclose(np.asarray(gain), y[0], rtol=1e-12, atol=0)
     # the last sample of realisation 1 is its 20th epoch (the order of the reshape)
     assert np.all(x[20:, 0] > 0) and x[39, 0] == pytest.approx(2.0 / 2.0)
     params, stats, _ = nnkf.fit(x, y, hidden=8, steps=50, batch=32)
     path = tmp_path / "w.npz"
-    nnkf.save(path, params, stats, sigma_t, sigma, sigma_pred,
+    nnkf.save(path, params, stats, sigma_t, sigma,
               {"identity": nnkf.identity(study), "trained_duration_s": 2.0})
     st = replace(study, filter=replace(study.filter, name="nnkf", nnkf_weights=str(path)))
     r = engine.run(st, 2, seed=9, progress=False)
