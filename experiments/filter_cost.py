@@ -9,7 +9,8 @@ filter's predict + update, feedback, and the truth comparison and NEES the engin
 then replayed over the same outputs, vmapped over realisations and scanned over epochs,
 jit-compiled once (compile time separate), timed ``repeats`` times. Printed and written to
 ``bench_results/filter_cost.json``: median wall time, µs per realisation-step, the ratio to
-the KF, and XLA's FLOP count per realisation-step (``cost_analysis``).
+the KF, and XLA's FLOP count per realisation-step (``cost_analysis``, which counts the
+scanned epoch body once: its count over the n vmapped realisations, divided by n).
 
 The replay holds the chain carry at its initial value (the feedback a filter applies to the
 slave INS is computed and discarded), so every filter does exactly its real work on
@@ -111,7 +112,8 @@ def main(argv=None) -> int:
         med = statistics.median(times)
         rows.append({"filter": name, "misalignment": st.filter.misalignment,
                      "states": eng.layout.n, "median_s": med, "compile_s": compile_s,
-                     "us_per_step": 1e6 * med / steps, "xla_flops_per_step": flops / steps,
+                     # XLA counts a scan body once: its FLOPs are one epoch of all n
+                     "us_per_step": 1e6 * med / steps, "xla_flops_per_step": flops / a.n,
                      "times_s": times})
     kf_us = next((r["us_per_step"] for r in rows if r["filter"] == "kf"), float("nan"))
     print(f"{'filter':7s} {'model':6s} {'µs/step':>8s} {'× kf':>6s} {'FLOP/step':>10s} "

@@ -238,6 +238,7 @@ def save(path: Path, params, stats, sigma_t, sigma, meta: dict) -> None:
         with open(tmp, "wb") as fh:
             np.savez(fh, sigma_t=sigma_t, sigma=sigma, meta=np.asarray(json.dumps(meta)),
                      **arrays)
+        os.chmod(tmp, 0o644)  # mkstemp makes it owner-only
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
