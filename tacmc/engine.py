@@ -304,7 +304,9 @@ def build(study: Study, record_gain: bool = False):
         w_ie, w_en = earth.omega_ie_n(llh), earth.omega_en_n(llh, v)
         f_n = (v - fcar.v_prev) / dt - earth.gravity_n(llh) + jnp.cross(2 * w_ie + w_en, v)
         phi_m = error_model.transition(lay, f_n, w_ie + w_en, c_s_n, flex_disc, dt)
-        qd = error_model.process_noise(lay, tun.q, c_s_n, flex_disc, dt)
+        # the NN-aided KF propagates no covariance: no Q_d
+        qd = None if net is not None else error_model.process_noise(lay, tun.q, c_s_n,
+                                                                    flex_disc, dt)
         zs, hs, rs, cs, hfuns = [], [], [], [], []
         c_s0_m = real.mount.c_s0_m
         if platform_master:
