@@ -113,13 +113,17 @@ def attitude(lay: Layout, out, c_s0_m):
 def attitude_large(lay: Layout, x, c_s_n):
     """The attitude channel's measurement function for a large attitude error φ:
 
-        z_a = log( exp([φ×]) exp(−[(Ĉ θ)×]) exp(−[(Ĉ μ)×]) ),    Ĉ = Ĉ_s^n
+        z_a = log( exp([φ×]) exp(−[(Ĉ_s^n (μ + θ))×]) )
 
-    (C_s^m = C_{s0}^m exp([μ×]) exp([θ×]) (tacmc.mounting) and C_s^n = exp([φ×]) Ĉ give
-    Ĉ_m^n C_{s0}^m Ĉᵀ = exp([φ×]) Ĉ exp(−[θ×]) exp(−[μ×]) Ĉᵀ, exact for any φ); its Jacobian
+    (C_s^n = exp([φ×]) Ĉ_s^n and the small mounting-plus-flexure rotation M give
+    Ĉ_m^n C_{s0}^m Ĉᵀ = exp([φ×]) Ĉ M Ĉᵀ: exact in φ; μ and θ, arcminutes, enter to first
+    order, as one rotation. Composing them separately, exp(−[Ĉθ×]) exp(−[Ĉμ×]) as the chain
+    does, is exact too, but its second-order difference between μ and θ (~3″) against the
+    1″ attitude noise made the unscented filters believe they could tell μ from θ through
+    it: μ ended 20–35 % worse than the KF's with σ 10–30 % smaller, measured). Its Jacobian
     at x = 0 is H_a."""
-    m_th, m_mu = c_s_n @ x[lay.sl("theta")], c_s_n @ x[lay.sl("mu")]
-    return log_so3(exp_so3(x[lay.sl("phi")]) @ exp_so3(-m_th) @ exp_so3(-m_mu))
+    m = c_s_n @ (x[lay.sl("mu")] + x[lay.sl("theta")])
+    return log_so3(exp_so3(x[lay.sl("phi")]) @ exp_so3(-m))
 
 
 def specific_force(lay: Layout, out, dt, c_s0_m, r0, master_rate, master_rate_prev,

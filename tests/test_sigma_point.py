@@ -179,9 +179,10 @@ def test_large_misalignment_attitude_channel_reproduces_the_simulated_measuremen
     z, z_big, z_lin = jax.vmap(one)(jnp.arange(outs.t.shape[0]))
     gap_big = float(jnp.max(jnp.abs(z - z_big)))
     gap_lin = float(jnp.max(jnp.abs(z - z_lin)))
-    # what is left is the slave's own navigation frame (true_slave_c is C_s^{n_s} at the
-    # slave's position), rotated against the master's by |r|/R_e = 15 m / 6378 km = 0.49″
-    assert gap_big < 0.5 * ARCSEC, gap_big / ARCSEC
+    # what is left: μ and θ composed as one rotation (their second-order cross term,
+    # ½|μ||θ| ≈ 0.06′ here) and the slave's own navigation frame (true_slave_c is C_s^{n_s}
+    # at the slave's position, rotated against the master's by |r|/R_e = 0.49″)
+    assert gap_big < 0.15 * ARCMIN, gap_big / ARCMIN
     assert gap_lin > 1.0 * ARCMIN, gap_lin / ARCMIN  # the small-angle H is arcminutes off
 
 
