@@ -34,7 +34,7 @@ import tacmc  # noqa: F401  (x64 and the device count before JAX starts)
 import jax
 import jax.numpy as jnp
 
-from tacmc import engine
+from tacmc import batch, engine
 from tacmc.config import ChainConfig
 from tacmc.engine import FilterConfig, Study
 # isort: on
@@ -45,7 +45,7 @@ SIGMA_POINT_MODEL = {"ukf": "large", "ssukf": "large"}
 def record(study: Study, n: int):
     eng = engine.build(replace(study, filter=replace(study.filter, name="kf")))
     ch = eng.chain
-    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(n))
+    keys = jax.vmap(lambda i: batch.realisation_key(jax.random.key(0), i))(jnp.arange(n))
 
     @jax.jit
     def go(keys):

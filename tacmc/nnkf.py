@@ -156,14 +156,14 @@ def collect(study, n: int, seed: int, every: int = 1):
     import jax
     import jax.numpy as jnp
 
-    from tacmc import engine
+    from tacmc import batch, engine
 
     kf_study = replace(study, filter=replace(study.filter, name="kf"))
     eng = engine.build(kf_study, record_gain=True)
     n_epochs = eng.chain.n_epochs
     chunk = min(int(round(kf_study.filter.chunk_s / eng.dt)), n_epochs)
     n_store = chunk // eng.store_every
-    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(jnp.arange(n))
+    keys = jax.vmap(lambda i: batch.realisation_key(jax.random.key(seed), i))(jnp.arange(n))
     carry = jax.jit(jax.vmap(eng.init_one))(keys)
     step = jax.jit(jax.vmap(lambda c, j0: eng.advance_one(c, j0, n_store), in_axes=(0, None)))
     xs, ys, sig = [], [], []

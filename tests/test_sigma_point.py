@@ -20,7 +20,7 @@ from tacmc import chain, earth, engine, error_model, flexure, kf, matching, sigm
 from tacmc.config import ChainConfig, ConfigError, SensorConfig
 from tacmc.engine import FilterConfig, Study
 from tacmc.rotation import attitude_error, exp_so3, log_so3, quat_to_dcm
-from tacmc.units import ARCMIN, ARCSEC, DEG
+from tacmc.units import ARCMIN, DEG
 # isort: on
 
 
