@@ -14,11 +14,9 @@ defaults:
   - mc: default
   - _self_
 
-lever_arm_compensation: true
-
 hydra:
   callbacks:
     tacmc:
       # logs each job's JAX set-up; at the end of a multirun gathers SWEEP_DIR/dataset
-      _target_: tacmc.sweep.SweepCallback
+      _target_: tacmc.cli.sweep.SweepCallback
       gather: true

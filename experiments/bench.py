@@ -24,7 +24,7 @@ Cases (every timed case runs in its own spawned Python process, so that its peak
 * **scaling** — the study at every N × T of ``--scaling-n`` × ``--scaling-t``: run time
   (compile excluded), the doubling ratio t(2T)/t(T) and t(10N)/t(N), peak RSS against T.
 * **baseline** — the KF alone on identical recorded inputs (Φ, Q_d, z, H, R of the B1
-  study, see ``kf_baseline.py``): a per-realisation NumPy loop against tacmc.kf under
+  study, see ``kf_baseline.py``): a per-realisation NumPy loop against tacmc.filters.kalman under
   vmap + scan, and their ratio, measured in the same run.
 * **roofline** — FLOPs per filter step by formula and by XLA's cost analysis; achieved
   fraction of the machine's FP64 peak for the KF alone and for the filter stage of B1.
@@ -74,7 +74,9 @@ def _stage_fn(ch, stage: str):
     import jax.numpy as jnp
 
     import tacmc
-    from tacmc import flexure, imu_truth, platform, sensors
+    from tacmc.nav import platform
+    from tacmc.sensors import imu as sensors
+    from tacmc.truth import flexure, imu_truth
 
     cfg = ch.cfg
     h = ch.h
@@ -123,12 +125,12 @@ def _stage_fn(ch, stage: str):
 
 
 def _device_groups(n: int):
-    """The engine's split of realisation blocks over the local devices (tacmc.engine.run):
+    """The engine's split of realisation blocks over the local devices (tacmc.mc.engine.run):
     padded to a multiple of the device count and to at least two blocks per device."""
     import jax
     import numpy as np
 
-    from tacmc import batch
+    from tacmc.mc import batch
 
     devices = jax.local_devices()
     ndev = len(devices)
@@ -165,7 +167,9 @@ def worker_stages(a: dict) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from tacmc import batch, chain, config
+    from tacmc import chain
+    from tacmc import schema as config
+    from tacmc.mc import batch
 
     ch = chain.build(config.ChainConfig(duration_s=a["duration_s"]))
     devices, groups = _device_groups(a["n"])
@@ -228,7 +232,8 @@ class _StampedStderr:
 
 def worker_study(a: dict) -> dict:
     """engine.run(histories=False) of the default study (filter name / sizes from ``a``)."""
-    from tacmc import config, engine
+    from tacmc import schema as config
+    from tacmc.mc import engine
 
     study = engine.Study(chain=config.ChainConfig(duration_s=a["duration_s"]))
     study.filter.name = a.get("filter", "kf")
@@ -265,8 +270,9 @@ def worker_study(a: dict) -> dict:
 
 
 def worker_baseline(a: dict) -> dict:
-    """The KF alone on recorded inputs: NumPy per-realisation loop vs tacmc.kf (vmap+scan,
-    realisations split over the devices), same inputs, same run; plus XLA's FLOP count."""
+    """The KF alone on recorded inputs: NumPy per-realisation loop vs tacmc.filters.kalman
+    (vmap+scan, realisations split over the devices), same inputs, same run; plus XLA's FLOP
+    count."""
     import jax
     import numpy as np
 
@@ -309,7 +315,7 @@ def worker_baseline(a: dict) -> dict:
     max_rel = max(float(np.max(np.abs(ref[i][0] - x_jax[i])) / np.max(np.abs(ref[i][0])))
                   for i in range(n_np))
     # XLA's count for one step, unbatched
-    from tacmc import kf as kf_mod
+    from tacmc.filters import kalman as kf_mod
 
     s0 = kf_mod.init(x0[0], p0[0])
     cost = jax.jit(kf_baseline.jax_kf_step).lower(s0, phis[0, 0], qds[0, 0], zs[0, 0],
@@ -513,7 +519,8 @@ def case_b1(a, rows, report):
 def case_b2(a, rows, report):
     """The study with the UKF and the spherical-simplex UKF, beside the KF at the same size
     (same run), so that the sigma-point filters' cost is a measured ratio."""
-    from tacmc import config, engine
+    from tacmc import schema as config
+    from tacmc.mc import engine
 
     n, t = a.n, a.duration
     report["B2"] = {}
@@ -648,7 +655,7 @@ def case_baseline(a, rows, report, machine):
     fl = b["flops_formula"]["total"]
     peak = machine["fp64_peak_gflops"] * 1e9
     for impl, key in (("numpy-loop", "numpy_steps_per_s"),
-                      ("tacmc.kf vmap+scan", "jax_steps_per_s")):
+                      ("tacmc.filters.kalman vmap+scan", "jax_steps_per_s")):
         rows.append({"case": "baseline", "stage": impl, "filter": "kf",
                      "n": b["realisations_numpy" if impl == "numpy-loop" else "realisations_jax"],
                      "duration_s": a.baseline_t, "compile_s": b["jax_compile_s"] if
@@ -657,9 +664,10 @@ def case_baseline(a, rows, report, machine):
                      "peak_rss_mb": b["peak_rss_mb"], "devices": b["jax_devices"]})
     print(f"  NumPy per-realisation loop : {b['numpy_steps_per_s'] / 1e3:9.1f} k filter steps/s "
           f"({b['numpy_steps_per_cpu_s'] / 1e3:.1f} k per CPU-s)")
-    print(f"  tacmc.kf per CPU-s         : {b['jax_steps_per_cpu_s'] / 1e3:9.1f} k "
+    print(f"  tacmc.filters.kalman per CPU-s         : {b['jax_steps_per_cpu_s'] / 1e3:9.1f} k "
           f"(ratio {b['jax_steps_per_cpu_s'] / b['numpy_steps_per_cpu_s']:.0f}× per CPU-s)")
-    print(f"  tacmc.kf, vmap+scan, {b['jax_devices']} dev: {b['jax_steps_per_s'] / 1e3:9.1f} k "
+    print(f"  tacmc.filters.kalman, vmap+scan, {b['jax_devices']} dev: "
+          f"{b['jax_steps_per_s'] / 1e3:9.1f} k "
           f"filter steps/s   ratio {b['ratio']:.0f}×  (max rel. diff of x̂ "
           f"{b['max_rel_diff_x']:.1e})", flush=True)
     report["baseline"]["fraction_of_peak_kf"] = b["jax_steps_per_s"] * fl / peak
@@ -686,7 +694,8 @@ def case_roofline(a, report, machine):
     if "jax_steps_per_s" in b:
         f_kf = b["jax_steps_per_s"] * ff["total"] / peak
         out["fraction_kf_alone"] = f_kf
-        print(f"  KF alone (tacmc.kf vmap+scan): {b['jax_steps_per_s'] * ff['total'] / 1e9:.2f} "
+        print(f"  KF alone (tacmc.filters.kalman vmap+scan): "
+              f"{b['jax_steps_per_s'] * ff['total'] / 1e9:.2f} "
               f"GFLOP/s = {100 * f_kf:.2f} % of peak")
     b1 = report.get("B1", {})
     if "parts_s" in b1:

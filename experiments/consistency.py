@@ -17,7 +17,8 @@ import argparse
 
 import numpy as np
 
-from tacmc import engine, results
+from tacmc import results
+from tacmc.mc import engine
 
 
 def main(argv=None):

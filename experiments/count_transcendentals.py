@@ -7,7 +7,7 @@ realisation, one IMU step: two nodes of closed-form kinematics; before the close
 two nodes of 2nd-order forward-mode AD) in the program JAX hands to XLA (lowered
 StableHLO) and in the program XLA compiled (after fusion, which recomputes a shared
 operand inside every fusion that uses it, unless it comes out of a loop, as
-``tacmc.sincos`` makes it; ops inside a loop body count once), and times each function
+``tacmc.frames.sincos`` makes it; ops inside a loop body count once), and times each function
 alone per element (vmapped over ``lanes``, scanned over ``steps``) so that count × cost
 can be set against the measured truth cost (``experiments/profile_chain.py``).
 """
@@ -24,7 +24,8 @@ import time
 import jax
 import jax.numpy as jnp
 
-from tacmc import chain, config, imu_truth
+from tacmc import chain, schema as config
+from tacmc.truth import imu_truth
 # isort: on
 
 OPS = ("sine", "cosine", "tan", "sqrt", "rsqrt", "exponential", "atan2")

@@ -4,7 +4,7 @@
                                       [--filters kf,fmkf,ukf,ssukf,nnkf] [--matching vel_rate]
 
 The chain is run once (N realisations × T s) and its epoch outputs recorded; each filter's
-epoch function (:attr:`tacmc.engine.Engine.filter_epoch`: Φ, Q, the matching channels, the
+epoch function (:attr:`tacmc.mc.engine.Engine.filter_epoch`: Φ, Q, the matching channels, the
 filter's predict + update, feedback, and the truth comparison and NEES the engine stores) is
 then replayed over the same outputs, vmapped over realisations and scanned over epochs,
 jit-compiled once (compile time separate), timed ``repeats`` times. Printed and written to
@@ -34,9 +34,9 @@ import tacmc  # noqa: F401  (x64 and the device count before JAX starts)
 import jax
 import jax.numpy as jnp
 
-from tacmc import batch, engine
-from tacmc.config import ChainConfig
-from tacmc.engine import FilterConfig, Study
+from tacmc.mc import batch, engine
+from tacmc.schema import ChainConfig
+from tacmc.schema import FilterConfig, Study
 # isort: on
 
 SIGMA_POINT_MODEL = {"ukf": "large", "ssukf": "large"}
@@ -68,7 +68,7 @@ def replay_fn(eng):
             return f, ne
 
         f, nees = jax.lax.scan(step, eng.filter_init(c0), outs)
-        return f.kf.x, nees[-1]
+        return f.state.x, nees[-1]
 
     return jax.jit(jax.vmap(one))
 
@@ -84,8 +84,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="bench_results/filter_cost.json")
     a = ap.parse_args(argv)
     base = Study(ChainConfig(duration_s=a.duration),
-                 FilterConfig(matching=a.matching, chunk_s=a.duration,
-                              nnkf_weights=a.nnkf_weights))
+                 FilterConfig(matching=a.matching, chunk_s=a.duration))
     t0 = time.perf_counter()
     real, c0, outs = jax.block_until_ready(record(base, a.n))
     print(f"recorded {a.n} × {a.duration:g} s of chain outputs in "
@@ -93,7 +92,8 @@ def main(argv=None) -> int:
     steps = a.n * int(round(a.duration * base.chain.filter_rate_hz))
     rows = []
     for name in a.filters.split(","):
-        st = replace(base, filter=replace(base.filter, name=name,
+        opts = {"weights": a.nnkf_weights} if name == "nnkf" else {}
+        st = replace(base, filter=replace(base.filter, name=name, options=opts,
                                           misalignment=SIGMA_POINT_MODEL.get(name, "small")))
         eng = engine.build(st)
         fn = replay_fn(eng)

@@ -27,9 +27,10 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from tacmc import engine, report
-from tacmc.config import ChainConfig
-from tacmc.engine import FilterConfig, Study
+from tacmc.mc import engine
+from tacmc import report
+from tacmc.schema import ChainConfig
+from tacmc.schema import FilterConfig, Study
 from tacmc.units import ARCMIN
 # isort: on
 
@@ -42,7 +43,7 @@ def _nees_bounds(dof: int, n: int):
 
 
 def _matched_chain(duration: float) -> ChainConfig:
-    """The model-matches-the-truth set-up of tests/test_filter.py's consistency checks: μ
+    """The model-matches-the-truth set-up of tests/filters/test_filter.py's consistency checks: μ
     drawn from the filter's prior, random-constant slave biases (estimated: 21 states),
     flexure 5′ without its lever arm, navigation-grade master."""
     c = ChainConfig(duration_s=duration)

@@ -2,16 +2,17 @@
 
 * :func:`numpy_kf` — what a user would otherwise write: a per-realisation Python loop over
   the epochs with NumPy predict / Joseph-form update, doing the same arithmetic as
-  :mod:`tacmc.kf` (symmetrised P, Cholesky of S for the gain, the guard: after predict
+  :mod:`tacmc.filters.kalman` (symmetrised P, Cholesky of S for the gain, the guard: after predict
   finite with a positive diagonal, after update finite and positive definite — one Cholesky
   of P —, the NIS).
-* :func:`jax_kf` — the same filter as tacmc runs it: ``tacmc.kf.predict`` / ``update``,
+* :func:`jax_kf` — the same filter as tacmc runs it: ``tacmc.filters.kalman.predict`` / ``update``,
   ``vmap`` over realisations, ``lax.scan`` over epochs.
 * :func:`record_inputs` — identical inputs for both: Φ_k, Q_k, z_k, H_k, R of the default
   study (vel_rate matching, 15 states, physical tuning) built with the same
-  :mod:`tacmc.error_model` / :mod:`tacmc.matching` / :mod:`tacmc.tuning` calls as the
-  engine, from the chain's recorded epoch outputs. The filter runs open loop on them (no
-  feedback: the recorded chain cannot be corrected), so x̂ grows, which changes no cost.
+  :mod:`tacmc.filters.error_model` / :mod:`tacmc.matching.channels` /
+  :mod:`tacmc.filters.tuning` calls as the engine, from the chain's recorded epoch outputs.
+  The filter runs open loop on them (no feedback: the recorded chain cannot be corrected),
+  so x̂ grows, which changes no cost.
 * :func:`flops_per_step` — FLOPs of one predict + update from the matrix sizes.
 """
 
@@ -69,11 +70,11 @@ def numpy_kf(x0, p0, phis, qds, zs, hs, rs):
 
 
 def jax_kf(x0, p0, phis, qds, zs, hs, rs):
-    """The same as :func:`numpy_kf` with tacmc.kf, for a batch: leading axis realisations.
-    Call under jit. Returns (x, P, NIS, diverged) with shapes (M, K, …)."""
+    """The same as :func:`numpy_kf` with tacmc.filters.kalman, for a batch: leading axis
+    realisations. Call under jit. Returns (x, P, NIS, diverged) with shapes (M, K, …)."""
     import jax
 
-    from tacmc import kf
+    from tacmc.filters import kalman as kf
 
     def one(x0_, p0_, phis_, qds_, zs_, hs_, rs_):
         def step(s, inp):
@@ -89,7 +90,7 @@ def jax_kf(x0, p0, phis, qds, zs, hs, rs):
 
 def jax_kf_step(s, phi, qd, z, h, r):
     """One predict + update (for XLA's cost analysis)."""
-    from tacmc import kf
+    from tacmc.filters import kalman as kf
 
     s = kf.predict(s, phi, qd)
     return kf.update(s, z, h, r)
@@ -98,7 +99,7 @@ def jax_kf_step(s, phi, qd, z, h, r):
 def flops_per_step(n: int, m: int, guard: bool = True) -> dict:
     """FLOPs of one dense predict + Joseph-form update (multiply-add = 2 FLOPs), by term.
 
-    Dense products as :mod:`tacmc.kf` computes them (no structure exploited); Cholesky
+    Dense products as :mod:`tacmc.filters.kalman` computes them (no structure exploited); Cholesky
     n³/3; a triangular solve with k right-hand sides m²k. ``guard``: the Cholesky of P that
     the positive-definiteness check does after the update."""
     f = {
@@ -126,14 +127,20 @@ def flops_per_step(n: int, m: int, guard: bool = True) -> dict:
 def record_inputs(n_real: int, duration_s: float, seed: int = 0):
     """Φ, Q_d, z, H, R, x₀, P₀ of the default study (vel_rate, rigid, nominal rate H,
     physical tuning), for realisations 0 … n_real−1 over ``duration_s`` of the chain,
-    built as :func:`tacmc.engine.build` builds them. Returns NumPy arrays with a leading
+    built as :func:`tacmc.mc.engine.build` builds them. Returns NumPy arrays with a leading
     realisation axis."""
     import jax
     import jax.numpy as jnp
 
-    from tacmc import batch, chain, config, earth, error_model, flexure, matching, tuning
-    from tacmc.engine import FilterConfig
-    from tacmc.rotation import quat_to_dcm
+    from tacmc import chain
+    from tacmc import schema as config
+    from tacmc.filters import error_model, tuning
+    from tacmc.frames import earth
+    from tacmc.frames.rotation import quat_to_dcm
+    from tacmc.matching import rate, velocity
+    from tacmc.mc import batch
+    from tacmc.schema import FilterConfig
+    from tacmc.truth import flexure
 
     cfg = config.ChainConfig(duration_s=duration_s)
     fc = FilterConfig()
@@ -159,9 +166,9 @@ def record_inputs(n_real: int, duration_s: float, seed: int = 0):
             f_n = (v - vp) / dt - earth.gravity_n(llh) + jnp.cross(2 * w_ie + w_en, v)
             phi = error_model.transition(lay, f_n, w_ie + w_en, c_s_n, flex_disc, dt)
             qd = error_model.process_noise(lay, tun.q, c_s_n, flex_disc, dt)
-            zv, hv = matching.velocity(lay, out, out.master_rate, r0, c_s0_m, True, False)
-            zr, hr = matching.rate(lay, out, dt, c_s0_m, False)
-            r = jnp.diag(jnp.concatenate([tun.r_vel, tun.r_rate]))
+            zv, hv = velocity.measure(lay, out, out.master_rate, r0, c_s0_m, True, False)
+            zr, hr = rate.measure(lay, out, dt, c_s0_m, False)
+            r = jnp.diag(jnp.concatenate([tun.r["velocity"], tun.r["rate"]]))
             return phi, qd, jnp.concatenate([zv, zr]), jnp.concatenate([hv, hr]), r
 
         return (jnp.zeros(lay.n), p0) + jax.vmap(inputs)(outs, v_prev)

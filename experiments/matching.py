@@ -3,7 +3,7 @@
     python experiments/matching.py [--n 1000] [--out experiments_out/matching]
     python experiments/matching.py --runs DIR [DIR ...] --out DIR   # tables from runs made
 
-Runs ``python -m tacmc -m matching=vel_rate,vel_att lever_arm_compensation=true,false`` (the
+Runs ``python -m tacmc -m matching=vel_rate,vel_att filter.lever_arm_compensation=true,false`` (the
 paper's §7 case, KF, physical tuning, 600 s) and writes ``matching.md``: per cell and
 quantity the final-error RMS / median / 95th percentile (arcmin), the filter's σ, the RMS
 at 60 s and the **settling time** of the ensemble — the first stored time after which the
@@ -65,7 +65,7 @@ def main(argv=None) -> int:
     paths = a.runs
     if not paths:
         cmd = [sys.executable, "-m", "tacmc", "-m", f"mc.n_realisations={a.n}",
-               "matching=vel_rate,vel_att", "lever_arm_compensation=true,false",
+               "matching=vel_rate,vel_att", "filter.lever_arm_compensation=true,false",
                f"hydra.sweep.dir={out}"]
         print(" ".join(cmd), flush=True)
         subprocess.run(cmd, check=True)

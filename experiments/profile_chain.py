@@ -16,8 +16,11 @@ import time
 import jax
 import jax.numpy as jnp
 
-from tacmc import chain, config, imu_truth, lever_arm, motion, mounting, sensors, strapdown
-from tacmc.rotation import euler_to_dcm
+from tacmc import chain, schema as config
+from tacmc.truth import imu_truth, lever_arm, motion, mounting
+from tacmc.sensors import imu as sensors
+from tacmc.nav import strapdown
+from tacmc.frames.rotation import euler_to_dcm
 # isort: on
 
 

@@ -19,7 +19,8 @@ import time
 CHILD = r'''
 import glob, json, os, sys
 import tacmc
-from tacmc import config, engine
+from tacmc import schema as config
+from tacmc.mc import engine
 arm = float(sys.argv[1])
 n0 = len(glob.glob(os.path.join(tacmc._dir or "", "*")))
 s = engine.Study(chain=config.ChainConfig(duration_s=4.0))

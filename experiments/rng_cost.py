@@ -23,7 +23,7 @@ import time
 import jax
 import jax.numpy as jnp
 
-from tacmc import config, chain
+from tacmc import schema as config, chain
 # isort: on
 
 

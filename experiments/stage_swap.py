@@ -21,7 +21,10 @@ import time
 import jax
 import jax.numpy as jnp
 
-from tacmc import batch, chain, config, delay, strapdown
+from tacmc.mc import batch
+from tacmc import chain, schema as config
+from tacmc.sensors import delay
+from tacmc.nav import strapdown
 # isort: on
 
 

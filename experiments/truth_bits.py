@@ -26,7 +26,8 @@ def run(out: str, lanes: int, steps: int) -> None:
     import jax.numpy as jnp
     import numpy as np
 
-    from tacmc import chain, config, imu_truth
+    from tacmc import chain, schema as config
+    from tacmc.truth import imu_truth
     # isort: on
 
     ch = chain.build(config.ChainConfig(duration_s=10.0))

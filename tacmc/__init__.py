@@ -1,9 +1,12 @@
 """tacmc: Monte Carlo batch studies of shipboard INS transfer alignment, on JAX.
 
-The package follows the chain: motion (ship truth) -> mounting/flexure/lever_arm (error
-factors) -> imu_truth (inverse mechanisation) -> sensors (error model) -> strapdown /
-platform (master and slave INS) -> delay (master data stream) -> matching -> kf ->
-engine (Monte Carlo) -> results / report. See docs/conventions.md.
+The folders follow the chain: ``frames`` (rotations, the earth) -> ``truth`` (ship motion,
+mounting, flexure, lever arm, inverse mechanisation) -> ``sensors`` (IMU errors, the master
+data's delay) -> ``nav`` (master and slave INS) -> ``chain`` (one realisation of all that) ->
+``matching`` (measurement channels) -> ``filters`` (error model, tuning, the filter family)
+-> ``mc`` (Monte Carlo engine) -> ``results`` / ``report`` (tables, datasets, reports) ->
+``cli`` (the commands). ``schema`` holds every configuration dataclass. Frames and signs:
+docs/conventions.md.
 
 Importing tacmc sets up the JAX process before JAX starts (XLA flags are read once, at the
 first backend use, so Hydra's ``env_set`` would be too late):

@@ -1,4 +1,4 @@
-from tacmc.cli import entry
+from tacmc.cli.app import entry
 
 if __name__ == "__main__":
     entry()

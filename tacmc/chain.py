@@ -1,6 +1,6 @@
 """The physical chain, one realisation: truth → error factors → IMUs → master and slave INS.
 
-``build(cfg)`` turns a validated :class:`~tacmc.config.ChainConfig` into a :class:`Chain`
+``build(cfg)`` turns a validated :class:`~tacmc.schema.ChainConfig` into a :class:`Chain`
 of pure functions closed over the configuration:
 
 * ``draw(key)`` — one realisation's random draws (sway phases, μ, flexure start, sensor
@@ -25,19 +25,12 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from tacmc import (
-    delay,
-    flexure,
-    imu_truth,
-    lever_arm,
-    motion,
-    mounting,
-    platform,
-    sensors,
-    strapdown,
-)
-from tacmc.config import ChainConfig, validate
-from tacmc.rotation import dcm_to_quat, quat_mul, rotvec_to_quat
+from tacmc.frames.rotation import dcm_to_quat, quat_mul, rotvec_to_quat
+from tacmc.nav import platform, strapdown
+from tacmc.schema import ChainConfig, validate
+from tacmc.sensors import delay
+from tacmc.sensors import imu as sensors
+from tacmc.truth import flexure, imu_truth, lever_arm, motion, mounting
 from tacmc.units import ARCMIN, DEG, MRAD
 
 # Stream tags for fold_in: fixed forever, so adding a stream never changes the others.
@@ -157,7 +150,7 @@ def build(cfg: ChainConfig, slave_delay_line: bool = False) -> Chain:
     n_step = 6 + 2 * n_imu + n_plat
 
     # The configuration's numbers as arrays made here, before any tracing: a traced function
-    # that reads them gets them as constants of its jaxpr, which tacmc.programs passes to the
+    # that reads them gets them as constants of its jaxpr, which tacmc.mc.programs passes to the
     # compiled program as arguments (a number read as a Python float would be compiled in).
     heave = (_vec(mc.heave_amp_m), _vec(1.0 / mc.heave_period_s))
     course = (_vec(mc.speed_mps), _vec(mc.course_deg, DEG), _vec(mc.turn_start_s),

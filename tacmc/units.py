@@ -6,7 +6,7 @@ Example: ``0.2 * DEG_PER_H`` is 0.2 °/h in rad/s; ``x / ARCMIN`` converts rad t
 
 import math
 
-from tacmc.earth import G0
+from tacmc.frames.earth import G0
 
 DEG = math.pi / 180.0
 ARCMIN = DEG / 60.0

@@ -10,8 +10,12 @@ import numpy as np
 import pytest
 
 import tacmc  # noqa: F401  (x64)
-from tacmc import batch, chain, config, earth, imu_truth, motion, mounting
-from tacmc.rotation import attitude_error, quat_to_dcm
+from tacmc import chain
+from tacmc import schema as config
+from tacmc.frames import earth
+from tacmc.frames.rotation import attitude_error, quat_to_dcm
+from tacmc.mc import batch
+from tacmc.truth import imu_truth, motion, mounting
 from tacmc.units import ARCMIN, ARCSEC, DEG
 
 
@@ -248,7 +252,7 @@ def test_unknown_key_rejected():
 
 def test_gravity_gradient_matches_exact_gravitation_difference():
     """Γ^n d (used per IMU step) against the exact G(r_s) − G(r_m) of the earth model."""
-    from tacmc import lever_arm
+    from tacmc.truth import lever_arm
 
     llh = jnp.array([0.6, 2.0, 30.0])
     c_m_n = jnp.eye(3)

@@ -1,3 +1,4 @@
 # @package filter
-# Kalman filter, Joseph-form update (tacmc.kf)
+# Kalman filter, Joseph-form update (tacmc.filters.kf)
 name: kf
+options: {}

@@ -1,6 +1,7 @@
 # @package filter
-# spherical-simplex unscented KF (n+2 sigma points; tacmc.sigma_point.simplex), on the
+# spherical-simplex unscented KF (n+2 sigma points; tacmc.filters.ssukf), on the
 # nonlinear large-misalignment model; misalignment=small: the linear model
 name: ssukf
 misalignment: large
-ssukf_w0: 0.0
+options:
+  w0: 0.0  # centre weight, in [0, 1)

@@ -1,0 +1,487 @@
+"""Command line: ``python -m tacmc [key=value ...]`` and ``python -m tacmc -m`` sweeps (Hydra).
+
+Runs one transfer-alignment study cell — the physical chain (truth → error factors →
+master/slave IMUs → both INSs) and the alignment filter — for ``mc.n_realisations``
+realisations, writes ``realisations.parquet``, ``timeseries.parquet`` and ``manifest.json``
+into Hydra's run directory (atomically; the manifest marks the cell complete) and prints a
+summary in arcmin.
+
+Before Hydra starts, :func:`preflight` composes the configuration of every cell of the
+command (each cell of a sweep, whatever the launcher) and validates it — types, unknown
+keys, values, mutually inconsistent settings, the output directory — so that a bad value
+stops the command with one line naming the key and what is allowed (exit status 2) before
+anything is computed or written. A cell whose directory already holds complete results of
+the same configuration (config hash, seed, number of realisations, row counts; see
+:func:`tacmc.results.complete_for`) is skipped, so re-running a killed sweep finishes it.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import json
+import logging
+import os
+import sys
+import tempfile
+import typing
+from dataclasses import asdict
+from pathlib import Path
+
+import hydra
+from hydra.core.config_store import ConfigStore
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf, open_dict
+
+from tacmc.mc.study import validate_study
+from tacmc.schema import AppConfig, ConfigError, McConfig, Study
+
+log = logging.getLogger("tacmc")
+
+
+ConfigStore.instance().store(name="tacmc_schema", node=AppConfig)
+
+# One chunk of histories (error, σ, NEES of every realisation at the chunk's stored times)
+# and the realisations' carried state must fit in this fraction of the machine's memory.
+MEMORY_FRACTION = 0.5
+
+
+# --------------------------------------------------------------------------------------
+# Validation of one cell
+# --------------------------------------------------------------------------------------
+
+
+def _schema_fields(cls) -> dict:
+    return {f.name: f for f in dataclasses.fields(cls)}
+
+
+def _schema_at(path: str):
+    """The dataclass type (or field type) at a dotted path of :class:`AppConfig`."""
+    t = AppConfig
+    for part in [p for p in path.split(".") if p]:
+        if not dataclasses.is_dataclass(t):
+            return None
+        hints = typing.get_type_hints(t)
+        if part not in hints:
+            return None
+        t = hints[part]
+    return t
+
+
+def check_keys(node, cls=AppConfig, prefix: str = "") -> None:
+    """Reject keys that are not in the schema (``+key=...`` adds them past Hydra's check)."""
+    names = _schema_fields(cls)
+    hints = typing.get_type_hints(cls)
+    for k in node.keys():
+        if k not in names:
+            where = prefix.rstrip(".") or "the top level"
+            raise ConfigError(f"{prefix}{k}: unknown key; allowed keys of {where}: "
+                              f"{sorted(names)}")
+        sub = node[k]
+        if dataclasses.is_dataclass(hints[k]) and isinstance(sub, DictConfig):
+            check_keys(sub, hints[k], f"{prefix}{k}.")
+
+
+def _states(f) -> int:
+    """Number of estimated quantities of the filter config ``f``."""
+    from tacmc.filters import error_model
+    from tacmc.mc.study import layout_of
+
+    return len(error_model.quantity_names(layout_of(f)))
+
+
+def expected_rows(app: AppConfig) -> dict:
+    """Row counts of a cell's tables: realisations × quantities, stored times × quantities."""
+    q = _states(app.filter)
+    t_s = int(round(app.chain.duration_s / app.filter.store_every_s))
+    return {"realisations": app.mc.n_realisations * q, "timeseries": t_s * q}
+
+
+def _memory_bytes() -> int | None:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # pragma: no cover
+        return None
+
+
+def _check_mc(mc: McConfig) -> None:
+    n = mc.n_realisations
+    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+        raise ConfigError(f"mc.n_realisations={n!r}: must be an integer >= 1")
+    if not isinstance(mc.seed, int) or isinstance(mc.seed, bool) or mc.seed < 0:
+        raise ConfigError(f"mc.seed={mc.seed!r}: must be an integer >= 0")
+
+
+def validate_app(app: AppConfig, study: Study) -> None:
+    """Cross-checks beyond :func:`tacmc.mc.engine.validate_study`: settings that would be
+    silently ignored or that cannot fit."""
+    _check_mc(app.mc)
+    f, ch = app.filter, app.chain
+    from tacmc import matching
+
+    if f.matching not in matching.schemes():
+        # a scheme is a file in conf/matching (a typo here would label one scheme's rows
+        # with another name)
+        raise ConfigError(f"filter.matching={f.matching!r}: no such matching scheme; allowed: "
+                          f"{matching.schemes()} (a new scheme is a file "
+                          "conf/matching/<name>.yaml listing its channels)")
+    t_s = round(min(f.chunk_s, ch.duration_s) / f.store_every_s)  # stored times per chunk
+    nq = _states(f)
+    # per realisation: the chunk's histories (×2: device and host copies) and the carried
+    # chain + filter state (P, Φ-sized work arrays, the delay line), ~ (20 nq² + 4000) floats
+    per = (t_s * (2 * nq + 2) * 2 + 20 * nq * nq + 4000) * 8
+    need = app.mc.n_realisations * per
+    have = _memory_bytes()
+    if have and need > MEMORY_FRACTION * have:
+        raise ConfigError(
+            f"mc.n_realisations={app.mc.n_realisations}: one chunk of histories "
+            f"({app.mc.n_realisations} realisations × {t_s} stored times) and the carried "
+            f"state need about {need / 2**30:.1f} GiB, more than {MEMORY_FRACTION:.0%} of this "
+            f"machine's {have / 2**30:.1f} GiB; allowed: at most "
+            f"{int(MEMORY_FRACTION * have // per)} realisations at filter.chunk_s="
+            f"{f.chunk_s:g} (shorten the chunk, or lower mc.n_realisations)")
+
+
+def to_study(cfg) -> tuple[AppConfig, Study]:
+    """Plain objects from a Hydra config, validated (ConfigError names the bad key)."""
+    check_keys(cfg)
+    app = OmegaConf.to_object(cfg)
+    _check_mc(app.mc)
+    study = Study(app.chain, app.filter)
+    validate_study(study)
+    validate_app(app, study)
+    return app, study
+
+
+def config_hash(app: AppConfig) -> str:
+    """Identity of a cell's configuration: SHA-256 (16 hex digits) of the resolved config."""
+    config_json = json.dumps(asdict(app), sort_keys=True, default=str)
+    return hashlib.sha256(config_json.encode()).hexdigest()[:16]
+
+
+# --------------------------------------------------------------------------------------
+# One cell
+# --------------------------------------------------------------------------------------
+
+
+def cell_of(app: AppConfig, swept: dict) -> dict:
+    """Config keys recorded as columns of every table row."""
+    cell = {"scenario": app.scenario, "matching": app.filter.matching,
+            "filter": app.filter.name, "misalignment": app.filter.misalignment,
+            "lever_arm_compensation": app.filter.lever_arm_compensation,
+            "rate_h": app.filter.rate_h, "model": app.filter.model,
+            "tuning": app.filter.tuning, "feedback": app.filter.feedback,
+            "master_type": app.chain.master.type, "slave_imu": app.chain.sensors.slave_imu}
+    for k, v in swept.items():
+        if k.rsplit(".", 1)[-1] in cell:  # filter.matching, filter.lever_arm_compensation, …
+            continue
+        cell.setdefault(k.replace(".", "__"), v)
+    return cell
+
+
+def _swept_value(cfg, key: str, text: str):
+    """The typed value of an overridden key (float, int, bool, str); the override text for
+    a config group (``mc=smoke``) or a list."""
+    try:
+        v = OmegaConf.select(cfg, key)
+    except Exception:  # noqa: BLE001 - e.g. a group name that is no key
+        v = None
+    return v if isinstance(v, (bool, int, float, str)) else text
+
+
+def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None) -> dict:
+    """Run the cell and write its tables into ``out_dir``."""
+
+    import numpy as np
+
+    import tacmc
+    from tacmc import report, results
+    from tacmc.mc import engine
+
+    # the histories are reduced chunk by chunk inside engine.run: memory is bounded by one
+    # chunk whatever the duration
+    r = engine.run(study, app.mc.n_realisations, app.mc.seed, histories=False)
+    q = r["quantities"]
+    sm = r.get("summary")
+    if sm is None:  # an engine that handed over whole histories: one chunk of them
+        acc = results.StreamingSummary(len(r["realisation"]), q, r["dof"],
+                                       engine.converged_threshold(
+                                           q, study.filter.converged_arcmin))
+        acc.add(r["t_s"], r["err"], r["sigma"], r["nees"],
+                np.repeat(np.asarray(r["diverged"])[:, None], len(r["t_s"]), axis=1))
+        sm = acc.finish()
+    r["diverged"] = sm["diverged"]
+    cell = cell_of(app, swept or {})
+    real_df = results.realisations_table(
+        sm["final_error"], sm["final_sigma"], sm["convergence_time_s"], sm["diverged"],
+        r["realisation"], app.mc.seed, q, cell)
+    ts_df = results.timeseries_table(sm["t_s"], sm["stats"], q, cell, sm["nees"])
+    import jax
+
+    diverged = [int(i) for i in r["realisation"][r["diverged"]]]
+    prov = results.provenance(app.mc.n_realisations, r["wall_s"], {
+        "config_hash": config_hash(app), "seed": app.mc.seed,
+        "first_chunk_s": r["first_chunk_s"], "program_reused": r.get("program_reused"),
+        "diverged": len(diverged),
+        "diverged_realisations": diverged[:1000],
+        "jax_env": {"xla_flags": os.environ.get("XLA_FLAGS", ""),
+                    "compilation_cache": jax.config.jax_compilation_cache_dir,
+                    "jax_imported_before_tacmc": tacmc.JAX_PREIMPORTED, "pid": os.getpid()}})
+    results.write_run(out_dir, real_df, ts_df, prov)
+    table = report.comparison_table(real_df, by=None)
+    keep = table["quantity"].str.match(r"^(mu|theta)_[xyz]$")
+    cols = ["quantity", "unit", "rms", "median_abs", "p95_abs", "sigma_rms", "conv_median_s",
+            "diverged", "n"]
+    print(f"tacmc: {app.scenario}, {app.filter.matching}, {app.filter.name}, lever arm "
+          f"{'compensated' if app.filter.lever_arm_compensation else 'not compensated'}: "
+          f"{app.mc.n_realisations} realisations × {app.chain.duration_s:g} s in "
+          f"{r['wall_s']:.1f} s; final estimation errors:")
+    print(report.to_markdown(table.loc[keep, cols]))
+    if diverged:
+        shown = ", ".join(map(str, diverged[:20])) + (" ..." if len(diverged) > 20 else "")
+        print(f"tacmc: {len(diverged)} of {app.mc.n_realisations} realisations diverged "
+              f"(non-finite estimate or covariance) and are left out of the statistics: "
+              f"{shown}")
+    print(f"tables: {out_dir}")
+    return r
+
+
+CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
+
+
+def _bad(msg: str):
+    print(f"tacmc: bad configuration: {msg}", file=sys.stderr)
+    sys.exit(2)
+
+
+@hydra.main(version_base=None, config_path=CONF_DIR, config_name="config")
+def main(cfg) -> None:
+    from tacmc import results
+
+    logging.getLogger("jax").setLevel(logging.WARNING)  # not the TPU-probe chatter
+    try:
+        app, study = to_study(cfg)
+    except ConfigError as e:
+        _bad(str(e))
+    hc = HydraConfig.get()
+    swept = {}
+    for o in hc.overrides.task:
+        k, _, v = o.partition("=")
+        k = k.lstrip("+~")
+        swept[k] = _swept_value(cfg, k, v)
+    out_dir = Path(hc.runtime.output_dir)
+    h, seed, n = config_hash(app), app.mc.seed, app.mc.n_realisations
+    if results.complete_for(out_dir, h, seed, n, expected_rows(app)):
+        print(f"tacmc: {out_dir}: complete (config {h}, seed {seed}, {n} realisations), "
+              "skipped")
+        return
+    gone = results.remove_partial(out_dir)
+    if gone:
+        print(f"tacmc: {out_dir}: removed {len(gone)} partial file(s) of an interrupted run")
+    if (out_dir / results.MANIFEST_FILE).exists():
+        print(f"tacmc: {out_dir}: results there are incomplete or of another configuration; "
+              "recomputing")
+    try:
+        run(app, study, out_dir, swept)
+    except OSError as e:
+        print(f"tacmc: cannot write the results: {e}", file=sys.stderr)
+        sys.exit(3)
+
+
+# --------------------------------------------------------------------------------------
+# Preflight: every cell of the command composed and validated before Hydra starts
+# --------------------------------------------------------------------------------------
+
+
+def _describe(t) -> str:
+    origin = typing.get_origin(t)
+    if origin in (list, tuple):
+        (arg,) = typing.get_args(t)[:1] or (float,)
+        return f"a list of {_describe(arg).removeprefix('a ').removeprefix('an ')}s"
+    return {float: "a number", int: "an integer", bool: "true or false",
+            str: "a string"}.get(t, getattr(t, "__name__", str(t)))
+
+
+def _probe(key: str, t) -> str:
+    """What validation allows at ``key``: the message a default config gives for a value
+    of the right type but out of range (e.g. ``must be > 0``, ``must be one of [...]``)."""
+    probes = {float: [-1.0, 1e9], int: [-1], str: [""]}.get(t, [])
+    for value in probes:
+        app = AppConfig()
+        obj = app
+        *path, last = key.split(".")
+        try:
+            for p in path:
+                obj = getattr(obj, p)
+            setattr(obj, last, value)
+            study = Study(app.chain, app.filter)
+            validate_study(study)
+            validate_app(app, study)
+        except ConfigError as e:
+            msg = str(e)
+            if msg.startswith(key + "="):
+                return msg.split(": ", 1)[1]
+        except (AttributeError, TypeError, ValueError):
+            return ""
+    return ""
+
+
+def _allowed(key: str) -> str:
+    base = key.split("[")[0]
+    t = _schema_at(base)
+    if t is None:
+        return ""
+    if dataclasses.is_dataclass(t):
+        return f"a group of keys {sorted(_schema_fields(t))}"
+    desc = _describe(t)
+    extra = _probe(base, t) if "[" not in key else ""
+    return f"{desc} — {extra}" if extra else desc
+
+
+def _first_line(s: str) -> str:
+    return next((ln.strip() for ln in str(s).splitlines() if ln.strip()), str(s))
+
+
+def one_line(exc: BaseException) -> str:
+    """One line naming the key and what is allowed, from a Hydra / OmegaConf error."""
+    from hydra.errors import MissingConfigException, OverrideParseException
+
+    if isinstance(exc, ConfigError):
+        return str(exc)
+    if isinstance(exc, MissingConfigException) and exc.missing_cfg_file:
+        group, _, option = exc.missing_cfg_file.rpartition("/")
+        if group:
+            return (f"{group}={option}: no such option of the config group {group!r}; "
+                    f"allowed: {sorted(exc.options or [])}")
+        return f"--config-name={option}: no such primary config"
+    if isinstance(exc, OverrideParseException):
+        return f"cannot parse the override ({_first_line(exc)}); allowed: key=value"
+    cause = exc.__cause__
+    key = getattr(cause, "full_key", None)
+    text = _first_line(exc)
+    if text.startswith("Ambiguous value for argument"):
+        arg = text.split("'")[1] if "'" in text else text
+        return (f"{arg}: a comma-separated list of values is a sweep and needs -m "
+                "(--multirun); a list value is written key=[a,b], a string key='a,b'")
+    if key:
+        from omegaconf.errors import ConfigAttributeError, ConfigKeyError, ConfigTypeError
+
+        parent = key.rpartition(".")[0]
+        if isinstance(cause, (ConfigAttributeError, ConfigKeyError)) and "not in" in str(cause):
+            t = _schema_at(parent) if parent else AppConfig
+            names = sorted(_schema_fields(t)) if dataclasses.is_dataclass(t) else []
+            return (f"{key}: unknown key; allowed keys of {parent or 'the top level'}: "
+                    f"{names}")
+        if isinstance(cause, ConfigTypeError) and "deletion" in str(cause):
+            return f"{key}: a key of the schema cannot be deleted; allowed: set a value"
+        allowed = _allowed(key)
+        what = _first_line(getattr(cause, "msg", cause))
+        return f"{key}: {what}; allowed: {allowed}" if allowed else f"{key}: {what}"
+    return text
+
+
+def _check_output_dir(setting: str, path: str) -> None:
+    """The nearest existing ancestor of ``path`` must be a writable directory (a temp file
+    is created and removed there: nothing else is written)."""
+    p = Path(path).absolute()
+    anc = p
+    while not anc.exists() and anc != anc.parent:
+        anc = anc.parent
+    reason = None
+    if not anc.is_dir():
+        reason = f"{anc} is not a directory"
+    else:
+        try:
+            with tempfile.TemporaryFile(dir=anc):
+                pass
+        except OSError as e:
+            reason = f"{anc} is not writable ({e.strerror})"
+    if reason:
+        raise ConfigError(f"{setting}={path!r}: cannot create the output directory: {reason}; "
+                          "allowed: a path inside a writable directory")
+
+
+def _task_config(cfg: DictConfig) -> DictConfig:
+    task = copy.deepcopy(cfg)
+    with open_dict(task):
+        del task["hydra"]
+    return task
+
+
+def preflight(argv: list) -> int:
+    """Compose and validate every cell that ``argv`` (the command line after ``python -m
+    tacmc``) will run, and check the output directory. Raises ConfigError (one line) on the
+    first problem; returns the number of cells checked, 0 when Hydra handles the command
+    itself (``--help``, ``--cfg``, ``--info``, shell completion, another config dir)."""
+    from hydra import initialize_config_dir
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra._internal.utils import get_args_parser
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.core.utils import setup_globals
+    from hydra.types import RunMode
+
+    try:
+        args = get_args_parser().parse_args(argv)
+    except SystemExit:  # argparse's own error: let Hydra print it
+        return 0
+    if (args.help or args.hydra_help or args.info or args.cfg or args.shell_completion
+            or args.config_path or args.config_dir or args.experimental_rerun):
+        return 0
+    mode = RunMode.MULTIRUN if args.multirun else RunMode.RUN
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base=None, job_name="tacmc"):
+        setup_globals()
+        loader = GlobalHydra.instance().config_loader()
+        parser = OverridesParser.create(config_loader=loader)
+        for arg in args.overrides:
+            try:
+                parser.parse_overrides([arg])
+            except Exception as e:  # noqa: BLE001 - name the override that does not parse
+                raise ConfigError(f"{arg}: {one_line(e)}") from None
+        try:
+            master = loader.load_configuration(args.config_name or "config", args.overrides,
+                                               mode)
+        except Exception as e:  # noqa: BLE001 - Hydra / OmegaConf composition errors
+            raise ConfigError(one_line(e)) from None
+        if mode == RunMode.RUN:
+            _check_output_dir("hydra.run.dir", str(master.hydra.run.dir))
+            cells = [([], master)]
+        else:
+            _check_output_dir("hydra.sweep.dir", str(master.hydra.sweep.dir))
+            params = [f"{k}={v}" for k, v in (master.hydra.sweeper.get("params") or {}).items()]
+            params += list(master.hydra.overrides.task)
+            try:
+                parsed = parser.parse_overrides(params)
+                (batch,) = BasicSweeper.split_arguments(parsed, None)
+            except Exception as e:  # noqa: BLE001
+                raise ConfigError(one_line(e)) from None
+            cells = []
+            for i, ov in enumerate(batch):
+                try:
+                    cells.append((ov, loader.load_sweep_config(master, list(ov))))
+                except Exception as e:  # noqa: BLE001
+                    raise ConfigError(f"{one_line(e)} (sweep cell #{i}: {' '.join(ov)})") \
+                        from None
+        for i, (ov, cfg) in enumerate(cells):
+            try:
+                to_study(_task_config(cfg))
+            except ConfigError as e:
+                where = f" (sweep cell #{i}: {' '.join(ov)})" if ov else ""
+                raise ConfigError(f"{e}{where}") from None
+            except Exception as e:  # noqa: BLE001 - e.g. a missing mandatory value
+                raise ConfigError(one_line(e)) from None
+    GlobalHydra.instance().clear()
+    return len(cells)
+
+
+def entry(argv: list | None = None) -> None:
+    """``python -m tacmc``: preflight, then Hydra."""
+    logging.getLogger("jax").setLevel(logging.WARNING)
+    try:
+        preflight(sys.argv[1:] if argv is None else list(argv))
+    except ConfigError as e:
+        _bad(str(e))
+    if argv is None:
+        main()

@@ -1,0 +1,71 @@
+"""Fading-memory adaptive Kalman filter: P⁻ = λ ΦPΦᵀ + Q_d with λ ≥ 1 from the innovations
+(:func:`tacmc.filters.kalman.fading_factor`), for a wrong initial covariance;
+``options.max_factor=1`` makes it the plain KF."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from tacmc.filters import kalman
+from tacmc.filters.base import Built, EpochModel, Filter, Step
+from tacmc.schema import ConfigError
+
+
+@dataclass
+class Options:
+    forgetting: float = 0.95  # forgetting factor b of the innovation covariance, in (0, 1)
+    max_factor: float = 10.0  # largest fading factor λ (>= 1; 1 = the plain KF)
+    threshold: float = 2.0  # windowed mean NIS per dof above which λ may exceed 1
+
+
+class State(NamedTuple):
+    x: Array  # (n,)
+    p: Array  # (n, n)
+    diverged: Array  # () bool, sticky
+    innov_cov: Array  # (m, m) running innovation covariance
+    k: Array  # () epochs filtered so far
+
+
+def validate(study, o: Options, lay) -> None:
+    for key in ("forgetting", "max_factor", "threshold"):
+        v = getattr(o, key)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+            raise ConfigError(f"filter.options.{key}={v!r}: must be a finite number")
+    if not 0.0 < o.forgetting < 1.0:
+        raise ConfigError(f"filter.options.forgetting={o.forgetting!r}: must be a number in "
+                          "(0, 1)")
+    if o.max_factor < 1.0:
+        raise ConfigError(f"filter.options.max_factor={o.max_factor!r}: must be >= 1 (1 = the "
+                          "plain KF)")
+    if o.threshold <= 0:
+        raise ConfigError(f"filter.options.threshold={o.threshold!r}: must be a finite "
+                          "number > 0")
+
+
+def build(study, o: Options, lay) -> Built:
+    # arrays made before tracing: arguments of the compiled program, not constants of it
+    fading = tuple(jnp.asarray(float(v)) for v in (o.forgetting, o.max_factor, o.threshold))
+
+    def init(x0, p0, m):
+        s = kalman.init(x0, p0)
+        return State(s.x, s.p, s.diverged, jnp.zeros((m, m)), jnp.zeros(()))
+
+    def step(s: State, e: EpochModel) -> Step:
+        ks = kalman.KfState(s.x, s.p, s.diverged)
+        lam, innov_cov = kalman.fading_factor(ks, e.phi, e.qd, e.z, e.h, e.r, s.innov_cov,
+                                              s.k, *fading)
+        prior = kalman.predict(ks, e.phi, e.qd, lam)
+        post, _, chol = kalman.update_factor(prior, e.z, e.h, e.r, e.cross)
+        k = s.k + 1.0
+        return Step(State(*prior, innov_cov, k), State(*post, innov_cov, k), chol)
+
+    return Built(init, step)
+
+
+FILTER = Filter("fmkf", Options, build, validate,
+                description="fading-memory adaptive KF (Xia's fading factor, gated)")

@@ -1,0 +1,164 @@
+"""Sigma-point (unscented) filter primitives on the KF's NamedTuple state.
+
+Two point sets, both given as unit points χ_i (rows, in units of the square root of P) with
+mean weights w_m and covariance weights w_c, so that a set for (x̄, P) is
+X_i = x̄ + L χ_i with P = L Lᵀ (lower Cholesky factor):
+
+* :func:`scaled` — the scaled unscented transform (Julier 2002; van der Merwe's α, β, κ):
+  2n + 1 points, 0 and ±√(n+λ) e_i, λ = α²(n+κ) − n, w_m0 = λ/(n+λ),
+  w_c0 = w_m0 + 1 − α² + β, w_i = 1/(2(n+λ)).
+* :func:`simplex` — the spherical simplex set (Julier 2003): n + 2 points, w_0 chosen in
+  [0, 1), w_i = (1 − w_0)/(n + 1); built up dimension by dimension so that every point but
+  the centre lies on one sphere, radius √(n/((n + 1) w_1)), with Σ w_i χ_i = 0 and
+  Σ w_i χ_i χ_iᵀ = I (tests/filters/test_sigma_point.py checks both). Same weights for mean and
+  covariance.
+
+:func:`predict` passes the points through a process function (additive process noise Q_d),
+:func:`update` through a measurement function (additive noise R):
+
+    z̄ = Σ w_m Z_i,  P_zz = Σ w_c (Z_i − z̄)(Z_i − z̄)ᵀ + R,  P_xz = Σ w_c (X_i − x̂)(Z_i − z̄)ᵀ
+    K = P_xz P_zz⁻¹,  x̂⁺ = x̂ + K(z − z̄),  P⁺ = P − K P_zz Kᵀ
+
+For linear functions both are the KF's equations exactly (up to round-off), whichever the
+set. The measurement points are redrawn from the predicted (x̂⁻, P⁻), so Q_d is in them.
+
+Positive definiteness (the safeguard): P is symmetrised after every step, and its square
+root is the Cholesky factor of P; where round-off has made P indefinite (the factor is not
+finite), the factor of P with its diagonal raised by ``JITTER`` = 1e-9 relative is used
+instead. A P for which that fails too (not finite, or truly indefinite) marks the
+realisation diverged, sticky, its estimate frozen (as in :mod:`tacmc.filters.kalman`), and the
+engine flags and counts it. (The lift is not applied always: on the strongly correlated P of
+transfer alignment — φ, μ and θ nearly collinear — even a 1e-12 relative lift moves the
+posterior σ by 1e-7 relative within 30 s, measured, where the exact factor agrees with the
+KF to 5e-12.)
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+from jax.scipy.linalg import cho_solve, solve_triangular
+
+from tacmc.filters.kalman import KfState, _guard, _sym
+
+JITTER = 1e-9  # relative diagonal lift of P when its Cholesky factorisation fails
+
+
+class SigmaPoints(NamedTuple):
+    chi: np.ndarray  # (m, n) unit points
+    wm: np.ndarray  # (m,) mean weights
+    wc: np.ndarray  # (m,) covariance weights
+
+
+def scaled(n: int, alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0) -> SigmaPoints:
+    """The 2n + 1 scaled unscented points (see the module docstring)."""
+    lam = alpha**2 * (n + kappa) - n
+    if n + lam <= 0:
+        raise ValueError(f"scaled sigma points: n + λ = α²(n + κ) = {n + lam} must be > 0")
+    r = np.sqrt(n + lam)
+    chi = np.concatenate([np.zeros((1, n)), r * np.eye(n), -r * np.eye(n)])
+    wm = np.full(2 * n + 1, 0.5 / (n + lam))
+    wm[0] = lam / (n + lam)
+    wc = wm.copy()
+    wc[0] = wm[0] + 1.0 - alpha**2 + beta
+    return SigmaPoints(chi, wm, wc)
+
+
+def simplex(n: int, w0: float = 0.0) -> SigmaPoints:
+    """The n + 2 spherical simplex points with centre weight ``w0`` ∈ [0, 1)."""
+    if not 0.0 <= w0 < 1.0:
+        raise ValueError(f"simplex sigma points: w0={w0} must be in [0, 1)")
+    w1 = (1.0 - w0) / (n + 1)
+    chi = np.zeros((n + 2, n))
+    # dimension 1: the centre and two points at ∓1/√(2 w₁)
+    chi[1, 0] = -1.0 / np.sqrt(2.0 * w1)
+    chi[2, 0] = 1.0 / np.sqrt(2.0 * w1)
+    for j in range(2, n + 1):  # extend to dimension j (column j − 1)
+        a = 1.0 / np.sqrt(j * (j + 1) * w1)
+        chi[1:j + 1, j - 1] = -a
+        chi[j + 1, j - 1] = j * a
+    w = np.concatenate([[w0], np.full(n + 1, w1)])
+    return SigmaPoints(chi, w, w.copy())
+
+
+def points(x, p, sp: SigmaPoints) -> Array:
+    """(m, n) sigma points of (x, P): x + L χ_i."""
+    chol = jnp.linalg.cholesky(p)
+    lifted = jnp.linalg.cholesky(p + jnp.diag(JITTER * jnp.diag(p)))
+    chol = jnp.where(jnp.all(jnp.isfinite(chol)), chol, lifted)
+    return x + jnp.asarray(sp.chi) @ chol.T
+
+
+def predict(s: KfState, fx, qd, sp: SigmaPoints) -> KfState:
+    """x̂⁻ = Σ w_m f(X_i), P⁻ = Σ w_c (f(X_i) − x̂⁻)(…)ᵀ + Q_d; ``fx`` maps (n,) → (n,)."""
+    pts = points(s.x, s.p, sp)
+    y = jax.vmap(fx)(pts)
+    wm, wc = jnp.asarray(sp.wm), jnp.asarray(sp.wc)
+    x = wm @ y
+    d = y - x
+    p = _sym((d.T * wc) @ d + qd)
+    ok = jnp.all(jnp.isfinite(pts))  # a P whose Cholesky failed gives NaN points
+    return _guard(s, jnp.where(ok, x, jnp.nan), p)
+
+
+def update(s: KfState, z, hx, r, sp: SigmaPoints) -> tuple[KfState, Array]:
+    """Unscented update with z = h(x) + v, v ~ N(0, R) (R an (m, m) matrix); ``hx`` maps
+    (n,) → (m,). Returns the new state and the normalised innovation squared
+    (z − z̄)ᵀ P_zz⁻¹ (z − z̄)."""
+    pts = points(s.x, s.p, sp)
+    zs = jax.vmap(hx)(pts)
+    wm, wc = jnp.asarray(sp.wm), jnp.asarray(sp.wc)
+    z_bar = wm @ zs
+    dz = zs - z_bar
+    dx = pts - s.x
+    p_zz = _sym((dz.T * wc) @ dz + r)
+    p_xz = (dx.T * wc) @ dz
+    chol = jnp.linalg.cholesky(p_zz)
+    k = cho_solve((chol, True), p_xz.T).T
+    nu = z - z_bar
+    x = s.x + k @ nu
+    p = _sym(s.p - k @ p_zz @ k.T)
+    w = solve_triangular(chol, nu, lower=True)
+    ok = jnp.all(jnp.isfinite(pts))  # a P whose Cholesky failed gives NaN points
+    return _guard(s, jnp.where(ok, x, jnp.nan), p), w @ w
+
+
+def built(sp: SigmaPoints):
+    """The unscented filter's init and step for a point set (shared by ukf and ssukf):
+    the process through ``EpochModel.fx``, the scheme's measurement through ``hx``."""
+    from tacmc.filters import kalman
+    from tacmc.filters.base import Built, Step
+
+    def init(x0, p0, m):
+        return kalman.init(x0, p0)
+
+    def step(s: KfState, e) -> Step:
+        prior = predict(s, e.fx, e.qd, sp)
+        post, _ = update(prior, e.z, e.hx, e.r, sp)
+        return Step(prior, post, None)
+
+    return Built(init, step)
+
+
+def check_reach(study, lay, radius: float, key: str, remedy: str) -> None:
+    """With the large-misalignment model the points' attitude parts are rotation vectors:
+    ``radius`` (in σ) × the largest prior attitude σ must stay below 180°."""
+    import numpy as np
+
+    from tacmc.filters import tuning
+    from tacmc.schema import ConfigError
+
+    f = study.filter
+    if f.misalignment != "large":
+        return
+    sigma_att = float(np.sqrt(np.max(tuning.att_error_var(study.chain)))) * f.p0_sigma_scale
+    reach = np.degrees(radius * sigma_att)
+    if reach >= 180.0:
+        raise ConfigError(f"filter.options.{key}: the sigma points reach {reach:.0f}° of "
+                          f"attitude error ({radius:.2f} σ × {np.degrees(sigma_att):.1f}°), "
+                          f"beyond the rotation-vector range of 180°; allowed: {remedy} or a "
+                          "smaller chain.slave_att_error_deg")

@@ -1,0 +1,399 @@
+"""Monte Carlo engine: the physical chain and the filter, all realisations in one program.
+
+``Study`` = a chain configuration + a filter configuration. :func:`run` draws the
+realisations in fixed index-aligned blocks (:mod:`tacmc.mc.batch`), each block one ``vmap``,
+and advances them through simulated time in chunks of ``chunk_s`` seconds: one jit-compiled
+program per chunk length, called in a host loop that prints progress. Per realisation only
+decimated histories (every ``store_every_s``) of the estimation error, the filter σ and
+NEES leave the program; the chain's per-IMU-step state never does.
+
+Estimation error e = x̂ − x with x the true error state: δv and φ of the slave INS against
+truth (after feedback, when closed-loop), μ, θ, θ̇ from the simulation, ε, ∇ the slave's
+true gyro / accelerometer bias (constant + Markov) in body axes.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tacmc import chain, filters, matching, results
+from tacmc.filters import base, error_model, kalman, tuning
+from tacmc.frames import earth
+from tacmc.frames.rotation import (
+    attitude_error,
+    quat_mul,
+    quat_normalize,
+    quat_to_dcm,
+    right_jacobian,
+    rotvec_to_quat,
+    skew,
+)
+from tacmc.mc import batch, programs
+from tacmc.mc.study import layout_of, validate_study
+from tacmc.schema import Study
+from tacmc.truth import flexure
+from tacmc.units import ARCMIN
+
+DELAY_FEEDBACK_S = 1e-3  # σ of the latency residual below which Δ̂ is fed back (s)
+
+
+class FilterCarry(NamedTuple):
+    state: object  # the filter's own state (tacmc.filters.base): x, p, diverged, …
+    v_prev: jax.Array  # slave velocity at the previous epoch (m/s) for f^n
+    w_prev: jax.Array  # master body rate at the previous epoch (rad/s), for ω̇
+    delay_hat: jax.Array  # s: the latency the filter reads its slave data with (0 without)
+
+
+class Histories(NamedTuple):
+    err: jax.Array  # (T_s, n) estimation error
+    sigma: jax.Array  # (T_s, n) filter σ
+    nees: jax.Array  # (T_s,)
+    diverged: jax.Array  # (T_s,) bool
+
+
+def _truth_state(lay, real, c: chain.Carry, out: chain.EpochOutput, r_hat, delay_residual):
+    c_true = out.true_slave_c
+    parts = {
+        "dv": out.slave_v - out.true_slave_v,
+        "phi": attitude_error(quat_to_dcm(out.slave_q), c_true),
+        "mu": out.mu, "theta": out.theta, "theta_dot": out.theta_dot,
+        "eps": real.slave_errors.gyro_bias + c.slave_imu.gyro_markov,
+        "nabla": real.slave_errors.accel_bias + c.slave_imu.accel_markov,
+        "dr": real.lever_arm - r_hat,
+        "delay": jnp.reshape(delay_residual, (1,)),
+    }
+    return jnp.concatenate([parts[g] for g in lay.groups])
+
+
+def build(study: Study, record=None):
+    """Close the engine's functions over a validated study.
+
+    ``record(EpochModel, K)`` (for :func:`tacmc.cli.train_nnkf.collect`; a filter with a
+    ``gain``): ``advance_one`` also returns, for every epoch, what it returns from the
+    epoch's model and the filter's gain K (n × m) after the prediction."""
+    validate_study(study)
+    cfg, fc = study.chain, study.filter
+    plugin = filters.get(fc.name)
+    lay = layout_of(fc)
+    filt = plugin.build(study, filters.options(plugin, fc.options), lay)
+    if record is not None and filt.gain is None:
+        raise ValueError(f"record needs a filter with a gain (filter.name={fc.name!r})")
+    ch = chain.build(cfg, slave_delay_line=fc.delay_state)
+    dt = 1.0 / cfg.filter_rate_hz
+    tun = tuning.PRESETS[fc.tuning](lay, cfg, dt, fc)
+    flex_disc = flexure.discretise(tun.q.flexure, dt)
+    if fc.shared_noise != "all":
+        tun = tun._replace(shared_gyro=jnp.zeros(3), shared_accel=jnp.zeros(3))
+    channels = matching.channels_of(matching.scheme_channels(fc))
+    r0 = jnp.asarray(cfg.errors.lever_arm_m, dtype=jnp.float64)  # the surveyed arm
+    r_surveyed = r0 if fc.lever_arm_compensation else jnp.zeros(3)  # the arm compensated
+    # the paper's rate row has a φ column: feeding φ back leaves z_ω unchanged, so φ stays
+    # open-loop with it (tacmc.matching.rate)
+    paper_h = fc.rate_h == "paper" and any(c.name == "rate" for c in channels)
+    feed_phi = fc.feedback == "closed" and not paper_h
+    feed_dv = fc.feedback == "closed"
+    platform_master = cfg.master.type == "platform"
+    n_meas = 3 * len(channels)
+    # with a latency, the master's first windows are incomplete: no update until the
+    # longest delay the line serves plus one interval has passed
+    latency = fc.delay_state or cfg.errors.delay_s > 0 or cfg.errors.delay_jitter_s > 0
+    skip_until = cfg.errors.max_delay_s + dt + 1e-9
+    large = fc.misalignment == "large"
+    # numbers as arrays made before tracing: arguments of the compiled program, not constants
+    # of it (tacmc.mc.programs)
+    p0_scale2 = jnp.asarray(fc.p0_sigma_scale**2)
+    delay_s, jit2 = jnp.asarray(cfg.errors.delay_s), jnp.asarray(cfg.errors.delay_jitter_s**2)
+
+    def filter_init(c: chain.Carry) -> FilterCarry:
+        p0 = tuning.initial_covariance(lay, tun, quat_to_dcm(c.slave_ins.q))
+        if lay.has("dr"):  # the slave starts from the surveyed arm: δv₀ = −C_m^n[ω_em×] δr
+            c_m_n = c.node.c_m_n
+            w_em = c.node.w_m - c_m_n.T @ earth.omega_ie_n(c.node.llh_m)
+            a = -c_m_n @ skew(w_em)
+            dv, dr = lay.sl("dv"), lay.sl("dr")
+            p_dr = p0[dr, dr]
+            p0 = p0.at[dv, dv].add(a @ p_dr @ a.T).at[dv, dr].set(a @ p_dr)
+            p0 = p0.at[dr, dv].set(p_dr @ a.T)
+        p0 = p0 * p0_scale2
+        return FilterCarry(filt.init(jnp.zeros(lay.n), p0, n_meas), c.slave_ins.v, c.node.w_m,
+                           jnp.zeros(()))
+
+    def epoch_model(real, fcar: FilterCarry, out: chain.EpochOutput):
+        """The error model and the scheme's measurements of one epoch."""
+        c_s_n = quat_to_dcm(out.slave_q)
+        llh, v = out.slave_llh, out.slave_v
+        w_ie, w_en = earth.omega_ie_n(llh), earth.omega_en_n(llh, v)
+        f_n = (v - fcar.v_prev) / dt - earth.gravity_n(llh) + jnp.cross(2 * w_ie + w_en, v)
+        phi_m = error_model.transition(lay, f_n, w_ie + w_en, c_s_n, flex_disc, dt)
+        qd = error_model.process_noise(lay, tun.q, c_s_n, flex_disc, dt) \
+            if plugin.covariance else None
+        c_s0_m = real.mount.c_s0_m
+        master_rate = c_s0_m @ out.slave_rate if platform_master else out.master_rate
+        if lay.has("delay"):  # the slave's data read Δ̂ late: the rows see Δ − Δ̂
+            out_m = out._replace(slave_v=out.slave_v_delayed,
+                                 slave_dtheta=out.slave_dtheta_delayed,
+                                 slave_dv=out.slave_dv_delayed)
+        else:
+            out_m = out
+        ctx = matching.Context(lay, out_m, dt, c_s0_m, r0, master_rate, fcar.w_prev,
+                               (v - fcar.v_prev) / dt, c_s_n, f_n, fc.lever_arm_compensation,
+                               fc.model == "integrated", paper_h, large, tun)
+        zs, hs, rs, cs, hfuns = [], [], [], [], []
+        for chan in channels:
+            rows = chan.measure(ctx)
+            h, r = rows.h, rows.r
+            if lay.has("delay"):
+                a = chan.delay_row(ctx)
+                h = h.at[:, lay.sl("delay")].set(a[:, None])
+                r = r + jit2 * a**2
+                hfuns.append(lambda x, h=h: h @ x)
+            else:
+                hfuns.append(rows.hx)
+            zs.append(rows.z), hs.append(h), rs.append(r)
+            if fc.shared_noise != "none":
+                cs.append(chan.noise_cross(ctx) if chan.noise_cross is not None
+                          else jnp.zeros((lay.n, 3)))
+        if large:
+            def fx(x):
+                return error_model.propagate_large(lay, x, phi_m, f_n, w_ie + w_en, c_s_n, dt)
+        else:
+            def fx(x):
+                return phi_m @ x
+        return base.EpochModel(
+            out.t, phi_m, qd, fx, jnp.concatenate(zs), jnp.concatenate(hs),
+            jnp.diag(jnp.concatenate(rs)),
+            lambda x: jnp.concatenate([hf(x) for hf in hfuns]),
+            None if fc.shared_noise == "none" else jnp.concatenate(cs, axis=1),
+            c_s0_m.T @ master_rate, f_n, c_s_n), master_rate
+
+    def filter_epoch(real, fcar: FilterCarry, c: chain.Carry, out: chain.EpochOutput):
+        e, master_rate = epoch_model(real, fcar, out)
+        res = filt.step(fcar.state, e)
+        if record is not None:
+            aux = record(e, filt.gain(res.prior, e))
+        else:
+            aux = None
+        chol_p = res.chol  # the Cholesky factor of the final P, where the update made it
+        if latency:  # the first master windows reach before t = 0, where it sent nothing
+            s = jax.tree.map(lambda a, b: jnp.where(out.t > skip_until, a, b), res.posterior,
+                             res.prior)
+            if chol_p is not None:
+                # while held off, only predict's weak check has seen P: the full one here,
+                # its factor serving the NEES
+                chol_p = jnp.linalg.cholesky(s.p)
+                old = fcar.state
+                fz = kalman.freeze(kalman.KfState(old.x, old.p, old.diverged), s.x, s.p,
+                                   kalman.healthy_factor(s.x, chol_p) & ~s.diverged)
+                s = s._replace(x=fz.x, p=fz.p, diverged=fz.diverged)
+        else:
+            s = res.posterior
+        ins = c.slave_ins
+        x = s.x
+        if feed_dv:
+            ins = ins._replace(v=ins.v - x[lay.sl("dv")])
+            c = c._replace(slave_v_offset=c.slave_v_offset + x[lay.sl("dv")])
+            x = x.at[lay.sl("dv")].set(0.0)
+        delay_hat = fcar.delay_hat
+        if lay.has("delay"):
+            # Δ̂ ← Δ̂ + δΔ̂ once δΔ is known to DELAY_FEEDBACK_S (before that the early,
+            # μ-confounded estimates would move the read delay by tens of ms and out of the
+            # row's linear range), kept inside the slave delay line's range
+            i_d = lay.sl("delay").start
+            fb = s.p[i_d, i_d] < DELAY_FEEDBACK_S**2
+            new_hat = jnp.clip(delay_hat + x[i_d], 0.0, cfg.errors.max_delay_s)
+            x = x.at[i_d].set(jnp.where(fb, x[i_d] - (new_hat - delay_hat), x[i_d]))
+            delay_hat = jnp.where(fb, new_hat, delay_hat)
+        if feed_phi:
+            ins = ins._replace(q=quat_normalize(quat_mul(rotvec_to_quat(x[lay.sl("phi")]),
+                                                         ins.q)))
+            if large:  # the error after the reset, φ' = J_l(φ̂) (φ − φ̂): P ← G P Gᵀ
+                ph = lay.sl("phi")
+                g = jnp.eye(lay.n).at[ph, ph].set(right_jacobian(x[ph]).T)
+                s = s._replace(p=g @ s.p @ g.T)
+            x = x.at[lay.sl("phi")].set(0.0)
+        c = c._replace(slave_ins=ins)
+        out = out._replace(slave_v=ins.v, slave_q=ins.q)
+        s = s._replace(x=x)
+        err = s.x - _truth_state(lay, real, c, out, r_surveyed,
+                                 delay_s - delay_hat)
+        sigma = jnp.sqrt(jnp.diag(s.p))
+        # the KF's factor of its final P (the update's, or the hold-off check's)
+        ne = kalman.nees(err, s.p) if chol_p is None else kalman.nees_factor(err, chol_p)
+        ne = jnp.where(s.diverged, jnp.nan, ne)  # a diverged realisation has no NEES
+        return (FilterCarry(s, ins.v, master_rate, delay_hat), c, err, sigma, ne, aux)
+
+    class Carry(NamedTuple):
+        real: chain.Realisation
+        chain: chain.Carry
+        filt: FilterCarry
+
+    def init_one(key) -> Carry:
+        real = ch.draw(key)
+        c = ch.init(real)
+        return Carry(real, c, filter_init(c))
+
+    every = int(round(fc.store_every_s / dt))
+
+    def advance_one(carry: Carry, j0, n_store: int):
+        def one(cc, j):
+            c, out = ch.epoch(cc.real, cc.chain, j, cc.filt.delay_hat)
+            f, c, err, sig, ne, aux = filter_epoch(cc.real, cc.filt, c, out)
+            return Carry(cc.real, c, f), ((err, sig, ne, f.state.diverged), aux)
+
+        def block(cc, b):
+            cc, (hist, aux) = jax.lax.scan(one, cc, j0 + b * every + jnp.arange(every))
+            last = Histories(*jax.tree.map(lambda x: x[-1], hist))
+            return cc, ((last, aux) if record is not None else last)
+
+        return jax.lax.scan(block, carry, jnp.arange(n_store))
+
+    return Engine(study, ch, lay, dt, every, init_one, advance_one, filter_init, filter_epoch,
+                  epoch_model)
+
+
+class Engine(NamedTuple):
+    study: Study
+    chain: chain.Chain
+    layout: error_model.Layout
+    dt: float
+    store_every: int
+    init_one: object
+    advance_one: object
+    # the filter alone (benchmarks): filter_init(chain carry) -> FilterCarry;
+    # filter_epoch(real, FilterCarry, chain carry, EpochOutput) -> (FilterCarry, chain carry,
+    # err, σ, NEES, aux)
+    filter_init: object
+    filter_epoch: object
+    # epoch_model(real, FilterCarry, EpochOutput) -> (tacmc.filters.base.EpochModel, the
+    # master rate the rows used): the error model and the scheme's measurements of one epoch
+    epoch_model: object
+
+
+def device_programs(eng: Engine, n_store: int):
+    """The two functions :func:`run` compiles for each device (through
+    :func:`tacmc.mc.programs.lifted`): ``init_all(base_key, block_ids)`` draws and initialises
+    the blocks' realisations; ``chunk(carry, j0)`` advances them from epoch j0 by
+    ``n_store × store_every`` epochs, returning (carry, Histories of the stored epochs)."""
+
+    def init_all(key, local_ids):
+        return batch.map_blocks(eng.init_one, key, local_ids)
+
+    def chunk(carry, j0):
+        blocked = jax.tree.map(lambda x: x.reshape((-1, batch.BLOCK) + x.shape[1:]), carry)
+        fn = jax.vmap(lambda c: eng.advance_one(c, j0, n_store))
+        out = jax.lax.map(fn, blocked)
+        return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
+
+    return init_all, chunk
+
+
+def run(study: Study, n_realisations: int, seed: int = 0, progress: bool = True,
+        histories: bool = True) -> dict:
+    """Run a study; return NumPy arrays: t_s (T_s,), err/sigma (N, T_s, n), nees (N, T_s),
+    diverged (N,), realisation (N,), plus quantities, compile/run wall times.
+
+    ``histories=False``: the per-realisation histories are not kept; each chunk is reduced
+    as it arrives (:class:`tacmc.results.StreamingSummary`), so memory is bounded by one
+    chunk whatever the duration, and the result has ``summary`` (its ``finish()``) instead
+    of ``err``, ``sigma`` and ``nees``."""
+    eng = build(study)
+    fc = study.filter
+    n_epochs = eng.chain.n_epochs
+    chunk_epochs = min(int(round(fc.chunk_s / eng.dt)), n_epochs)
+    n_chunks = n_epochs // chunk_epochs
+    n_store = chunk_epochs // eng.store_every
+    idx = np.arange(n_realisations)
+    # Blocks are spread over every local device (host CPU devices or GPUs): the block list
+    # is padded to a multiple of the device count (and to at least two blocks per device)
+    # with the next blocks (real realisations
+    # whose results are dropped) and split in contiguous groups, one per device. Each device
+    # runs the same single-device program on its group (dispatched asynchronously, so they
+    # run concurrently); SPMD partitioning is avoided because it changes XLA's code
+    # generation and with it the last bits of the results.
+    devices = jax.local_devices()
+    ndev = len(devices)
+    ids_np = batch.blocks_for(idx)
+    # at least two blocks per device: XLA inlines a loop of trip count 1, and the
+    # different fusion changes the last bits (measured)
+    n_pad = max(-len(ids_np) % ndev, 2 * ndev - len(ids_np))
+    ids_np = np.concatenate([ids_np, ids_np[-1] + 1 + np.arange(n_pad)])
+    groups = np.split(ids_np, ndev)
+    base = jax.random.key(seed)
+    t_start = time.perf_counter()
+
+    init_all, chunk = device_programs(eng, n_store)
+
+    # The configuration's numbers are arguments of the compiled programs (tacmc.mc.programs):
+    # a sweep cell that differs from an earlier one only in numbers reuses its program.
+    put = jax.device_put
+    id_groups = [jnp.asarray(g, dtype=jnp.int64) for g in groups]
+    init_prog, init_consts, _ = programs.lifted(init_all, base, id_groups[0])
+    carries = [init_prog(put(init_consts, d), put(base, d), put(g, d))
+               for d, g in zip(devices, id_groups, strict=True)]
+    j_example = jnp.zeros((), dtype=jnp.int64)
+    chunk_prog, chunk_consts, reused = programs.lifted(chunk, carries[0], j_example)
+    chunk_consts = [put(chunk_consts, d) for d in devices]
+    n_compiled = chunk_prog.compiled._cache_size()
+    rows = np.searchsorted(ids_np, idx // batch.BLOCK) * batch.BLOCK + idx % batch.BLOCK
+    quantities = error_model.quantity_names(eng.layout)
+    store_dt = eng.store_every * eng.dt
+    hist = []
+    summary = None if histories else results.StreamingSummary(
+        n_realisations, quantities, eng.layout.n,
+        converged_threshold(quantities, fc.converged_arcmin))
+    compile_s = None
+    for k in range(n_chunks):
+        t0 = time.perf_counter()
+        j0 = jnp.asarray(k * chunk_epochs, dtype=jnp.int64)
+        res = [chunk_prog(k_, c, put(j0, d))
+               for k_, c, d in zip(chunk_consts, carries, devices, strict=True)]
+        carries = [r_[0] for r_ in res]
+        h = jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]),
+                         *[r_[1] for r_ in res])
+        if histories:
+            hist.append(h)
+        else:
+            h = Histories(*(getattr(h, f)[rows] for f in Histories._fields))
+            summary.add((k * n_store + np.arange(1, n_store + 1)) * store_dt, h.err, h.sigma,
+                        h.nees, h.diverged)
+        if compile_s is None:
+            compile_s = time.perf_counter() - t0
+        if progress:
+            done = (k + 1) * chunk_epochs * eng.dt
+            print(f"\r[tacmc] {done:7.1f} / {study.chain.duration_s:g} s simulated, "
+                  f"{time.perf_counter() - t_start:6.1f} s wall", end="", file=sys.stderr,
+                  flush=True)
+    if progress:
+        print(file=sys.stderr)
+    wall = time.perf_counter() - t_start
+    common = {"realisation": idx, "quantities": quantities, "dof": eng.layout.n,
+              "wall_s": wall, "first_chunk_s": compile_s, "n_blocks": len(ids_np),
+              "devices": ndev,
+              # the chunk program came from an earlier cell and was not compiled again
+              "program_reused": reused and chunk_prog.compiled._cache_size() == n_compiled}
+    if not histories:
+        out = summary.finish()
+        return {"t_s": out["t_s"], "summary": out, "diverged": out["diverged"], **common}
+    cat = Histories(*(np.concatenate([getattr(h, f) for h in hist], axis=1)
+                      for f in Histories._fields))
+    sel = Histories(*(getattr(cat, f)[rows] for f in Histories._fields))
+    t_s = (np.arange(sel.err.shape[1]) + 1) * store_dt
+    return {"t_s": t_s, "err": sel.err, "sigma": sel.sigma, "nees": sel.nees,
+            "diverged": sel.diverged[:, -1] | ~np.all(np.isfinite(sel.err), axis=(1, 2)),
+            **common}
+
+
+def converged_threshold(quantities, arcmin: float) -> np.ndarray:
+    """Per-quantity convergence thresholds: μ, θ, φ at ``arcmin``; NaN for the others, which
+    :func:`tacmc.results.convergence_time` then reports as never (NaN)."""
+    th = []
+    for q in quantities:
+        g = q.rsplit("_", 1)[0]
+        th.append(arcmin * ARCMIN if g in ("mu", "theta", "phi") else np.nan)
+    return np.asarray(th)

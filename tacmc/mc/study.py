@@ -1,0 +1,113 @@
+"""Validation of a study cell before any compute: the chain, the filter, the matching
+scheme, and the settings that only make sense together.
+
+Every problem raises :class:`tacmc.schema.ConfigError` with one line naming the key, its value
+and what is allowed. Filters and channels are checked through their plugins
+(:data:`tacmc.filters.FILTERS`, :data:`tacmc.matching.CHANNELS`): an unknown name is an
+error, never a fallback.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tacmc import filters, matching
+from tacmc.filters import error_model
+from tacmc.schema import ConfigError, Study, validate
+
+
+def _positive(key, v):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
+        raise ConfigError(f"filter.{key}={v!r}: must be a finite number > 0")
+
+
+def _whole(a, b):  # a / b a whole number, up to floating point
+    k = a / b
+    return abs(k - round(k)) <= 1e-6
+
+
+def layout_of(f):
+    """The error-state layout of a filter configuration."""
+    return error_model.layout(f.bias_states, f.lever_arm_states, f.delay_state)
+
+
+def validate_study(s: Study) -> Study:
+    """Check the study; returns it. The filter's own options are checked by its plugin."""
+    validate(s.chain)
+    f = s.filter
+    plugin = filters.get(f.name)
+    from tacmc.filters import tuning
+
+    allowed = {"misalignment": {"small", "large"},
+               "rate_h": {"nominal", "paper"}, "model": {"rigid", "integrated"},
+               "feedback": {"closed", "open"},
+               "tuning": set(tuning.PRESETS), "shared_noise": {"none", "flexure", "all"}}
+    for key, values in allowed.items():
+        if getattr(f, key) not in values:
+            raise ConfigError(f"filter.{key}={getattr(f, key)!r}: must be one of "
+                              f"{sorted(values)}")
+    for key in ("lever_arm_compensation", "bias_states", "lever_arm_states", "delay_state"):
+        if not isinstance(getattr(f, key), bool):
+            raise ConfigError(f"filter.{key}={getattr(f, key)!r}: must be true or false")
+    for key in ("store_every_s", "chunk_s", "converged_arcmin", "p0_sigma_scale"):
+        _positive(key, getattr(f, key))
+    dt = 1.0 / s.chain.filter_rate_hz
+    for key in ("store_every_s", "chunk_s"):
+        if not _whole(getattr(f, key), dt):
+            raise ConfigError(f"filter.{key}={getattr(f, key)}: must be a whole number of "
+                              f"filter intervals ({dt} s)")
+    if f.chunk_s < s.chain.duration_s and not _whole(s.chain.duration_s, f.chunk_s):
+        raise ConfigError(f"filter.chunk_s={f.chunk_s}: must divide chain.duration_s="
+                          f"{s.chain.duration_s}")
+    if not _whole(min(f.chunk_s, s.chain.duration_s), f.store_every_s):
+        raise ConfigError(f"filter.store_every_s={f.store_every_s}: must divide filter.chunk_s")
+
+    problems = matching.check_scheme(f.matching, matching.scheme_channels(f))
+    if problems:
+        raise ConfigError(problems[0])
+    chans = matching.channels_of(matching.scheme_channels(f))
+    names = [c.name for c in chans]
+    if s.chain.master.type == "platform":
+        need = [c.name for c in chans if c.needs_master_imu]
+        if need:
+            raise ConfigError(f"filter.matching={f.matching!r}: channel(s) {need} need the "
+                              "master's inertial-sensor outputs, which "
+                              "chain.master.type='platform' does not provide; use vel or "
+                              "vel_att")
+    if f.rate_h == "paper" and "rate" not in names:
+        raise ConfigError(f"filter.rate_h='paper': the paper's rate-row H needs a rate channel, "
+                          f"which filter.matching={f.matching!r} does not have; use "
+                          f"filter.rate_h=nominal or a matching with rate")
+    if f.model == "integrated" and "velocity" not in names:
+        raise ConfigError(f"filter.model='integrated': the integrated flexure + lever-arm model "
+                          f"acts on the velocity row, which filter.matching={f.matching!r} does "
+                          f"not have; use model=rigid or a matching with vel")
+    if f.lever_arm_states and not f.lever_arm_compensation:
+        raise ConfigError("filter.lever_arm_states=true: the states estimate the survey error "
+                          "of the compensated arm; needs filter.lever_arm_compensation=true")
+    no_row = [c.name for c in chans if c.delay_row is None]
+    if f.delay_state and no_row:
+        rows = sorted(n for n, c in matching.CHANNELS.items() if c.delay_row)
+        raise ConfigError(f"filter.delay_state=true: the latency state has rows in the "
+                          f"channels {rows} only; filter.matching={f.matching!r} has "
+                          f"{no_row}; use vel, vel_rate or rate")
+    if f.delay_state and f.feedback != "closed":
+        raise ConfigError("filter.delay_state=true: needs filter.feedback=closed (Δ̂ is fed "
+                          "back into the filter's own read delay)")
+    if f.misalignment == "large" and not plugin.large_misalignment:
+        able = sorted(n for n, p in filters.FILTERS.items() if p.large_misalignment)
+        raise ConfigError(f"filter.misalignment='large': the nonlinear large-misalignment model "
+                          f"needs a filter that runs it (a sigma-point filter), filter.name one of "
+                          f"{able} "
+                          f"(filter.name={f.name!r} uses the linear model)")
+    if f.shared_noise != "none" and not plugin.cross_covariance:
+        raise ConfigError(f"filter.shared_noise={f.shared_noise!r}: filter.name={f.name!r} "
+                          f"treats process and measurement noise as independent; use "
+                          f"filter.shared_noise=none with it")
+    opts = filters.options(plugin, f.options)
+    if plugin.validate is not None:
+        plugin.validate(s, opts, layout_of(f))
+    # rate_h=paper with feedback=closed is accepted: φ then stays open-loop (the engine).
+    # Lever-arm compensation with a platform master uses the slave's own rate through the
+    # nominal mounting (the platform outputs no body rate).
+    return s

@@ -1,0 +1,82 @@
+"""Strapdown INS: quaternion attitude, ENU velocity and geodetic position from increments.
+
+One update per IMU interval h with the angle and velocity increments Δθ_k, Δv_k (rad,
+m/s, body axes) and those of the previous interval (the "one-plus-previous sample" form):
+
+    coning     φ = Δθ_k + (1/12) Δθ_{k−1} × Δθ_k
+    rotation   ½ Δθ_k × Δv_k + (1/6) Δθ_k × (Δθ_k × Δv_k)
+    sculling   (1/12)(Δθ_{k−1} × Δv_k + Δv_{k−1} × Δθ_k)
+    velocity   Δv^n = (I − ½[ω_in^n h×]) C_b^n Δv_b + (g^n − (2ω_ie^n + ω_en^n) × v^n) h
+    attitude   q_k = q(−ω_in^n h) ⊗ q_{k−1} ⊗ q(φ), normalised every step
+    position   llh_k = llh_{k−1} + h · llh_rate(llh_½, (v_{k−1} + v_k)/2)
+
+Earth and transport rates and gravity are taken at the interval's midpoint, extrapolated
+from the previous step's velocity change. Without the second-order velocity terms a swaying
+IMU shows a rectified vertical drift of mm/s over 600 s (DESIGN.md §3). The cubic rotation
+term (1/6) Δθ×(Δθ×Δv) is the leading part of ½∫α×(α×f)dt that the classical two-sample
+formulas drop: under rotation at rate ω their residual is −(1/6)h³ ω×(ω×f) per step, a
+rectified 5e-6 m/s² (2.7 mm/s after 600 s) upward for the paper's sway at 100 Hz.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax import Array
+
+from tacmc.frames import earth
+from tacmc.frames.rotation import (
+    dcm_to_quat,
+    quat_mul,
+    quat_normalize,
+    quat_to_dcm,
+    rotvec_to_quat,
+    skew,
+)
+
+
+class InsState(NamedTuple):
+    q: Array  # (4,) q_b^n, scalar first
+    v: Array  # (3,) m/s, ground velocity, ENU
+    llh: Array  # (3,) [lat rad, lon rad, h m]
+    dtheta_prev: Array  # (3,) rad, previous angle increment
+    dv_prev: Array  # (3,) m/s, previous velocity increment
+    dvn_prev: Array  # (3,) m/s, previous change of v^n (midpoint extrapolation)
+
+
+def init(c_b_n, v, llh) -> InsState:
+    """Start from attitude C_b^n, velocity (ENU, m/s) and position llh."""
+    z = jnp.zeros(3, dtype=v.dtype)
+    return InsState(dcm_to_quat(c_b_n), v, llh, z, z, z)
+
+
+def attitude(state: InsState) -> Array:
+    """C_b^n of the solution."""
+    return quat_to_dcm(state.q)
+
+
+def step(state: InsState, dtheta, dv, h) -> InsState:
+    """Advance by one IMU interval h (s) with increments Δθ (rad) and Δv (m/s)."""
+    v_mid = state.v + 0.5 * state.dvn_prev
+    llh_mid = state.llh + 0.5 * h * earth.llh_rate(state.llh, v_mid)
+    w_ie = earth.omega_ie_n(llh_mid)
+    w_en = earth.omega_en_n(llh_mid, v_mid)
+    w_in = w_ie + w_en
+    rot = jnp.cross(dtheta, dv)
+    dv_b = (dv + 0.5 * rot + jnp.cross(dtheta, rot) / 6.0
+            + (jnp.cross(state.dtheta_prev, dv) + jnp.cross(state.dv_prev, dtheta)) / 12.0)
+    phi = dtheta + jnp.cross(state.dtheta_prev, dtheta) / 12.0
+    c = quat_to_dcm(state.q)
+    dv_sf = (jnp.eye(3) - 0.5 * h * skew(w_in)) @ (c @ dv_b)
+    dvn = dv_sf + (earth.gravity_n(llh_mid) - jnp.cross(2.0 * w_ie + w_en, v_mid)) * h
+    v_new = state.v + dvn
+    llh_new = state.llh + h * earth.llh_rate(llh_mid, 0.5 * (state.v + v_new))
+    q_new = quat_normalize(quat_mul(quat_mul(rotvec_to_quat(-w_in * h), state.q),
+                                    rotvec_to_quat(phi)))
+    return InsState(q_new, v_new, llh_new, dtheta, dv, dvn)
+
+
+def slave_position(state: InsState, llh) -> InsState:
+    """Slave the INS position to an external one (e.g. master position + lever arm)."""
+    return state._replace(llh=llh)

@@ -1,0 +1,275 @@
+"""One Parquet dataset per sweep: every complete cell's tables, Hive-partitioned by the swept keys.
+
+``python -m tacmc.gather SWEEP_DIR [--out DIR]`` (and, at the end of every multirun, the
+Hydra callback :class:`tacmc.cli.sweep.SweepCallback`) writes::
+
+    SWEEP_DIR/dataset/
+        dataset.json                              what is in it (written last)
+        realisations/<key>=<value>/.../part-<cell>.parquet
+        timeseries/<key>=<value>/.../part-<cell>.parquet
+
+The partition keys are the cell (config) columns whose value differs between cells — the
+swept keys (``matching``, ``lever_arm_compensation``, ``chain__errors__delay_s``, ...), in
+column order; values are written ``true``/``false``, as numbers, or as text, URI-encoded
+(``%2F`` for ``/``) so that any value is one path segment. The partition columns live in
+the directory names only (the Hive convention); each file keeps every other column, the
+cell's provenance in its schema metadata (key ``tacmc``), and gains ``run_dir``, the cell's
+directory relative to the sweep. Only complete cells (:func:`tacmc.results.is_complete`)
+are gathered; the others are listed under ``incomplete`` in ``dataset.json``.
+
+The dataset is built in a temporary directory next to its place and renamed into it, so a
+reader sees the old dataset or the new one, never a half-written one. Read it with
+
+* :func:`read_dataset` (partition columns with their types: bool, int64, double, string);
+* ``pandas.read_parquet("dataset/realisations")`` (partition columns as categories of text);
+* ``pyarrow.dataset.dataset("dataset/realisations", partitioning="hive")``;
+* DuckDB ``SELECT * FROM read_parquet('dataset/realisations/**/*.parquet',
+  hive_partitioning = true)`` (partition columns as VARCHAR unless ``hive_types`` is given).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import math
+import os
+import shutil
+import sys
+import urllib.parse
+import uuid
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from tacmc import results as R
+from tacmc.results.storage import find_runs
+
+DATASET_DIR = "dataset"
+DATASET_MANIFEST = "dataset.json"
+DATASET_FORMAT = 1
+TABLES = {"realisations": R.REALISATIONS_FILE, "timeseries": R.TIMESERIES_FILE}
+_TYPES = ("bool", "int64", "double", "string")
+
+
+def is_dataset(path) -> bool:
+    return (Path(path) / DATASET_MANIFEST).is_file()
+
+
+def read_manifest(path) -> dict:
+    with open(Path(path) / DATASET_MANIFEST, "rb") as f:
+        return json.loads(f.read())
+
+
+def _scalar(v):
+    if isinstance(v, np.generic):
+        v = v.item()
+    return v
+
+
+def _kind(values: list) -> str:
+    """The partition column's type: the narrowest of bool, int64, double, string."""
+    vals = [v for v in values if v is not None]
+    if vals and all(isinstance(v, bool) for v in vals):
+        return "bool"
+    if vals and all(isinstance(v, int) and not isinstance(v, bool) for v in vals):
+        return "int64"
+    if vals and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+        return "double"
+    return "string"
+
+
+def _text(v, kind: str) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v) and kind != "double"):
+        return "__HIVE_DEFAULT_PARTITION__"
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if kind == "double":
+        return repr(float(v))
+    return str(v)
+
+
+def segment(key: str, value, kind: str) -> str:
+    """``key=value`` as one path-safe directory name (URI-encoded, as pyarrow and DuckDB
+    decode it)."""
+    return f"{urllib.parse.quote(key, safe='')}={urllib.parse.quote(_text(value, kind), safe='')}"
+
+
+def _cell_values(table) -> dict:
+    """Cell (config) columns of a cell's table and their (constant) value."""
+    out = {}
+    for name in table.column_names:
+        if name in R.RESERVED_COLUMNS:
+            continue
+        col = table.column(name)
+        out[name] = _scalar(col[0].as_py()) if len(col) else None
+    return out
+
+
+def _rel(run: Path, root: Path) -> str:
+    try:
+        rel = run.resolve().relative_to(root.resolve()).as_posix()
+    except ValueError:
+        rel = run.resolve().as_posix().lstrip("/")
+    return rel if rel and rel != "." else run.resolve().name
+
+
+def _candidates(root: Path, skip: list) -> list:
+    """Job directories below ``root`` (Hydra's ``.hydra`` or a manifest), datasets skipped."""
+    found = set()
+    for marker in ("manifest.json", ".hydra"):
+        for m in root.rglob(marker):
+            d = m.parent
+            if any(s == d or s in d.parents for s in skip):
+                continue
+            found.add(d)
+    return sorted(found)
+
+
+def _clean_leftovers(out: Path) -> None:
+    for p in out.parent.glob(f".{out.name}.*-*"):
+        if p.is_dir() and (p.name.startswith(f".{out.name}.tmp-")
+                           or p.name.startswith(f".{out.name}.old-")):
+            shutil.rmtree(p, ignore_errors=True)
+
+
+def gather(sweep_dir, out=None) -> Path:
+    """Gather every complete cell at or below ``sweep_dir`` into one dataset (default
+    ``sweep_dir/dataset``), replacing any older one atomically. Returns its path. Raises
+    ValueError if no complete cell is found."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+
+    root = Path(sweep_dir)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root}: no such sweep directory")
+    out = Path(out) if out is not None else root / DATASET_DIR
+    _clean_leftovers(out)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # incomplete cells are listed in dataset.json
+        runs = find_runs(root)
+    runs = [d for d in runs if d.resolve() != out.resolve() and out.resolve() not in
+            d.resolve().parents]
+    done = {d.resolve() for d in runs}
+    incomplete = [_rel(d, root) for d in _candidates(root, [out.resolve()])
+                  if d.resolve() not in done]
+
+    cells = []
+    for d in runs:
+        tabs = {k: pq.read_table(d / f) for k, f in TABLES.items()}
+        cells.append({"dir": d, "rel": _rel(d, root), "tables": tabs,
+                      "values": _cell_values(tabs["realisations"]),
+                      "provenance": R.read_provenance(d / R.REALISATIONS_FILE),
+                      "manifest": R.read_manifest(d)})
+    names = []
+    for c in cells:
+        names += [k for k in c["values"] if k not in names]
+    part = [k for k in names
+            if len({json.dumps(c["values"].get(k), sort_keys=True, default=str)
+                    for c in cells}) > 1]
+    kinds = {k: _kind([c["values"].get(k) for c in cells]) for k in part}
+
+    tmp = out.parent / f".{out.name}.tmp-{uuid.uuid4().hex[:8]}"
+    try:
+        tmp.mkdir(parents=True)
+        files = {k: [] for k in TABLES}
+        for key in TABLES:
+            tables = []
+            for c in cells:
+                t = c["tables"][key].drop_columns([k for k in part if k in
+                                                   c["tables"][key].column_names])
+                t = t.append_column("run_dir", pa.array([c["rel"]] * len(t), pa.string()))
+                meta = {k: v for k, v in (t.schema.metadata or {}).items() if k != b"pandas"}
+                tables.append(t.replace_schema_metadata(meta))
+            schema = pa.unify_schemas([t.schema for t in tables], promote_options="permissive")
+            for c, t in zip(cells, tables, strict=True):
+                for f in schema:
+                    if f.name not in t.column_names:
+                        t = t.append_column(f.name, pa.nulls(len(t), f.type))
+                t = t.select(schema.names).cast(schema.with_metadata(t.schema.metadata))
+                sub = Path(key, *[segment(k, c["values"].get(k), kinds[k]) for k in part])
+                name = "part-" + urllib.parse.quote(c["rel"].replace("/", "_"), safe="") \
+                    + ".parquet"
+                (tmp / sub).mkdir(parents=True, exist_ok=True)
+                pq.write_table(t, tmp / sub / name)
+                files[key].append({"path": (sub / name).as_posix(), "rows": len(t),
+                                   "run_dir": c["rel"]})
+        manifest = {
+            "format": DATASET_FORMAT,
+            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "source": str(root.resolve()),
+            "partition_by": [{"name": k, "type": kinds[k]} for k in part],
+            "tables": {k: {"files": len(v), "rows": sum(f["rows"] for f in v)}
+                       for k, v in files.items()},
+            "files": files,
+            "cells": [{"run_dir": c["rel"],
+                       "partition": {k: c["values"].get(k) for k in part},
+                       "config_hash": c["manifest"].get("config_hash"),
+                       "seed": c["provenance"].get("seed"),
+                       "n_realisations": c["provenance"].get("n_realisations"),
+                       "diverged": c["provenance"].get("diverged"),
+                       "rows": {k: c["manifest"]["files"][k]["rows"] for k in TABLES},
+                       "provenance": c["provenance"]} for c in cells],
+            "incomplete": incomplete,
+        }
+        with open(tmp / DATASET_MANIFEST, "wb") as f:
+            f.write((json.dumps(manifest, indent=2, sort_keys=True, default=str) + "\n")
+                    .encode())
+            f.flush()
+            os.fsync(f.fileno())
+        old = None
+        if out.exists():
+            old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
+            os.rename(out, old)
+        os.rename(tmp, out)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def read_dataset(path, table: str = "realisations", columns=None, filter=None):
+    """One table of a gathered dataset as a DataFrame, partition columns typed as recorded
+    in ``dataset.json``. ``filter``: a ``pyarrow.dataset`` expression, e.g.
+    ``pyarrow.dataset.field("matching") == "vel_att"``."""
+    import pyarrow as pa
+    import pyarrow.dataset as ds
+
+    if table not in TABLES:
+        raise ValueError(f"table: {table!r} is not one of {sorted(TABLES)}")
+    path = Path(path)
+    m = read_manifest(path)
+    types = {"bool": pa.bool_(), "int64": pa.int64(), "double": pa.float64(),
+             "string": pa.string()}
+    part = None
+    if m["partition_by"]:
+        part = ds.partitioning(pa.schema([(p["name"], types[p["type"]])
+                                          for p in m["partition_by"]]), flavor="hive")
+    d = ds.dataset(path / table, format="parquet", partitioning=part)
+    return d.to_table(columns=columns, filter=filter).to_pandas()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tacmc.gather",
+                                 description="Gather a sweep's cells into one Parquet dataset.")
+    ap.add_argument("sweep_dir", help="a Hydra multirun directory (or any directory of runs)")
+    ap.add_argument("--out", default=None, help="dataset directory (default SWEEP_DIR/dataset)")
+    a = ap.parse_args(argv)
+    try:
+        out = gather(a.sweep_dir, a.out)
+    except (ValueError, OSError) as e:
+        print(f"tacmc.gather: {e}", file=sys.stderr)
+        return 1
+    m = read_manifest(out)
+    keys = ", ".join(p["name"] for p in m["partition_by"]) or "none"
+    print(f"tacmc.gather: {len(m['cells'])} cell(s), {m['tables']['realisations']['rows']} "
+          f"realisation rows, {m['tables']['timeseries']['rows']} timeseries rows -> {out} "
+          f"(partitioned by {keys})")
+    for d in m["incomplete"]:
+        print(f"tacmc.gather: {d}: incomplete, not gathered (re-run the sweep to finish it)",
+              file=sys.stderr)
+    return 0

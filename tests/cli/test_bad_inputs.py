@@ -1,0 +1,148 @@
+"""Strict inputs: every kind of bad value stops ``python -m tacmc`` before any compute with
+exit status 2 and one stderr line naming the key and what is allowed, writing nothing.
+
+The cases run through :func:`tacmc.cli.app.entry` in this process (the same preflight as the
+command line, without a JAX start-up per case); ``test_cli.py`` runs a few of them as real
+subprocesses.
+"""
+
+import pytest
+
+from tacmc.cli import app as cli
+
+# (kind, command-line arguments, the key the message names, what it says is allowed)
+CASES = [
+    ("wrong type: text for a number", "chain.duration_s=abc", "chain.duration_s", "a number"),
+    ("wrong type: fraction for an integer", "mc.n_realisations=2.5", "mc.n_realisations",
+     "an integer"),
+    ("wrong type: not a bool", "filter.lever_arm_compensation=maybe",
+     "filter.lever_arm_compensation",
+     "true or false"),
+    ("wrong type: bool for an integer", "mc.n_realisations=true", "mc.n_realisations",
+     "an integer"),
+    ("wrong type: text for a vector", "chain.errors.mu_arcmin=abc", "chain.errors.mu_arcmin",
+     "a list of numbers"),
+    ("wrong type: text inside a vector", "chain.errors.lever_arm_m=[1,a,3]",
+     "chain.errors.lever_arm_m[1]", "a list of numbers"),
+    ("null", "chain.duration_s=null", "chain.duration_s", "> 0"),
+    ("NaN", "chain.duration_s=nan", "chain.duration_s", "finite number > 0"),
+    ("infinity", "chain.errors.delay_s=inf", "chain.errors.delay_s", "finite number >= 0"),
+    ("negative σ (flexure)", "chain.errors.flexure_sigma_arcmin=[1,-1,1]",
+     "chain.errors.flexure_sigma_arcmin[1]", ">= 0"),
+    ("negative σ (aiding noise)", "chain.master.aiding_vel_noise_mps=-0.01",
+     "chain.master.aiding_vel_noise_mps", ">= 0"),
+    ("zero time constant", "chain.errors.flexure_tau_s=[60,0,60]", "chain.errors.flexure_tau_s",
+     "> 0"),
+    ("vector of the wrong length", "chain.errors.lever_arm_m=[1,2]", "chain.errors.lever_arm_m",
+     "list of 3"),
+    ("unknown filter (group)", "filter=pf", "filter",
+     "['fmkf', 'kf', 'nnkf', 'ssukf', 'ukf']"),
+    ("unknown filter (value)", "filter.name=pf", "filter.name",
+     "['fmkf', 'kf', 'nnkf', 'ssukf', 'ukf']"),
+    ("empty matching set (text)", "filter.matching=", "filter.matching", "'vel_rate'"),
+    ("empty matching set (list)", "filter.matching=[]", "filter.matching", "'vel_rate'"),
+    ("unknown matching", "matching=vel_speed", "matching", "'vel_att'"),
+    ("filter rate not dividing the IMU rate", "chain.filter_rate_hz=30", "chain.filter_rate_hz",
+     "[1, 2, 4, 5, 10, 20, 25, 50, 100]"),
+    ("filter rate above the IMU rate", "chain.filter_rate_hz=200", "chain.filter_rate_hz",
+     "must divide chain.sensors.imu_rate_hz"),
+    ("zero IMU rate", "chain.sensors.imu_rate_hz=0", "chain.sensors.imu_rate_hz", "> 0"),
+    ("duration not a whole number of epochs", "chain.duration_s=10.05", "chain.duration_s",
+     "whole number"),
+    ("storage step not a whole number of epochs", "filter.store_every_s=0.15",
+     "filter.store_every_s", "whole number"),
+    ("chunk not dividing the duration", "filter.chunk_s=7", "filter.chunk_s", "must divide"),
+    ("rate matching, platform master (no body rate)", "master=platform matching=vel_rate",
+     "filter.matching", "vel or vel_att"),
+    ("specific-force matching, platform master", "master=platform matching=rate_sf",
+     "filter.matching", "vel or vel_att"),
+    ("paper rate H without a rate channel", "filter.rate_h=paper matching=vel_att",
+     "filter.rate_h", "filter.rate_h=nominal"),
+    ("integrated model without a velocity channel", "model=integrated matching=rate_sf",
+     "filter.model", "model=rigid"),
+    ("unknown key (typo)", "chain.duratoin_s=3", "chain.duratoin_s", "'duration_s'"),
+    ("unknown key (added with +)", "+chain.foo=1", "chain.foo", "'duration_s'"),
+    ("unknown top-level key", "foo=1", "foo", "'chain'"),
+    ("schema key deleted", "~chain.duration_s", "chain.duration_s", "set a value"),
+    ("unknown sensor preset", "chain.sensors.slave_imu=nope", "chain.sensors.slave_imu",
+     "'tactical'"),
+    ("unknown mc preset", "mc=nope", "mc", "['default', 'smoke']"),
+    ("no realisations", "mc.n_realisations=0", "mc.n_realisations", ">= 1"),
+    ("negative seed", "mc.seed=-1", "mc.seed", ">= 0"),
+    ("seed key that is not used", "chain.seed=5", "chain.seed", "unknown key"),
+    ("unknown filter", "filter.name=ekf", "filter.name", "must be one of ['fmkf', "),
+    ("option of another filter", "filter=ukf +filter.options.w0=0.5", "filter.options.w0",
+     "allowed keys: ['alpha', 'beta', 'kappa']"),
+    ("unknown matching channel", "filter.channels=[velocity,speed]", "filter.channels",
+     "['attitude', 'rate', 'specific_force', 'velocity']"),
+    ("more realisations than memory holds", "mc.n_realisations=100000000", "mc.n_realisations",
+     "at most"),
+    ("latitude out of range", "chain.motion.lat_deg=95", "chain.motion.lat_deg", "±89"),
+    ("speed while moored", "chain.motion.speed_mps=5", "chain.motion.speed_mps",
+     "chain.motion.kind=moored"),
+    ("delay beyond the delay line", "chain.errors.delay_s=0.5", "chain.errors.delay_s",
+     "chain.errors.max_delay_s"),
+    ("convergence threshold zero", "filter.converged_arcmin=0", "filter.converged_arcmin",
+     "> 0"),
+    ("large-misalignment model with the linear KF", "filter=kf filter.misalignment=large",
+     "filter.misalignment", "sigma-point filter"),
+    ("sigma points beyond 180° of attitude",
+     "filter=ukf chain.slave_att_error_deg=[0,0,90]", "filter.options.alpha",
+     "a smaller filter.options.alpha"),
+    ("sigma-point filter with shared noise", "filter=ssukf filter.shared_noise=all",
+     "filter.shared_noise", "filter.shared_noise=none"),
+    ("NN-aided KF without its weights file",
+     "filter=nnkf filter.options.weights=/nonexistent.npz", "filter.options.weights",
+     "python -m tacmc.cli.train_nnkf"),
+    ("NN-aided KF weights for another matching",
+     "filter=nnkf matching=vel_att filter.options.weights=nnkf_weights/vel_rate.npz",
+     "filter.options.weights", "retrain"),
+    ("unknown feedback", "filter.feedback=half", "filter.feedback", "['closed', 'open']"),
+    ("sweep syntax without -m", "mc.n_realisations=1,2", "mc.n_realisations", "-m"),
+    ("unparsable override", "chain.duration_s=[1,", "chain.duration_s", "key=value"),
+    ("bad value in a later sweep cell", "-m chain.filter_rate_hz=10,30", "chain.filter_rate_hz",
+     "sweep cell #1"),
+    ("unwritable output directory", "hydra.run.dir={blocked}/run", "hydra.run.dir",
+     "not a directory"),
+    ("unwritable sweep directory", "-m matching=vel,vel_att hydra.sweep.dir={blocked}/sweep",
+     "hydra.sweep.dir", "not a directory"),
+]
+
+
+def run_bad(args: str, tmp_path, capsys):
+    """Run ``python -m tacmc ARGS`` in-process; return (exit code, stderr lines, files)."""
+    blocked = tmp_path / "a_file"
+    blocked.write_text("not a directory\n")
+    argv = args.format(blocked=blocked).split()
+    if not any(a.startswith("hydra.run.dir") or a.startswith("hydra.sweep.dir") for a in argv):
+        argv.append(f"hydra.{'sweep' if '-m' in argv else 'run'}.dir={tmp_path / 'out'}")
+    with pytest.raises(SystemExit) as e:
+        cli.entry(argv)
+    err = capsys.readouterr().err
+    files = sorted(p.name for p in tmp_path.rglob("*") if p != blocked)
+    return e.value.code, err.splitlines(), files
+
+
+def test_at_least_twenty_kinds():
+    assert len(CASES) >= 20
+
+
+@pytest.mark.parametrize("kind,args,key,allowed", CASES, ids=[c[0] for c in CASES])
+def test_bad_input_stops_with_one_line_naming_key_and_allowed(kind, args, key, allowed,
+                                                              tmp_path, capsys):
+    code, lines, files = run_bad(args, tmp_path, capsys)
+    assert code == 2
+    assert len(lines) == 1, lines
+    line = lines[0]
+    assert line.startswith("tacmc: bad configuration: "), line
+    msg = line.removeprefix("tacmc: bad configuration: ")
+    assert msg.startswith(key), msg
+    assert allowed in msg, msg
+    assert files == [], files
+
+
+def test_good_sweep_passes_the_preflight():
+    assert cli.preflight(["-m", "matching=vel_rate,vel_att",
+                          "filter.lever_arm_compensation=true,false",
+                          "hydra/launcher=tacmc_local"]) == 4
+    assert cli.preflight(["--cfg", "job"]) == 0  # Hydra's own commands are left to Hydra

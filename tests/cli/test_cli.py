@@ -1,0 +1,105 @@
+"""The command line end to end: bad configurations that stop before any compute and leave
+nothing behind, and results independent of the device count. Sweeps (launchers, resume,
+the dataset) are in test_sweep.py."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+
+def _tacmc(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "tacmc", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=600)
+
+
+def test_bad_values_fail_at_once_naming_the_key_and_write_nothing(tmp_path):
+    """Real command lines (the full table of bad inputs is test_bad_inputs.py): exit 2, one
+    stderr line, and not even Hydra's run directory is created."""
+    for arg, key in [("chain.filter_rate_hz=30", "chain.filter_rate_hz"),
+                     ("chain.duration_s=abc", "chain.duration_s"),
+                     ("matching=vel_rate master=platform", "filter.matching"),
+                     ("-m chain.duration_s=2,-5", "chain.duration_s")]:
+        run_dir = tmp_path / key
+        where = "sweep" if arg.startswith("-m") else "run"
+        p = _tacmc(*arg.split(), f"hydra.{where}.dir={run_dir}", cwd=tmp_path)
+        assert p.returncode == 2, p.stderr[-1500:]
+        lines = p.stderr.splitlines()
+        assert len(lines) == 1 and lines[0].startswith(f"tacmc: bad configuration: {key}"), lines
+        assert not run_dir.exists()
+    assert sorted(os.listdir(tmp_path)) == []
+
+
+def test_unknown_key_is_rejected(tmp_path):
+    p = _tacmc("chain.duratoin_s=3", f"hydra.run.dir={tmp_path / 'x'}", cwd=tmp_path)
+    assert p.returncode == 2 and "chain.duratoin_s: unknown key" in p.stderr
+
+
+SHARD_SCRIPT = """
+import sys, numpy as np, tacmc, jax
+from tacmc.mc import engine
+s = engine.Study(); s.chain.duration_s = 2.0; s.filter.chunk_s = 1.0
+r = engine.run(s, 20, progress=False)
+assert r["devices"] == jax.device_count()
+np.save(sys.argv[1], np.concatenate([r["err"].ravel(), r["sigma"].ravel(), r["nees"].ravel()]))
+"""
+
+
+def test_results_do_not_depend_on_device_count(tmp_path):
+    """The same study on 1 and on 2 host devices: bit-identical tables."""
+    import numpy as np
+
+    out = {}
+    for n in (1, 2):
+        f = tmp_path / f"d{n}.npy"
+        env = {**os.environ, "TACMC_HOST_DEVICES": str(n)}
+        p = subprocess.run([sys.executable, "-c", SHARD_SCRIPT, str(f)], env=env,
+                           capture_output=True, text=True, timeout=600)
+        assert p.returncode == 0, p.stderr[-2000:]
+        out[n] = np.load(f)
+    assert np.array_equal(out[1], out[2])
+
+
+def test_diverged_realisation_is_flagged_counted_excluded_and_listed(tmp_path, monkeypatch,
+                                                                     capsys):
+    """A realisation whose filter blew up (NaN estimate) does not poison the statistics: the
+    cell completes, the row is flagged, the ensemble counts only the others, the provenance
+    counts it, and both the CLI summary and the report list it."""
+    import numpy as np
+    import pandas as pd
+    from omegaconf import OmegaConf
+
+    from tacmc import report, results
+    from tacmc.cli import app as cli
+    from tacmc.mc import engine
+
+    app_cfg = OmegaConf.structured(cli.AppConfig)
+    app_cfg.chain.duration_s, app_cfg.filter.chunk_s, app_cfg.mc.n_realisations = 3.0, 3.0, 4
+    app, study = cli.to_study(app_cfg)
+    q = [f"{g}_{a}" for g in ("dv", "phi", "mu", "theta", "theta_dot") for a in "xyz"]
+    rng = np.random.default_rng(0)
+    err = rng.normal(scale=1e-4, size=(4, 3, len(q)))
+    err[2, 1:] = np.nan  # realisation 2 diverges after the first stored time
+    fake = {"t_s": np.array([1.0, 2.0, 3.0]), "err": err, "sigma": np.full_like(err, 1e-4),
+            "nees": np.where(np.isnan(err[..., 0]), np.nan, 15.0),
+            "diverged": np.array([False, False, True, False]), "realisation": np.arange(4),
+            "quantities": q, "dof": len(q), "wall_s": 0.1, "first_chunk_s": 0.05}
+    monkeypatch.setattr(engine, "run", lambda *a, **k: fake)
+    cli.run(app, study, tmp_path / "cell")
+    out = capsys.readouterr().out
+    assert "1 of 4 realisations diverged" in out and "statistics: 2" in out
+    real, ts, prov = results.read_run(tmp_path / "cell")
+    assert prov["diverged"] == 1 and prov["diverged_realisations"] == [2]
+    assert set(real.loc[real["diverged"], "realisation"]) == {2}
+    assert (ts["n_valid"] == 3).all() and np.isfinite(ts[["mean", "rms", "q95"]]).all().all()
+    assert np.isfinite(ts["nees_mean"]).all()
+    want = np.sqrt(np.mean(err[[0, 1, 3], -1, q.index("mu_x")] ** 2))
+    got = ts[(ts["quantity"] == "mu_x") & (ts["t_s"] == 3.0)]["rms"].iloc[0]
+    assert got == pytest.approx(want, rel=1e-12)
+    table = report.comparison_table(real, by=None)
+    assert (table["diverged"] == 1).all() and (table["n"] == 4).all()
+    md = report.write_report(tmp_path / "cell", tmp_path / "rep").read_text()
+    assert "1 of 4 realisations diverged" in md
+    div = report.diverged_table(real)
+    assert div["realisations"].tolist() == ["2"] and isinstance(div, pd.DataFrame)

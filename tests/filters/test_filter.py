@@ -1,0 +1,397 @@
+"""The alignment filter against independent references: a textbook NumPy Kalman filter,
+closed-form error-model pieces, and the statistical consistency of the whole chain."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import tacmc  # noqa: F401  (x64)
+from tacmc import results
+from tacmc.filters import error_model
+from tacmc.filters import kalman as kf
+from tacmc.frames.rotation import euler_to_dcm, skew
+from tacmc.matching import attitude, rate, specific_force
+from tacmc.mc import engine
+from tacmc.schema import ConfigError
+from tacmc.truth import flexure
+from tacmc.units import ARCMIN, DEG
+
+
+def _numpy_kf(x, p, phi, q, z, h, r):
+    """Textbook KF (simple-form covariance update), NumPy, float64."""
+    x = phi @ x
+    p = phi @ p @ phi.T + q
+    s = h @ p @ h.T + r
+    k = p @ h.T @ np.linalg.inv(s)
+    x = x + k @ (z - h @ x)
+    p = (np.eye(len(x)) - k @ h) @ p
+    return x, 0.5 * (p + p.T)
+
+
+def test_joseph_kf_equals_textbook_filter_over_100_steps():
+    rng = np.random.default_rng(1)
+    n, m = 15, 6
+    a = rng.normal(size=(n, n))
+    phi = np.eye(n) + 0.05 * a
+    q = np.diag(rng.uniform(0.01, 0.1, n))
+    r = np.diag(rng.uniform(0.1, 1.0, m))
+    h = rng.normal(size=(m, n))
+    p0 = np.eye(n)
+    xs, ps = np.zeros(n), p0.copy()
+    s = kf.init(jnp.zeros(n), jnp.asarray(p0))
+    step = jax.jit(lambda s, z: kf.update(kf.predict(s, phi, q), z, h, r)[0])
+    for _ in range(100):
+        z = rng.normal(size=m)
+        xs, ps = _numpy_kf(xs, ps, phi, q, z, h, r)
+        s = step(s, jnp.asarray(z))
+    np.testing.assert_allclose(np.asarray(s.x), xs, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(s.p), ps, rtol=1e-9, atol=1e-12)
+    assert not bool(s.diverged)
+
+
+def test_correlated_noise_update_is_consistent_where_the_plain_update_is_not():
+    """Shared sensor noise (the slave gyro's ARW is both φ's process noise and the rate
+    measurement's noise): simulate the 2-state system φ_k = φ_{k−1} − T(ε + n̄_k),
+    z_k = [ε + n̄_k + u_k, φ_k + m_k] (u: independent, the master's share) by Monte Carlo in
+    NumPy and compare the filters' P with the empirical error covariance. With the
+    cross-covariance C = E[e⁻ vᵀ] = [[0, 0], [−q, 0]] (state [ε, φ], measurements
+    [z_ε, z_φ]) the filter is honest; without it, overconfident in ε."""
+    rng = np.random.default_rng(7)
+    n_mc, steps, t, q, rm = 4000, 300, 0.1, 1.0, 0.05**2
+    phi_m = np.array([[1.0, 0.0], [-t, 1.0]])
+    qd = np.array([[0.0, 0.0], [0.0, q * t]])
+    r = np.diag([1.2 * q / t, rm])  # 0.2 q/T independent (the master's own noise)
+    h = np.array([[1.0, 0.0], [0.0, 1.0]])
+    c = np.array([[0.0, 0.0], [-q, 0.0]])  # E[w_φ · (n̄ in z_ε)] = −T·(q/T)
+    p0 = np.diag([1.0, 1e-6])
+    eps = rng.normal(size=n_mc)
+    phi = np.zeros(n_mc)
+    zs = np.empty((steps, n_mc, 2))
+    for k in range(steps):
+        nbar = rng.normal(size=n_mc) * np.sqrt(q / t)
+        phi = phi - t * (eps + nbar)
+        zs[k, :, 0] = eps + nbar + rng.normal(size=n_mc) * np.sqrt(0.2 * q / t)
+        zs[k, :, 1] = phi + rng.normal(size=n_mc) * np.sqrt(rm)
+    truth = np.stack([eps, phi], axis=1)
+
+    def run(cross):
+        def one(z_seq):
+            def step(s, z):
+                return kf.update(kf.predict(s, phi_m, qd), z, h, r, cross)[0], None
+            return jax.lax.scan(step, kf.init(jnp.zeros(2), jnp.asarray(p0)), z_seq)[0]
+        return jax.jit(jax.vmap(one, in_axes=1))(jnp.asarray(zs))
+
+    for cross, honest in ((jnp.asarray(c), True), (None, False)):
+        s = run(cross)
+        e = np.asarray(s.x) - truth
+        ratio = np.sqrt(np.mean(e**2, axis=0) / np.diag(np.asarray(s.p[0])))
+        if honest:
+            np.testing.assert_allclose(ratio, 1.0, atol=0.05)  # 4000 draws: ±2.2 % (1σ)
+        else:
+            assert ratio[0] > 1.3, ratio  # ε: the shared noise counted twice
+
+
+def test_correlated_noise_update_equals_the_joint_gaussian_posterior():
+    """Same system, 5 steps: the filter's P equals the posterior covariance of x_5 given
+    z_1..z_5 computed by conditioning the joint Gaussian of all the draws (no recursion)."""
+    t, q, rm, extra, n_k = 0.1, 1.0, 0.05**2, 0.3, 5
+    phi_m, qd = np.array([[1.0, 0.0], [-t, 1.0]]), np.array([[0.0, 0.0], [0.0, q * t]])
+    r, c = np.diag([q / t + extra, rm]), np.array([[0.0, 0.0], [-q, 0.0]])
+    p0 = np.diag([1.0, 1e-6])
+    # independent draws: ε, φ₀, n̄_1..K (var q/T), m_1..K (rm), u_1..K (extra)
+    var = np.array([1.0, 1e-6] + [q / t] * n_k + [rm] * n_k + [extra] * n_k)
+
+    def x_row(k):  # [ε, φ_k] as combinations of the draws
+        a = np.zeros((2, var.size))
+        a[0, 0] = a[1, 0 + 1] = 1.0
+        a[1, 0] = -t * k
+        a[1, 2:2 + k] = -t
+        return a
+
+    rows = []
+    for k in range(1, n_k + 1):
+        z = np.zeros((2, var.size))
+        z[0, 0] = z[0, 1 + k] = z[0, 1 + 2 * n_k + k] = 1.0
+        z[1] = x_row(k)[1]
+        z[1, 1 + n_k + k] = 1.0
+        rows.append(z)
+    zz, xx, cov = np.vstack(rows), x_row(n_k), np.diag(var)
+    pxz = xx @ cov @ zz.T
+    post = xx @ cov @ xx.T - pxz @ np.linalg.solve(zz @ cov @ zz.T, pxz.T)
+    s = kf.init(jnp.zeros(2), jnp.asarray(p0))
+    for _ in range(n_k):
+        s = kf.update(kf.predict(s, phi_m, qd), jnp.zeros(2), np.eye(2), r, jnp.asarray(c))[0]
+    np.testing.assert_allclose(np.asarray(s.p), post, rtol=1e-9, atol=1e-15)
+
+
+def test_divergence_is_flagged_sticky_and_freezes_the_estimate():
+    s = kf.init(jnp.zeros(2), jnp.eye(2))
+    bad = kf.predict(s, jnp.eye(2), -5.0 * jnp.eye(2))  # P := I − 5I, not positive definite
+    assert bool(bad.diverged)
+    np.testing.assert_array_equal(np.asarray(bad.p), np.eye(2))  # frozen, finite
+    later = kf.update(bad, jnp.ones(2), jnp.eye(2), jnp.eye(2))[0]
+    assert bool(later.diverged) and np.all(np.isfinite(np.asarray(later.x)))
+
+
+def test_nees_of_known_error():
+    p = jnp.diag(jnp.array([4.0, 9.0]))
+    assert float(kf.nees(jnp.array([2.0, 3.0]), p)) == pytest.approx(2.0)
+
+
+def test_flexure_block_of_transition_is_exact():
+    lay = error_model.layout(False)
+    params = flexure.FlexureParams(jnp.full(3, 10 * ARCMIN), jnp.array([60.0, 30.0, 10.0]))
+    dt = 0.1
+    disc = flexure.discretise(params, dt)
+    phi = error_model.transition(lay, jnp.zeros(3), jnp.zeros(3), jnp.eye(3), disc, dt)
+    th, thd = lay.sl("theta"), lay.sl("theta_dot")
+    b = 2.146 / np.array([60.0, 30.0, 10.0])
+    e = np.exp(-b * dt)
+    np.testing.assert_allclose(np.diag(phi[th, th]), e * (1 + b * dt), rtol=1e-12)
+    np.testing.assert_allclose(np.diag(phi[th, thd]), e * dt, rtol=1e-12)
+    np.testing.assert_allclose(np.diag(phi[thd, th]), -e * b**2 * dt, rtol=1e-12)
+
+
+def test_attitude_error_dynamics_against_closed_form_rotation():
+    """φ̇ = −ω_in×φ: over a step, Φ_φφ ≈ exp(−[ω_in×]T) to second order."""
+    lay = error_model.layout(False)
+    w = jnp.array([1e-3, -2e-3, 3e-3])
+    disc = flexure.discretise(flexure.FlexureParams(jnp.ones(3) * 1e-3, jnp.ones(3) * 60), 1.0)
+    phi = error_model.transition(lay, jnp.zeros(3), w, jnp.eye(3), disc, 1.0)
+    ref = jax.scipy.linalg.expm(-skew(w))
+    np.testing.assert_allclose(phi[lay.sl("phi"), lay.sl("phi")], ref, atol=1e-8)
+
+
+def test_rate_row_sign_matches_mounting_convention():
+    """z_ω from an exact misaligned slave equals H_ω x to first order."""
+    from tacmc import chain as chain_mod
+    from tacmc.truth import mounting
+
+    lay = error_model.layout(False)
+    mount = mounting.Mounting(mounting.nominal(jnp.array([0.0, 0.0, 60 * DEG])),
+                              jnp.array([3.0, -2.0, 1.0]) * ARCMIN)
+    theta = jnp.array([1.0, 2.0, -1.5]) * ARCMIN
+    w_m = jnp.array([0.05, -0.1, 0.03])
+    w_s = mounting.c_s_m(mount, theta).T @ w_m
+    t = 0.1
+    fields = {f: jnp.zeros(3) for f in chain_mod.EpochOutput._fields}
+    out = chain_mod.EpochOutput(**{**fields, "slave_dtheta": w_s * t,
+                                   "master_dtheta": w_m * t})
+    z, h = rate.measure(lay, out, t, mount.c_s0_m, False)
+    x = jnp.zeros(lay.n).at[lay.sl("mu")].set(mount.mu).at[lay.sl("theta")].set(theta)
+    np.testing.assert_allclose(z, h @ x, rtol=0.02, atol=1e-9)
+
+
+def test_attitude_row_sign():
+    from tacmc import chain as chain_mod
+    from tacmc.frames.rotation import dcm_to_quat, exp_so3
+
+    lay = error_model.layout(False)
+    c_s0_m = euler_to_dcm(jnp.array([0.0, 0.0, 60 * DEG]))
+    c_m_n = euler_to_dcm(jnp.array([0.1, 0.2, 0.3]))
+    alpha = jnp.array([2.0, -3.0, 1.0]) * ARCMIN
+    phi = jnp.array([0.5, 1.0, -0.7]) * ARCMIN
+    c_true = c_m_n @ c_s0_m @ exp_so3(alpha)
+    c_est = exp_so3(-phi) @ c_true
+    fields = {f: jnp.zeros(3) for f in chain_mod.EpochOutput._fields}
+    out = chain_mod.EpochOutput(**{**fields, "slave_q": dcm_to_quat(c_est),
+                                   "master_q": dcm_to_quat(c_m_n)})
+    z, h = attitude.measure(lay, out, c_s0_m)
+    x = jnp.zeros(lay.n).at[lay.sl("phi")].set(phi).at[lay.sl("mu")].set(alpha)
+    np.testing.assert_allclose(z, h @ x, rtol=0.03, atol=1e-8)
+
+
+def _consistency_study(duration=120.0):
+    s = engine.Study()
+    c = s.chain
+    c.duration_s = duration
+    c.sensors.master_imu = "ideal"
+    c.sensors.slave_imu = "paper_slave_random"
+    c.errors.mu_arcmin = [0.0, 0.0, 0.0]  # μ drawn from the filter's own prior
+    c.errors.mu_sigma_arcmin = [5.0, 5.0, 5.0]
+    c.errors.flexure_sigma_arcmin = [5.0, 5.0, 5.0]
+    c.errors.flexure_lever_arm = False  # the rigid model then matches the simulated truth
+    s.filter.bias_states = True
+    s.filter.chunk_s = 60.0
+    s.filter.store_every_s = 2.0
+    return s
+
+
+def test_filter_matching_the_truth_is_consistent():
+    """Physical tuning, a model that matches the simulated physics (velocity matching, 21
+    states, navigation-grade master): the mean NEES lies inside its 95 % χ² interval at
+    ≥ 90 % of stored times and every state's final RMS error matches the filter's own σ.
+    (256 × 300 s: 92 %, ratios 0.90–1.09 — experiments/consistency.py.)"""
+    s = _consistency_study()
+    s.chain.sensors.master_imu = "master_navigation"
+    s.filter.matching = "vel"
+    r = engine.run(s, 64, seed=3, progress=False)
+    valid = ~r["diverged"]
+    assert valid.all()
+    ns = results.nees_summary(r["nees"], valid, dof=r["dof"])
+    inside = (ns["mean"] >= ns["lo"]) & (ns["mean"] <= ns["hi"])
+    assert inside.mean() >= 0.9, (inside.mean(), ns["mean"])
+    e, sg = r["err"][:, -1], r["sigma"][:, -1]
+    for i, name in enumerate(r["quantities"]):
+        ratio = np.sqrt(np.mean(e[:, i] ** 2)) / np.sqrt(np.mean(sg[:, i] ** 2))
+        assert 0.75 < ratio < 1.3, (name, ratio)  # 64 draws: ±9 % (1σ) on the RMS
+
+
+def test_lever_arm_survey_error_is_estimated_honestly():
+    """A 0.5 m (1σ per axis) survey error of the lever arm, three lever-arm error states:
+    the sway makes them observable through C_m^n[ω_em×]δr; after 120 s the error is below
+    2 % of the prior and its RMS matches the filter's σ (vel_rate, 32 realisations)."""
+    s = _consistency_study()
+    s.chain.sensors.master_imu = "master_navigation"
+    s.chain.errors.lever_arm_sigma_m = [0.5, 0.5, 0.5]
+    s.filter.lever_arm_states = True
+    r = engine.run(s, 32, seed=1, progress=False)
+    assert not r["diverged"].any()
+    q = r["quantities"]
+    for name in ("dr_x", "dr_y", "dr_z"):
+        i = q.index(name)
+        rms = np.sqrt(np.mean(r["err"][:, -1, i] ** 2))
+        sig = np.sqrt(np.mean(r["sigma"][:, -1, i] ** 2))
+        assert rms < 0.02 * 0.5, (name, rms)
+        assert 0.6 < rms / sig < 1.6, (name, rms, sig)
+    with pytest.raises(ConfigError, match="lever_arm_compensation"):
+        s.filter.lever_arm_compensation = False
+        engine.validate_study(s)
+
+
+def test_latency_state_estimates_a_20ms_delay_that_otherwise_ruins_mu():
+    """Master data 20 ms late. Without a latency state μ is 2–6× worse than the filter's σ
+    claims; with it (the filter reads its own slave data Δ̂ late and estimates the residual)
+    Δ is found to ≪ 1 ms, honestly, and μ is back within its σ (vel_rate, 32 × 120 s)."""
+    s = _consistency_study()
+    s.chain.sensors.master_imu = "master_navigation"
+    s.chain.errors.delay_s = 0.02
+
+    def mu_ratio(r):
+        i = [r["quantities"].index(f"mu_{a}") for a in "xyz"]
+        e, sg = r["err"][:, -1, i], r["sigma"][:, -1, i]
+        return np.sqrt(np.mean(e**2, axis=0) / np.mean(sg**2, axis=0))
+
+    blind = engine.run(s, 32, seed=1, progress=False)
+    assert mu_ratio(blind).max() > 2.0
+    s.filter.delay_state = True
+    r = engine.run(s, 32, seed=1, progress=False)
+    assert not r["diverged"].any()
+    i = r["quantities"].index("delay")
+    rms = np.sqrt(np.mean(r["err"][:, -1, i] ** 2))
+    sig = np.sqrt(np.mean(r["sigma"][:, -1, i] ** 2))
+    assert rms < 1e-4 and 0.6 < rms / sig < 1.6, (rms, sig)
+    assert mu_ratio(r).max() < 1.4, mu_ratio(r)
+
+
+def test_overconfident_filter_is_caught_by_nees():
+    """The same case with the paper's R (rate noise 240× too small in σ): NEES explodes."""
+    s = _consistency_study(40.0)
+    s.filter.chunk_s = 40.0
+    s.filter.tuning = "paper"
+    r = engine.run(s, 16, seed=3, progress=False)
+    assert np.nanmean(r["nees"][:, -1]) > 5 * r["dof"]
+
+
+@pytest.mark.parametrize("key,value,match", [
+    ("matching", "vel_speed", "filter.matching"),
+    ("tuning", "lucky", "filter.tuning"),
+    ("store_every_s", 0.05, "filter.store_every_s"),
+    ("chunk_s", -1.0, "filter.chunk_s"),
+    ("lever_arm_compensation", "yes", "filter.lever_arm_compensation"),
+])
+def test_bad_filter_config_fails_before_compute(key, value, match):
+    s = engine.Study()
+    setattr(s.filter, key, value)
+    with pytest.raises(ConfigError, match=match):
+        engine.validate_study(s)
+
+
+def test_rate_matching_with_platform_master_is_rejected():
+    s = engine.Study()
+    s.chain.master.type = "platform"
+    s.filter.matching = "vel_rate"
+    with pytest.raises(ConfigError, match="platform"):
+        engine.validate_study(s)
+    s.filter.matching = "vel_att"
+    engine.validate_study(s)
+
+
+def test_specific_force_row_sign_matches_mounting_convention():
+    """z_f from an exactly misaligned slave at rest equals H_f x to first order."""
+    from tacmc import chain as chain_mod
+    from tacmc.truth import mounting
+
+    lay = error_model.layout(True)
+    mount = mounting.Mounting(mounting.nominal(jnp.array([0.0, 0.0, 60 * DEG])),
+                              jnp.array([1.0, -2.0, 1.5]) * ARCMIN)
+    theta = jnp.array([0.5, 1.0, -0.5]) * ARCMIN
+    nabla = jnp.array([1e-3, -2e-3, 5e-4])
+    f_m = jnp.array([0.3, -0.2, 9.8])
+    f_s = mounting.c_s_m(mount, theta).T @ f_m + nabla
+    t = 0.1
+    fields = {f: jnp.zeros(3) for f in chain_mod.EpochOutput._fields}
+    out = chain_mod.EpochOutput(**{**fields, "slave_dv": f_s * t, "master_dv": f_m * t})
+    z, h = specific_force.measure(lay, out, t, mount.c_s0_m, jnp.zeros(3), jnp.zeros(3),
+                                  jnp.zeros(3), False)
+    x = (jnp.zeros(lay.n).at[lay.sl("mu")].set(mount.mu).at[lay.sl("theta")].set(theta)
+         .at[lay.sl("nabla")].set(nabla))
+    alpha = float(jnp.linalg.norm(mount.mu + theta))
+    # equal up to the second-order mounting term ½|α|² g — which is why this linear channel
+    # needs small misalignments (docs/filter.md)
+    np.testing.assert_allclose(z, h @ x, rtol=0, atol=alpha**2 * 9.8)
+    assert float(jnp.linalg.norm(z)) > 20 * alpha**2 * 9.8
+
+
+def test_streamed_statistics_equal_those_of_the_full_histories():
+    """engine.run(histories=False) reduces each chunk as it arrives (memory bounded by one
+    chunk); the numbers equal those computed from the whole histories."""
+    s = _consistency_study(6.0)
+    s.filter.chunk_s, s.filter.store_every_s = 2.0, 1.0
+    full = engine.run(s, 16, seed=2, progress=False)
+    streamed = engine.run(s, 16, seed=2, progress=False, histories=False)
+    sm = streamed["summary"]
+    assert "err" not in streamed
+    ref = results.ensemble_stats(full["err"], full["sigma"], ~full["diverged"])
+    for k in ref:
+        np.testing.assert_array_equal(sm["stats"][k], ref[k])
+    np.testing.assert_array_equal(sm["final_error"], full["err"][:, -1])
+    thr = engine.converged_threshold(full["quantities"], s.filter.converged_arcmin)
+    np.testing.assert_array_equal(sm["convergence_time_s"],
+                                  results.convergence_time(full["t_s"], full["err"], thr))
+
+
+def test_fading_memory_kf_is_the_kf_at_factor_one_and_recovers_a_too_small_p0():
+    """fmkf with options.max_factor=1 is the KF bit for bit; with P₀ 10× too small (σ × 0.316) the
+    KF stays overconfident (final NEES 63 for 21 dof) while the fading factor, gated on the
+    windowed NIS, brings NEES back to its dof (22; μ_y RMS/σ 2.94 → 0.95) (vel_rate,
+    32 × 120 s)."""
+    s = _consistency_study(60.0)
+    s.chain.sensors.master_imu = "master_navigation"
+    base = engine.run(s, 16, seed=4, progress=False)
+    s.filter.name, s.filter.options = "fmkf", {"max_factor": 1.0}
+    same = engine.run(s, 16, seed=4, progress=False)
+    np.testing.assert_array_equal(same["err"], base["err"])
+    np.testing.assert_array_equal(same["sigma"], base["sigma"])
+    s = _consistency_study(120.0)
+    s.chain.sensors.master_imu = "master_navigation"
+    s.filter.p0_sigma_scale = 10 ** -0.5
+    over = engine.run(s, 32, seed=1, progress=False)
+    s.filter.name, s.filter.options = "fmkf", {}
+    fm = engine.run(s, 32, seed=1, progress=False)
+    dof = base["dof"]
+    assert np.nanmean(over["nees"][:, -1]) > 2.0 * dof
+    assert np.nanmean(fm["nees"][:, -1]) < 1.3 * dof
+
+
+@pytest.mark.parametrize("model", ["integrated", "rigid"])
+def test_every_model_runs_with_each_tuning(model):
+    """A smoke run of each model × tuning (the integrated model's tuning once returned a
+    scalar velocity R and failed at trace time)."""
+    for tun in ("physical", "paper"):
+        s = engine.Study()
+        s.chain.duration_s, s.filter.chunk_s = 2.0, 2.0
+        s.filter.model, s.filter.tuning = model, tun
+        r = engine.run(s, 2, seed=0, progress=False)
+        assert np.isfinite(r["err"]).all() and not r["diverged"].any()

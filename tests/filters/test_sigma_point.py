@@ -1,0 +1,228 @@
+"""Sigma-point filters and the nonlinear large-misalignment model.
+
+Independent references: the moments the point sets are built to reproduce, NumPy's KF
+equations for a linear model, the engine's KF (the unscented filters must equal it on the
+linear model), and the simulated chain itself (the nonlinear process and attitude-channel
+functions must reproduce the true error state's evolution and the simulated measurement
+where the linear model does not).
+"""
+
+from __future__ import annotations
+
+# isort: off
+import tacmc  # noqa: F401  (x64, device count before JAX starts)
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from tacmc import chain
+from tacmc.frames import earth
+from tacmc.mc import engine
+from tacmc.filters import error_model, kalman as kf, sigma_point
+from tacmc.truth import flexure
+from tacmc.matching import attitude
+from tacmc.schema import ChainConfig, ConfigError, SensorConfig
+from tacmc.schema import FilterConfig, Study
+from tacmc.frames.rotation import attitude_error, exp_so3, log_so3, quat_to_dcm
+from tacmc.units import ARCMIN, DEG
+# isort: on
+
+
+def _random_cov(n, rng):
+    a = rng.standard_normal((n, n)) * np.logspace(-6, 0, n)  # widely spread scales
+    return a @ a.T + 1e-14 * np.eye(n)
+
+
+@pytest.mark.parametrize("n", [1, 2, 15, 22])
+@pytest.mark.parametrize("kind", ["scaled", "simplex"])
+def test_point_sets_reproduce_the_mean_and_covariance_they_are_built_from(n, kind):
+    rng = np.random.default_rng(n)
+    x, p = rng.standard_normal(n), _random_cov(n, rng)
+    sp = sigma_point.scaled(n, 1.0, 2.0, 0.0) if kind == "scaled" \
+        else sigma_point.simplex(n, 0.25)
+    assert len(sp.wm) == (2 * n + 1 if kind == "scaled" else n + 2)
+    pts = np.asarray(sigma_point.points(jnp.asarray(x), jnp.asarray(p), sp))
+    mean = sp.wm @ pts
+    d = pts - x
+    cov_m = (d.T * sp.wm) @ d  # the mean weights' second moment (= P for both sets)
+    scale = np.sqrt(np.outer(np.diag(p), np.diag(p)))
+    np.testing.assert_allclose(sp.wm.sum(), 1.0, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(mean, x, rtol=0, atol=1e-12 * np.sqrt(np.diag(p)).max())
+    assert np.max(np.abs(cov_m - p) / scale) < 1e-10
+    if kind == "simplex":  # all points but the centre on one sphere of the unit covariance
+        r = np.linalg.norm(sp.chi[1:], axis=1)
+        np.testing.assert_allclose(r, np.sqrt(n / ((n + 1) * sp.wm[1])), rtol=1e-12)
+        np.testing.assert_array_equal(sp.wm, sp.wc)
+
+
+def test_bad_point_set_parameters_are_refused():
+    with pytest.raises(ValueError, match="w0"):
+        sigma_point.simplex(3, 1.0)
+    with pytest.raises(ValueError, match="n \\+ λ"):
+        sigma_point.scaled(3, 1.0, 2.0, -3.0)
+
+
+def _numpy_kf_step(x, p, a, q, h, r, z):
+    x, p = a @ x, a @ p @ a.T + q
+    s = h @ p @ h.T + r
+    k = p @ h.T @ np.linalg.inv(s)
+    return x + k @ (z - h @ x), (np.eye(len(x)) - k @ h) @ p
+
+
+@pytest.mark.parametrize("kind", ["scaled", "simplex"])
+def test_unscented_step_on_a_linear_model_is_the_numpy_kf(kind):
+    rng = np.random.default_rng(7)
+    n, m = 9, 4
+    x, p = rng.standard_normal(n), _random_cov(n, rng)
+    a = np.eye(n) + 0.1 * rng.standard_normal((n, n))
+    q = _random_cov(n, rng) * 1e-2
+    h, r = rng.standard_normal((m, n)), np.diag(rng.uniform(0.1, 1.0, m))
+    z = rng.standard_normal(m)
+    sp = sigma_point.scaled(n, 0.5, 2.0, 1.0) if kind == "scaled" else sigma_point.simplex(n)
+    s = kf.init(jnp.asarray(x), jnp.asarray(p))
+    s = sigma_point.predict(s, lambda v: jnp.asarray(a) @ v, jnp.asarray(q), sp)
+    s, _ = sigma_point.update(s, jnp.asarray(z), lambda v: jnp.asarray(h) @ v, jnp.asarray(r),
+                              sp)
+    x_ref, p_ref = _numpy_kf_step(x, p, a, q, h, r, z)
+    np.testing.assert_allclose(np.asarray(s.x), x_ref, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(s.p), p_ref, rtol=1e-9, atol=1e-12)
+
+
+def test_an_indefinite_covariance_marks_the_realisation_diverged():
+    sp = sigma_point.simplex(3)
+    s = kf.init(jnp.zeros(3), jnp.diag(jnp.array([1.0, -1.0, 1.0])))
+    out = sigma_point.predict(s, lambda v: v, jnp.eye(3), sp)
+    assert bool(out.diverged)
+    np.testing.assert_array_equal(np.asarray(out.x), np.zeros(3))  # frozen, not NaN
+
+
+def _relative_gap(a, b, sigma):
+    return float(np.max(np.abs(a - b) / sigma))
+
+
+def test_sigma_point_filters_equal_the_kf_on_the_linear_model():
+    """ukf and ssukf with misalignment=small: the same estimates and σ as the KF (≤ 1e-8
+    relative to σ), 20 s of the paper's case with vel_rate matching, closed loop."""
+    runs = {}
+    for name in ("kf", "ukf", "ssukf"):
+        st = Study(ChainConfig(duration_s=20.0),
+                   FilterConfig(name=name, matching="vel_rate", misalignment="small",
+                                chunk_s=20.0, store_every_s=0.1))
+        runs[name] = engine.run(st, 2, seed=3, progress=False)
+    ref = runs["kf"]
+    for name in ("ukf", "ssukf"):
+        r = runs[name]
+        assert _relative_gap(r["err"], ref["err"], ref["sigma"]) < 1e-8, name
+        assert np.max(np.abs(r["sigma"] / ref["sigma"] - 1)) < 1e-8, name
+
+
+def _true_error_history(duration_s=3.0, heading_deg=30.0, tilt_deg=5.0):
+    cfg = ChainConfig(duration_s=duration_s,
+                      sensors=SensorConfig(master_imu="ideal", slave_imu="ideal"),
+                      slave_att_error_deg=[tilt_deg, tilt_deg, heading_deg],
+                      slave_att_error_dist="uniform")
+    ch = chain.build(cfg)
+    _, outs = jax.jit(lambda k: ch.run(k, 1))(jax.random.key(11))
+    return cfg, outs
+
+
+def test_large_misalignment_process_model_reproduces_the_true_error_evolution():
+    """Open-loop slave INS with a large initial attitude error and ideal sensors: the true
+    [δv, φ] of epoch k+1 from that of epoch k through propagate_large agrees with the
+    simulated one far better than through the linear Φ."""
+    cfg, outs = _true_error_history()
+    lay = error_model.layout(False)
+    dt = 1.0 / cfg.filter_rate_hz
+    disc = flexure.discretise(flexure.FlexureParams(jnp.full(3, 10 * ARCMIN),
+                                                    jnp.full(3, 60.0)), dt)
+    phi_true = jax.vmap(lambda q, c: attitude_error(quat_to_dcm(q), c))(outs.slave_q,
+                                                                       outs.true_slave_c)
+    dv_true = outs.slave_v - outs.true_slave_v
+    assert float(jnp.max(jnp.abs(phi_true[:, 2]))) > 5 * DEG  # the case is large
+
+    def one(k):
+        v, v_prev, llh = outs.slave_v[k + 1], outs.slave_v[k], outs.slave_llh[k + 1]
+        w_in = earth.omega_ie_n(llh) + earth.omega_en_n(llh, v)
+        f_n = (v - v_prev) / dt - earth.gravity_n(llh) + jnp.cross(
+            2 * earth.omega_ie_n(llh) + earth.omega_en_n(llh, v), v)
+        c_s_n = quat_to_dcm(outs.slave_q[k + 1])
+        x = jnp.zeros(lay.n).at[lay.sl("dv")].set(dv_true[k]).at[lay.sl("phi")].set(
+            phi_true[k])
+        phi_m = error_model.transition(lay, f_n, w_in, c_s_n, disc, dt)
+        return error_model.propagate_large(lay, x, phi_m, f_n, w_in, c_s_n, dt), phi_m @ x
+
+    ks = jnp.arange(outs.t.shape[0] - 1)
+    big, lin = jax.vmap(one)(ks)
+    truth = jnp.concatenate([dv_true[1:], phi_true[1:]], axis=1)
+    e_big = np.asarray(big[:, :6] - truth)
+    e_lin = np.asarray(lin[:, :6] - truth)
+    rms = lambda e: np.sqrt(np.mean(e**2, axis=0))  # noqa: E731
+    # δv (m/s) and φ (rad) one-step prediction errors
+    assert np.all(rms(e_big)[:3] < 0.1 * rms(e_lin)[:3]), (rms(e_big), rms(e_lin))
+    assert np.max(rms(e_big)[:3]) < 2e-4  # m/s per 0.1 s step
+    assert np.max(rms(e_big)[3:]) < 1e-7  # rad per step (the transport of the axis is exact)
+
+
+def test_large_misalignment_attitude_channel_reproduces_the_simulated_measurement():
+    cfg, outs = _true_error_history()
+    lay = error_model.layout(False)
+    c_s0_m = chain.build(cfg).draw(jax.random.key(11)).mount.c_s0_m
+
+    def one(k):
+        out = jax.tree.map(lambda a: a[k], outs)
+        z, h = attitude.measure(lay, out, c_s0_m)
+        c_s_n = quat_to_dcm(out.slave_q)
+        phi = attitude_error(c_s_n, out.true_slave_c)
+        x = jnp.zeros(lay.n).at[lay.sl("phi")].set(phi).at[lay.sl("mu")].set(out.mu)
+        x = x.at[lay.sl("theta")].set(out.theta)
+        # the master's own (tiny, integration) attitude error composes on the left
+        phi_m = attitude_error(quat_to_dcm(out.master_q), out.true_master_c)
+        z_big = log_so3(exp_so3(-phi_m) @ exp_so3(attitude.large(lay, x, c_s_n)))
+        return z, z_big, h @ x - phi_m
+
+    z, z_big, z_lin = jax.vmap(one)(jnp.arange(outs.t.shape[0]))
+    gap_big = float(jnp.max(jnp.abs(z - z_big)))
+    gap_lin = float(jnp.max(jnp.abs(z - z_lin)))
+    # what is left: μ and θ composed as one rotation (their second-order cross term,
+    # ½|μ||θ| ≈ 0.06′ here) and the slave's own navigation frame (true_slave_c is C_s^{n_s}
+    # at the slave's position, rotated against the master's by |r|/R_e = 0.49″)
+    assert gap_big < 0.15 * ARCMIN, gap_big / ARCMIN
+    assert gap_lin > 1.0 * ARCMIN, gap_lin / ARCMIN  # the small-angle H is arcminutes off
+
+
+def test_large_model_needs_a_sigma_point_filter_and_independent_noise():
+    with pytest.raises(ConfigError, match="misalignment='large'"):
+        engine.validate_study(Study(filter=FilterConfig(name="kf", misalignment="large")))
+    with pytest.raises(ConfigError, match="shared_noise"):
+        engine.validate_study(Study(filter=FilterConfig(name="ukf", shared_noise="all")))
+    with pytest.raises(ConfigError, match="options.w0"):
+        engine.validate_study(Study(filter=FilterConfig(name="ssukf", options={"w0": 1.0})))
+    with pytest.raises(ConfigError, match="slave_att_error_deg"):
+        engine.validate_study(Study(chain=ChainConfig(slave_att_error_deg=[0, 0, 200.0])))
+    # ±90° heading: σ 52°, the 2n+1 points at 3.87σ would pass 180°
+    wide = ChainConfig(slave_att_error_deg=[0, 0, 90.0])
+    with pytest.raises(ConfigError, match="reach 201°"):
+        engine.validate_study(Study(wide, FilterConfig(name="ukf", misalignment="large")))
+    engine.validate_study(Study(wide, FilterConfig(name="ukf", misalignment="large",
+                                                   options={"alpha": 0.5})))
+
+
+def test_open_loop_large_heading_error_defeats_the_linear_kf_not_the_ukf():
+    """Heading known to ±30°, open loop (the error state carries the whole misalignment):
+    after 30 s the KF on the linear model is ~30′ off in heading while claiming ~15′, the
+    UKF on the nonlinear model is ~5′ off and within its σ (measured: 31′ vs 4.9′ over 16
+    realisations; 30.5′ vs 2.9′ at 120 s)."""
+    out = {}
+    for name, mis in (("kf", "small"), ("ukf", "large")):
+        st = Study(ChainConfig(duration_s=30.0, slave_att_error_deg=[0, 0, 30.0]),
+                   FilterConfig(name=name, misalignment=mis, feedback="open", chunk_s=30.0))
+        r = engine.run(st, 16, seed=0, progress=False)
+        i = r["quantities"].index("phi_z")
+        assert not r["diverged"].any()
+        out[name] = (np.sqrt(np.mean(r["err"][:, -1, i] ** 2)),
+                     np.sqrt(np.mean(r["sigma"][:, -1, i] ** 2)))
+    (e_kf, s_kf), (e_ukf, s_ukf) = out["kf"], out["ukf"]
+    assert e_ukf < 0.3 * e_kf, (e_ukf / ARCMIN, e_kf / ARCMIN)
+    assert e_kf > 1.5 * s_kf  # the KF is overconfident
+    assert e_ukf < 1.0 * s_ukf  # the UKF is not

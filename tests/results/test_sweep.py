@@ -1,0 +1,295 @@
+"""Sweeps that scale out and lose nothing: the basic and the submitit-local launchers give the
+same tables, every sweep ends in one Parquet dataset that pandas, pyarrow and DuckDB read,
+a sweep killed mid-cell (SIGKILL) finishes on re-run without recomputing complete cells,
+duplicating rows or leaving partial files."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import urllib.parse
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from tacmc import report, results
+from tacmc.results import dataset as gather
+
+SMALL = ["chain.duration_s=2", "filter.chunk_s=2", "filter.store_every_s=1",
+         "mc.n_realisations=3"]
+SWEEP = [*SMALL, "matching=vel_rate,vel_att"]
+N_Q = 15  # estimated quantities of the 15-state filter
+PROVENANCE_COLUMNS = ["tacmc_version", "git_rev", "n_realisations"]
+
+
+def _cmd(*args):
+    return [sys.executable, "-m", "tacmc", *args]
+
+
+def _tacmc(*args, cwd):
+    return subprocess.run(_cmd(*args), cwd=cwd, capture_output=True, text=True, timeout=600)
+
+
+def _sweep(root: Path, name: str, *extra) -> dict:
+    sweep = root / name
+    t0 = time.perf_counter()
+    p = _tacmc("-m", *SWEEP, *extra, f"hydra.sweep.dir={sweep}", cwd=root)
+    wall = time.perf_counter() - t0
+    assert p.returncode == 0, (p.stdout[-2000:], p.stderr[-3000:])
+    print(f"{name} sweep: {wall:.1f} s wall")
+    return {"dir": sweep, "proc": p, "wall_s": wall}
+
+
+@pytest.fixture(scope="module")
+def basic(tmp_path_factory):
+    return _sweep(tmp_path_factory.mktemp("sweeps"), "basic")
+
+
+@pytest.fixture(scope="module")
+def local(tmp_path_factory):
+    return _sweep(tmp_path_factory.mktemp("sweeps"), "submitit", "hydra/launcher=tacmc_local")
+
+
+def _cells(sweep: Path) -> list:
+    return sorted(d for d in sweep.iterdir() if (d / results.MANIFEST_FILE).exists())
+
+
+def _table(cell: Path, name: str) -> pd.DataFrame:
+    return pd.read_parquet(cell / name).drop(columns=PROVENANCE_COLUMNS)
+
+
+def test_basic_sweep_writes_complete_tables_and_a_report(basic, tmp_path):
+    cells = _cells(basic["dir"])
+    assert [d.name for d in cells] == ["0", "1"]
+    for d in cells:
+        assert results.is_complete(d)
+        real = pd.read_parquet(d / results.REALISATIONS_FILE)
+        ts = pd.read_parquet(d / results.TIMESERIES_FILE)
+        assert set(real["realisation"]) == {0, 1, 2}
+        assert {"scenario", "matching", "filter", "lever_arm_compensation"} <= set(real)
+        assert real["chain__duration_s"].dtype == np.float64  # swept keys keep their type
+        assert {"t_s", "mean", "std", "rms", "q05", "q50", "q95", "sigma", "nees_mean",
+                "nees_lo", "nees_hi"} <= set(ts)
+        prov = results.read_provenance(d / results.REALISATIONS_FILE)
+        assert prov["n_realisations"] == 3 and prov["x64"] is True and prov["seed"] == 0
+    both = pd.concat(pd.read_parquet(d / results.REALISATIONS_FILE) for d in cells)
+    assert set(both["matching"]) == {"vel_rate", "vel_att"}
+    assert report.main([str(basic["dir"]), "--out", str(tmp_path / "rep")]) == 0
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "vel_rate" in md and "vel_att" in md and "## Diverged realisations" in md
+    assert list((tmp_path / "rep").glob("envelope_mu.png"))
+
+
+def test_submitit_local_sweep_runs_each_cell_in_its_own_jax_process(local):
+    cells = _cells(local["dir"])
+    assert [d.name for d in cells] == ["0", "1"]
+    pids = set()
+    for d in cells:
+        assert results.is_complete(d)
+        prov = results.read_provenance(d / results.REALISATIONS_FILE)
+        env = prov["jax_env"]
+        assert prov["x64"] is True
+        assert prov["device_count"] == len(os.sched_getaffinity(0))
+        assert env["jax_imported_before_tacmc"] is False
+        assert env["compilation_cache"], "job process without the persistent compilation cache"
+        pids.add(env["pid"])
+    assert len(pids) == 2 and os.getpid() not in pids  # one process per job
+    assert list((local["dir"] / ".submitit").rglob("*_log.out"))
+    assert "tacmc: dataset of 2 cell(s)" in local["proc"].stdout
+
+
+def test_same_tables_whatever_the_launcher(basic, local):
+    """Same config and seed: bit-identical realisations and timeseries tables from the basic
+    launcher (one process, cells in turn) and submitit's local executor (a process per cell,
+    cells at once)."""
+    for a, b in zip(_cells(basic["dir"]), _cells(local["dir"]), strict=True):
+        for name in (results.REALISATIONS_FILE, results.TIMESERIES_FILE):
+            pd.testing.assert_frame_equal(_table(a, name), _table(b, name), check_exact=True)
+
+
+def test_sweep_dataset_is_read_by_pandas_pyarrow_and_duckdb(basic):
+    import duckdb
+    import pyarrow.dataset as ds
+
+    data = basic["dir"] / gather.DATASET_DIR
+    m = gather.read_manifest(data)
+    assert [p["name"] for p in m["partition_by"]] == ["matching"]
+    assert sorted(p.name for p in (data / "realisations").iterdir()) == \
+        ["matching=vel_att", "matching=vel_rate"]
+    assert m["tables"]["realisations"]["rows"] == 2 * 3 * N_Q
+    cells = {d.name: pd.read_parquet(d / results.REALISATIONS_FILE) for d in _cells(basic["dir"])}
+
+    pdf = pd.read_parquet(data / "realisations")
+    assert len(pdf) == 2 * 3 * N_Q
+    assert set(pdf["matching"].astype(str)) == {"vel_rate", "vel_att"}
+    table = ds.dataset(data / "timeseries", partitioning="hive").to_table()
+    assert table.num_rows == 2 * 2 * N_Q and "matching" in table.column_names
+    con = duckdb.connect()
+    glob = (data / "realisations" / "**" / "*.parquet").as_posix()
+    counts = dict(con.execute(
+        f"SELECT matching, count(*) FROM read_parquet('{glob}', hive_partitioning = true) "
+        "GROUP BY matching").fetchall())
+    assert counts == {"vel_rate": 3 * N_Q, "vel_att": 3 * N_Q}
+
+    typed = gather.read_dataset(data, "realisations")
+    assert not typed.duplicated(["run_dir", "realisation", "quantity"]).any()
+    for rel, cell in cells.items():
+        got = typed[typed["run_dir"] == rel].sort_values(["realisation", "quantity"])
+        want = cell.sort_values(["realisation", "quantity"])
+        for c in ("final_error", "final_sigma", "realisation", "matching"):
+            np.testing.assert_array_equal(got[c].to_numpy(), want[c].to_numpy())
+    assert report.main([str(data), "--out", str(basic["dir"] / "rep_dataset")]) == 0
+    md = (basic["dir"] / "rep_dataset" / "report.md").read_text()
+    assert "vel_rate" in md and "vel_att" in md and "dataset/0" in md
+
+
+def _fake_run(run_dir: Path, cell: dict, n: int = 3, diverged=()) -> None:
+    names = results.quantity_names(["mu", "theta"])
+    rng = np.random.default_rng(len(str(cell)))
+    err = rng.normal(size=(n, 4, len(names)))
+    div = np.isin(np.arange(n), diverged)
+    err[div] = np.nan
+    real = results.realisations_table(err[:, -1], np.ones((n, len(names))),
+                                      np.full((n, len(names)), np.nan), div, np.arange(n), 0,
+                                      names, cell)
+    stats = results.ensemble_stats(err, np.ones_like(err), ~div)
+    ts = results.timeseries_table(np.arange(1.0, 5.0), stats, names, cell)
+    prov = results.provenance(n, 1.0, {"config_hash": f"h{len(str(cell))}", "seed": 0,
+                                       "diverged": int(div.sum())})
+    results.write_run(run_dir, real, ts, prov)
+
+
+def test_gather_partitions_are_typed_path_safe_and_replaced_atomically(tmp_path):
+    sweep = tmp_path / "sweep"
+    values = [(True, 0.0, "a/b c=d%"), (False, 0.05, "[10,10,5]")]
+    for i, (lac, delay, arm) in enumerate(values):
+        _fake_run(sweep / str(i), {"scenario": "moored", "lever_arm_compensation": lac,
+                                   "chain__errors__delay_s": delay, "lever_arm": arm},
+                  diverged=(1,) if i else ())
+    (sweep / "2" / ".hydra").mkdir(parents=True)  # a job that never finished
+    (sweep / "2" / ".realisations.parquet.abc.tmp").write_bytes(b"partial")
+    assert gather.main([str(sweep)]) == 0
+    data = sweep / "dataset"
+    m = gather.read_manifest(data)
+    assert m["partition_by"] == [{"name": "lever_arm_compensation", "type": "bool"},
+                                 {"name": "chain__errors__delay_s", "type": "double"},
+                                 {"name": "lever_arm", "type": "string"}]
+    assert m["incomplete"] == ["2"]
+    for f in m["files"]["realisations"]:
+        parts = Path(f["path"]).parts
+        assert len(parts) == 5  # table / three key=value segments / file
+        assert all("=" in p and "/" not in urllib.parse.unquote(p).split("=")[0]
+                   for p in parts[1:4])
+    df = gather.read_dataset(data, "realisations")
+    assert df["lever_arm_compensation"].dtype == bool
+    assert df["chain__errors__delay_s"].dtype == np.float64
+    got = sorted(set(zip(df["lever_arm_compensation"], df["chain__errors__delay_s"],
+                         df["lever_arm"], strict=True)))
+    assert got == sorted(values)
+    assert int(df["diverged"].sum()) == len(results.quantity_names(["mu", "theta"]))
+    md = report.write_report(data, tmp_path / "rep").read_text()
+    assert "1 of 6 realisations diverged" in md and "| 1 | 3 | 1 |" in md
+    # Gathering again replaces the dataset whole and leaves no temporary directory behind.
+    first = (data / gather.DATASET_MANIFEST).read_text()
+    gather.gather(sweep)
+    assert json.loads((data / gather.DATASET_MANIFEST).read_text())["cells"] == \
+        json.loads(first)["cells"]
+    assert sorted(p.name for p in sweep.iterdir()) == ["0", "1", "2", "dataset"]
+
+
+def _progress_lines(path: Path) -> int:
+    return path.read_bytes().count(b"s simulated")
+
+
+def test_sigkill_mid_cell_then_resume(tmp_path):
+    """Kill a sweep (SIGKILL, whole process group) while cell 1 computes, leave the debris of
+    a write cut short, re-run the same command: cell 0 is skipped, cell 1 recomputed, every
+    table complete, no duplicate rows, no partial file."""
+    sweep = tmp_path / "sweep"
+    args = _cmd("-m", "chain.duration_s=10,60", "filter.chunk_s=2", "filter.store_every_s=1",
+                "mc.n_realisations=3", f"hydra.sweep.dir={sweep}")
+    err = tmp_path / "first.err"
+    with open(tmp_path / "first.out", "wb") as out, open(err, "wb") as errf:
+        p = subprocess.Popen(args, cwd=tmp_path, stdout=out, stderr=errf,
+                             start_new_session=True)
+        try:
+            deadline = time.monotonic() + 300
+            while not results.is_complete(sweep / "0"):
+                assert p.poll() is None, err.read_text()[-2000:]
+                assert time.monotonic() < deadline
+                time.sleep(0.05)
+            n0 = _progress_lines(err)
+            while _progress_lines(err) < n0 + 2:  # cell 1 has simulated two chunks
+                assert p.poll() is None, err.read_text()[-2000:]
+                assert time.monotonic() < deadline
+                time.sleep(0.05)
+            assert not (sweep / "1" / results.MANIFEST_FILE).exists(), "cell 1 ended too soon"
+        finally:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+    assert p.returncode == -signal.SIGKILL
+    assert not results.is_complete(sweep / "1")
+    kept = {f: (sweep / "0" / f).stat().st_mtime_ns
+            for f in (results.REALISATIONS_FILE, results.TIMESERIES_FILE, results.MANIFEST_FILE)}
+    # what a kill inside a write leaves: a temp file, and a table without its manifest
+    (sweep / "1" / ".realisations.parquet.k1ll3d.tmp").write_bytes(b"PAR1 half a table")
+    (sweep / "1" / results.TIMESERIES_FILE).write_bytes(b"PAR1 truncated")
+
+    t0 = time.perf_counter()
+    again = subprocess.run(args, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    print(f"resume: {time.perf_counter() - t0:.1f} s wall")
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert f"{sweep / '0'}: complete" in again.stdout and "skipped" in again.stdout
+    assert f"{sweep / '1'}: removed 1 partial file" in again.stdout
+    assert {f: (sweep / "0" / f).stat().st_mtime_ns for f in kept} == kept  # not recomputed
+    for d, dur in ((sweep / "0", 10), (sweep / "1", 60)):
+        assert results.is_complete(d)
+        real = pd.read_parquet(d / results.REALISATIONS_FILE)
+        ts = pd.read_parquet(d / results.TIMESERIES_FILE)
+        assert len(real) == 3 * N_Q and not real.duplicated(["realisation", "quantity"]).any()
+        assert len(ts) == dur * N_Q and not ts.duplicated(["t_s", "quantity"]).any()
+        assert sorted(ts["t_s"].unique()) == list(np.arange(1.0, dur + 1))
+    leftovers = [p for p in sweep.rglob("*") if p.name.endswith(".tmp") or ".tmp-" in p.name]
+    assert leftovers == []
+    data = gather.read_dataset(sweep / "dataset", "realisations")
+    assert len(data) == 2 * 3 * N_Q
+    assert not data.duplicated(["run_dir", "realisation", "quantity"]).any()
+
+
+def test_each_process_derives_its_own_device_count(tmp_path):
+    """A job process inherits its parent's XLA_FLAGS (built for the parent's CPUs); tacmc
+    rebuilds them from the flags before tacmc touched them and this process's CPUs."""
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=7",
+           "TACMC_XLA_FLAGS_BASE": ""}
+    env.pop("TACMC_HOST_DEVICES", None)
+    p = subprocess.run([sys.executable, "-c", "import tacmc, jax; print(jax.device_count())"],
+                       env=env, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert int(p.stdout.split()[-1]) == len(os.sched_getaffinity(0))
+
+
+def test_slurm_preset_composes_into_an_sbatch_script(tmp_path):
+    from hydra import compose, initialize_config_dir
+    from hydra.utils import instantiate
+    from submitit.slurm.slurm import _make_sbatch_string
+
+    from tacmc.cli.app import CONF_DIR
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base=None):
+        cfg = compose("config", ["hydra/launcher=tacmc_slurm", "hydra.launcher.partition=cpu",
+                                 f"hydra.sweep.dir={tmp_path}"], return_hydra_config=True)
+    lc = cfg.hydra.launcher
+    assert lc._target_.endswith("SlurmLauncher")
+    assert lc.cpus_per_task == 16 and lc.partition == "cpu"
+    assert "export TACMC_HOST_DEVICES=$SLURM_CPUS_PER_TASK" in lc.setup
+    launcher = instantiate({k: v for k, v in lc.items() if k not in ("submitit_folder", "name")}
+                           | {"submitit_folder": str(tmp_path), "name": "tacmc"})
+    assert launcher.params["cpus_per_task"] == 16
+    script = _make_sbatch_string(command="python -m submitit.core._submit", folder=tmp_path,
+                                 job_name="tacmc", partition="cpu", cpus_per_task=16,
+                                 setup=list(lc.setup))
+    assert "#SBATCH --cpus-per-task=16" in script and "export TACMC_HOST_DEVICES" in script
