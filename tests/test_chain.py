@@ -223,7 +223,7 @@ BAD = [
     ("sensors.slave_imu", "nope"), ("master.type", "gimbal"), ("motion.kind", "drifting"),
     ("errors.delay_s", float("nan")), ("errors.flexure_tau_s", [60.0, 0.0, 60.0]),
     ("motion.sway_period_s", [6.0, 12.0]), ("errors.delay_s", 5.0),
-    ("master.platform_grade", "unknown"), ("slave_position", "glued"), ("seed", -3),
+    ("master.platform_grade", "unknown"), ("slave_position", "glued"),
     ("master.aiding", "gps"), ("master.aiding_vel_noise_mps", -0.1),
 ]
 

@@ -92,7 +92,8 @@ def test_large_misalignment_attitude_function_has_h_as_jacobian():
     eng, rows = _epochs(study, 3)
     (z, h, r, jac), _ = rows[-1]
     assert np.max(np.abs(np.asarray(z))) > 1e-3  # a degree-sized attitude error
-    np.testing.assert_allclose(np.asarray(jac), np.asarray(h), rtol=1e-7, atol=1e-8)  # 2nd order at 1e-9
+    # second order at x = 1e-9: ~1e-9
+    np.testing.assert_allclose(np.asarray(jac), np.asarray(h), rtol=1e-7, atol=1e-8)
 
 
 def test_an_unknown_channel_is_refused_not_replaced():

@@ -10,6 +10,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from tacmc import results as R
+from tacmc.results import storage
 
 
 def _quantile_linear(values, p):
@@ -444,7 +445,7 @@ def test_rewrite_interrupted_is_not_complete(tmp_path, monkeypatch):
             raise OSError("killed")
         return real_write(df, path, prov)
 
-    monkeypatch.setattr(R, "write_parquet_atomic", fail_on_timeseries)
+    monkeypatch.setattr(storage, "write_parquet_atomic", fail_on_timeseries)  # write_run's
     with pytest.raises(OSError, match="killed"):
         _write_small_run(run)
     assert not (run / "manifest.json").exists()
