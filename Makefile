@@ -20,7 +20,7 @@ test: $(STAMP)
 run: $(STAMP)
 	$(BIN)/python -m tacmc
 
-# the full suite (B1, B2, scaling, baseline, roofline); long on 2 cores: see README "Speed"
+# the full suite (B1, B2, scaling, baseline, roofline); long on 2 cores: see docs/speed.md
 bench: $(STAMP)
 	$(BIN)/python experiments/bench.py
 

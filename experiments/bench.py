@@ -38,7 +38,7 @@ Every timed region reports wall and CPU seconds (``time.process_time``, all thre
 the 1-min load average around it: on a shared machine CPU seconds are the steadier figure.
 
 ``--quick`` runs every case at small sizes, to check that the suite works (seconds to a
-few minutes); the figures it prints are not the README's. Results: ``bench_results/
+few minutes); the figures it prints are not those of docs/speed.md. Results: ``bench_results/
 bench[_quick].json`` (everything, with machine info) and ``bench[_quick].parquet`` (one
 row per case × stage), each written atomically (temp file + rename).
 """

@@ -21,7 +21,7 @@ from tacmc import filters
 from tacmc import schema as config
 from tacmc.mc import engine, programs
 
-# Keys that shape the compiled program, and why (README "Speed": what recompiles).
+# Keys that shape the compiled program, and why (docs/speed.md: "What still recompiles").
 STRUCTURAL = {
     "chain.sensors.imu_rate_hz": "IMU steps per epoch (a loop length)",
     "chain.filter_rate_hz": "IMU steps per epoch, filter interval",
