@@ -339,7 +339,7 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool = True,
     j_example = jnp.zeros((), dtype=jnp.int64)
     chunk_prog, chunk_consts, reused = programs.lifted(chunk, carries[0], j_example)
     chunk_consts = [put(chunk_consts, d) for d in devices]
-    n_compiled = chunk_prog.compiled._cache_size()
+    n_traced = programs.traces(chunk_prog.compiled)
     rows = np.searchsorted(ids_np, idx // batch.BLOCK) * batch.BLOCK + idx % batch.BLOCK
     quantities = error_model.quantity_names(eng.layout)
     store_dt = eng.store_every * eng.dt
@@ -376,7 +376,7 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool = True,
               "wall_s": wall, "first_chunk_s": compile_s, "n_blocks": len(ids_np),
               "devices": ndev,
               # the chunk program came from an earlier cell and was not compiled again
-              "program_reused": reused and chunk_prog.compiled._cache_size() == n_compiled}
+              "program_reused": reused and programs.traces(chunk_prog.compiled) == n_traced}
     if not histories:
         out = summary.finish()
         return {"t_s": out["t_s"], "summary": out, "diverged": out["diverged"], **common}

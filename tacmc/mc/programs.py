@@ -26,6 +26,9 @@ import jax
 import numpy as np
 
 _CACHE: OrderedDict[str, object] = OrderedDict()
+# how often each cached program's evaluator was traced: jit traces once per new argument
+# signature, so a count that does not grow means no new compilation
+_TRACES: dict[int, int] = {}
 _CACHE_SIZE = 16  # programs kept per process (a sweep reuses one per cell shape)
 
 
@@ -75,15 +78,26 @@ def lifted(fn, *example_args):
     reused = compiled is not None
     if compiled is None:
         jaxpr = closed.jaxpr
-        compiled = jax.jit(lambda consts, flat: jax.core.eval_jaxpr(jaxpr, consts, *flat))
+
+        def evaluate(consts, flat):
+            _TRACES[id(compiled)] = _TRACES.get(id(compiled), 0) + 1  # at trace time only
+            return jax.core.eval_jaxpr(jaxpr, consts, *flat)
+
+        compiled = jax.jit(evaluate)
         _CACHE[key] = compiled
         while len(_CACHE) > _CACHE_SIZE:
-            _CACHE.popitem(last=False)
+            _TRACES.pop(id(_CACHE.popitem(last=False)[1]), None)
     else:
         _CACHE.move_to_end(key)
 
     def program(consts, *args):
         return jax.tree.unflatten(out_tree, compiled(consts, jax.tree.leaves(args)))
 
-    program.compiled = compiled  # its jit: ``compiled._cache_size()`` counts compilations
+    program.compiled = compiled
     return program, list(closed.consts), reused
+
+
+def traces(compiled) -> int:
+    """How many times a cached program's evaluator has been traced (once per argument
+    signature it was compiled for)."""
+    return _TRACES.get(id(compiled), 0)

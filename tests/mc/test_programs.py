@@ -162,7 +162,7 @@ def test_a_reused_program_computes_with_the_new_numbers():
     jitted = list(programs._CACHE.values())
     rb = engine.run(b, 16, progress=False)
     assert list(programs._CACHE.values()) == jitted and rb["program_reused"]  # served B
-    assert all(p._cache_size() == 1 for p in jitted)  # each traced and compiled once
+    assert all(programs.traces(p) == 1 for p in jitted)  # each traced and compiled once
     programs._CACHE.clear()
     rb_alone = engine.run(b, 16, progress=False)
     np.testing.assert_array_equal(rb["err"], rb_alone["err"])
