@@ -16,18 +16,31 @@ IMU shows a rectified vertical drift of mm/s over 600 s (DESIGN.md §3). The cub
 term (1/6) Δθ×(Δθ×Δv) is the leading part of ½∫α×(α×f)dt that the classical two-sample
 formulas drop: under rotation at rate ω their residual is −(1/6)h³ ω×(ω×f) per step, a
 rectified 5e-6 m/s² (2.7 mm/s after 600 s) upward for the paper's sway at 100 Hz.
+
+**The increments must be true integrals over the interval**: Δθ_k = ∫ω dt and
+Δv_k = ∫f dt over [t_{k−1}, t_k] (body axes), as an IMU outputs them. The coning and
+sculling terms above assume exactly that (and a body rate and specific force linear in time
+over two intervals). A stream of sampled rates multiplied by h is not such an integral: it
+is half an interval late and first-order only, and its error is rectified by the coning and
+sculling terms. :func:`increments_from_rates` integrates sampled rates by the trapezoid
+rule (exact for rates linear in time); prefer an IMU's own increments.
+
+Alone, without the rest of the chain: :func:`init_euler` starts from Euler angles,
+:func:`run` drives the update over an array of increments.
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 from jax import Array
 
 from tacmc.frames import earth
 from tacmc.frames.rotation import (
     dcm_to_quat,
+    euler_to_dcm,
     quat_mul,
     quat_normalize,
     quat_to_dcm,
@@ -49,6 +62,14 @@ def init(c_b_n, v, llh) -> InsState:
     """Start from attitude C_b^n, velocity (ENU, m/s) and position llh."""
     z = jnp.zeros(3, dtype=v.dtype)
     return InsState(dcm_to_quat(c_b_n), v, llh, z, z, z)
+
+
+def init_euler(att, v, llh) -> InsState:
+    """Start from Euler angles att = [pitch θ, roll γ, yaw ψ] (rad; C_b^n = R_z(ψ) R_x(θ) R_y(γ),
+    docs/conventions.md), velocity (ENU, m/s) and position llh = [lat rad, lon rad, h m]."""
+    att = jnp.asarray(att, dtype=jnp.float64)
+    return init(euler_to_dcm(att), jnp.asarray(v, dtype=jnp.float64),
+                jnp.asarray(llh, dtype=jnp.float64))
 
 
 def attitude(state: InsState) -> Array:
@@ -75,6 +96,38 @@ def step(state: InsState, dtheta, dv, h) -> InsState:
     q_new = quat_normalize(quat_mul(quat_mul(rotvec_to_quat(-w_in * h), state.q),
                                     rotvec_to_quat(phi)))
     return InsState(q_new, v_new, llh_new, dtheta, dv, dvn)
+
+
+class Trajectory(NamedTuple):
+    """The solution after every step of :func:`run` (leading axis: steps)."""
+
+    q: Array  # (K, 4) q_b^n, scalar first
+    v: Array  # (K, 3) m/s, ENU
+    llh: Array  # (K, 3) [lat rad, lon rad, h m]
+
+
+def run(state: InsState, dtheta, dv, h) -> tuple[InsState, Trajectory]:
+    """Drive :func:`step` over a sequence: ``dtheta`` (K, 3) rad and ``dv`` (K, 3) m/s, the
+    body-axis increments of K consecutive IMU intervals of h seconds (true integrals over
+    each interval, see the module docstring). Returns the final state and the solution after
+    every step. Pure; jit, vmap (over realisations) and grad apply."""
+    def one(s, inc):
+        s = step(s, inc[0], inc[1], h)
+        return s, Trajectory(s.q, s.v, s.llh)
+
+    return jax.lax.scan(one, state, (jnp.asarray(dtheta), jnp.asarray(dv)))
+
+
+def increments_from_rates(rate, accel, h) -> tuple[Array, Array]:
+    """(Δθ (K, 3) rad, Δv (K, 3) m/s) from body rates ``rate`` (K + 1, 3) rad/s and specific
+    forces ``accel`` (K + 1, 3) m/s² sampled at the K + 1 ends of K intervals of h seconds,
+    by the trapezoid rule: exact for rates linear in time over each interval, second order
+    otherwise (error h³ ω̈/12 per interval). Samples at the intervals' *starts* only, or
+    rate × h, are first order and half an interval late: do not feed those to :func:`step`.
+    The coning and sculling corrections see the sampled motion only: motion faster than the
+    sampling (vibration) is lost either way."""
+    rate, accel = jnp.asarray(rate), jnp.asarray(accel)
+    return 0.5 * h * (rate[1:] + rate[:-1]), 0.5 * h * (accel[1:] + accel[:-1])
 
 
 def slave_position(state: InsState, llh) -> InsState:
