@@ -156,7 +156,9 @@ def to_study(cfg) -> tuple[AppConfig, Study]:
 
 def config_hash(app: AppConfig) -> str:
     """Identity of a cell's configuration: SHA-256 (16 hex digits) of the resolved config."""
-    config_json = json.dumps(asdict(app), sort_keys=True, default=str)
+    d = asdict(app)
+    d.pop("progress", None)  # how a run is shown is not what it computes
+    config_json = json.dumps(d, sort_keys=True, default=str)
     return hashlib.sha256(config_json.encode()).hexdigest()[:16]
 
 
@@ -201,7 +203,8 @@ def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None) 
 
     # the histories are reduced chunk by chunk inside engine.run: memory is bounded by one
     # chunk whatever the duration
-    r = engine.run(study, app.mc.n_realisations, app.mc.seed, histories=False)
+    r = engine.run(study, app.mc.n_realisations, app.mc.seed, progress=app.progress,
+                   histories=False)
     q = r["quantities"]
     sm = r.get("summary")
     if sm is None:  # an engine that handed over whole histories: one chunk of them

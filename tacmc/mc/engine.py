@@ -21,6 +21,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm.auto import tqdm
 
 from tacmc import chain, filters, matching, results
 from tacmc.filters import base, error_model, kalman, tuning
@@ -348,6 +349,13 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool = True,
         n_realisations, quantities, eng.layout.n,
         converged_threshold(quantities, fc.converged_arcmin))
     compile_s = None
+    # simulated seconds, with the rate of realisation-steps (IMU steps × realisations) per
+    # wall second; tqdm is silent when stderr is not a terminal (disable=None)
+    steps_per_chunk = n_realisations * chunk_epochs * eng.chain.steps_per_epoch
+    bar = tqdm(total=n_chunks * chunk_epochs * eng.dt, unit="s", unit_scale=False,
+               desc="[tacmc] simulated", file=sys.stderr, disable=None if progress else True,
+               bar_format="{desc} {n:.0f}/{total:.0f} s |{bar}| {elapsed}<{remaining}"
+                          "{postfix}", dynamic_ncols=True)
     for k in range(n_chunks):
         t0 = time.perf_counter()
         j0 = jnp.asarray(k * chunk_epochs, dtype=jnp.int64)
@@ -362,15 +370,13 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool = True,
             h = Histories(*(getattr(h, f)[rows] for f in Histories._fields))
             summary.add((k * n_store + np.arange(1, n_store + 1)) * store_dt, h.err, h.sigma,
                         h.nees, h.diverged)
+        dt_chunk = time.perf_counter() - t0
         if compile_s is None:
-            compile_s = time.perf_counter() - t0
-        if progress:
-            done = (k + 1) * chunk_epochs * eng.dt
-            print(f"\r[tacmc] {done:7.1f} / {study.chain.duration_s:g} s simulated, "
-                  f"{time.perf_counter() - t_start:6.1f} s wall", end="", file=sys.stderr,
-                  flush=True)
-    if progress:
-        print(file=sys.stderr)
+            compile_s = dt_chunk
+        bar.set_postfix_str(f"{steps_per_chunk / dt_chunk / 1e6:.2f} M realisation-steps/s"
+                            + (" (incl. compile)" if k == 0 else ""), refresh=False)
+        bar.update(chunk_epochs * eng.dt)
+    bar.close()
     wall = time.perf_counter() - t_start
     common = {"realisation": idx, "quantities": quantities, "dof": eng.layout.n,
               "wall_s": wall, "first_chunk_s": compile_s, "n_blocks": len(ids_np),
