@@ -361,7 +361,9 @@ WORKERS = {"stages": worker_stages, "study": worker_study, "baseline": worker_ba
 
 def _worker_main(spec: str) -> int:
     a = json.loads(spec)
-    import tacmc  # noqa: F401  (first: host devices, x64, compilation cache)
+    import tacmc
+
+    tacmc.setup_process()  # one XLA device per core, the compilation cache
 
     res = WORKERS[a["kind"]](a)
     print(RESULT_TAG + json.dumps(res), flush=True)
@@ -773,7 +775,9 @@ def main(argv=None):
                             "dispatch"}
     if unknown:
         ap.error(f"unknown cases {sorted(unknown)}")
-    import tacmc  # noqa: F401  (host devices before JAX starts, as the workers do)
+    import tacmc
+
+    tacmc.setup_process()  # one XLA device per core, the compilation cache
 
     machine = machine_info()
     print(f"{machine['cpu_model']}, {machine['cores']} cores, jax {machine['jax']}, "

@@ -17,8 +17,11 @@ import argparse
 
 import numpy as np
 
+import tacmc
 from tacmc import results
 from tacmc.mc import engine
+
+tacmc.setup_process()  # one XLA device per core, the compilation cache
 
 
 def main(argv=None):

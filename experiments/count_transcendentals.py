@@ -15,7 +15,7 @@ can be set against the measured truth cost (``experiments/profile_chain.py``).
 from __future__ import annotations
 
 # isort: off
-import tacmc  # noqa: F401  (first: x64 before JAX starts)
+import tacmc
 import argparse
 import collections
 import re
@@ -27,6 +27,8 @@ import jax.numpy as jnp
 from tacmc import chain, schema as config
 from tacmc.truth import imu_truth
 # isort: on
+
+tacmc.setup_process()  # one XLA device per core, the compilation cache
 
 OPS = ("sine", "cosine", "tan", "sqrt", "rsqrt", "exponential", "atan2")
 

@@ -30,7 +30,7 @@ from dataclasses import replace
 from pathlib import Path
 
 # isort: off
-import tacmc  # noqa: F401  (x64 and the device count before JAX starts)
+import tacmc
 import jax
 import jax.numpy as jnp
 
@@ -38,6 +38,8 @@ from tacmc.mc import batch, engine
 from tacmc.schema import ChainConfig
 from tacmc.schema import FilterConfig, Study
 # isort: on
+
+tacmc.setup_process()  # one XLA device per core, the compilation cache
 
 SIGMA_POINT_MODEL = {"ukf": "large", "ssukf": "large"}
 

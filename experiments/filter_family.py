@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 
 # isort: off
-import tacmc  # noqa: F401
+import tacmc
 import numpy as np
 import pandas as pd
 from scipy import stats
@@ -33,6 +33,8 @@ from tacmc.schema import ChainConfig
 from tacmc.schema import FilterConfig, Study
 from tacmc.units import ARCMIN
 # isort: on
+
+tacmc.setup_process()  # one XLA device per core, the compilation cache
 
 OUT = Path(__file__).resolve().parent.parent / "docs" / "results"
 

@@ -9,7 +9,7 @@ once; the second call is timed. Prints ns per evaluation (one realisation, one s
 from __future__ import annotations
 
 # isort: off
-import tacmc  # noqa: F401  (first: x64 before JAX starts)
+import tacmc
 import argparse
 import time
 
@@ -22,6 +22,8 @@ from tacmc.sensors import imu as sensors
 from tacmc.nav import strapdown
 from tacmc.frames.rotation import euler_to_dcm
 # isort: on
+
+tacmc.setup_process()  # one XLA device per core, the compilation cache
 
 
 def main(argv=None):

@@ -22,14 +22,15 @@ import tacmc
 from tacmc import schema as config
 from tacmc.mc import engine
 arm = float(sys.argv[1])
-n0 = len(glob.glob(os.path.join(tacmc._dir or "", "*")))
+cache = tacmc.setup_process()["compilation_cache"] or ""
+n0 = len(glob.glob(os.path.join(cache, "*")))
 s = engine.Study(chain=config.ChainConfig(duration_s=4.0))
 s.filter.chunk_s = 1.0
 s.chain.errors.lever_arm_m = [arm, 10.0, 5.0]
 r = engine.run(s, 32, progress=False, histories=False)
 print(json.dumps({"lever_arm_x_m": sys.argv[1], "wall_s": round(r["wall_s"], 2),
                   "first_chunk_s": round(r["first_chunk_s"], 2),
-                  "cache_entries_added": len(glob.glob(os.path.join(tacmc._dir or "", "*")))
+                  "cache_entries_added": len(glob.glob(os.path.join(cache, "*")))
                   - n0}))
 '''
 

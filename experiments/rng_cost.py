@@ -15,7 +15,7 @@ platform normals). Prints ns per IMU step of one realisation.
 from __future__ import annotations
 
 # isort: off
-import tacmc  # noqa: F401  (first: x64 before JAX starts)
+import tacmc
 import argparse
 import statistics
 import time
@@ -25,6 +25,8 @@ import jax.numpy as jnp
 
 from tacmc import schema as config, chain
 # isort: on
+
+tacmc.setup_process()  # one XLA device per core, the compilation cache
 
 
 def main(argv=None):

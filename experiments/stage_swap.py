@@ -13,7 +13,7 @@ only differences well above the spread between repeats mean anything.
 from __future__ import annotations
 
 # isort: off
-import tacmc  # noqa: F401  (first: x64 before JAX starts)
+import tacmc
 import argparse
 import statistics
 import time
@@ -26,6 +26,8 @@ from tacmc import chain, schema as config
 from tacmc.sensors import delay
 from tacmc.nav import strapdown
 # isort: on
+
+tacmc.setup_process()  # one XLA device per core, the compilation cache
 
 
 def main(argv=None):

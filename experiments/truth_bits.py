@@ -18,7 +18,9 @@ import sys
 
 def run(out: str, lanes: int, steps: int) -> None:
     # isort: off
-    import tacmc  # noqa: F401  (first: x64 before JAX starts)
+    import tacmc
+
+    tacmc.setup_process()  # one XLA device per core, the compilation cache
     import statistics
     import time
 

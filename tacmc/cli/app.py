@@ -230,7 +230,8 @@ def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None) 
         "diverged_realisations": diverged[:1000],
         "jax_env": {"xla_flags": os.environ.get("XLA_FLAGS", ""),
                     "compilation_cache": jax.config.jax_compilation_cache_dir,
-                    "jax_imported_before_tacmc": tacmc.JAX_PREIMPORTED, "pid": os.getpid()}})
+                    "host_devices_applied": (tacmc.PROCESS or {}).get("applied"),
+                    "pid": os.getpid()}})
     results.write_run(out_dir, real_df, ts_df, prov)
     table = report.comparison_table(real_df, by=None)
     keep = table["quantity"].str.match(r"^(mu|theta)_[xyz]$")
@@ -260,8 +261,10 @@ def _bad(msg: str):
 
 @hydra.main(version_base=None, config_path=CONF_DIR, config_name="config")
 def main(cfg) -> None:
+    import tacmc
     from tacmc import results
 
+    tacmc.setup_process()  # no-op where the job's callback or the entry point did it
     logging.getLogger("jax").setLevel(logging.WARNING)  # not the TPU-probe chatter
     try:
         app, study = to_study(cfg)
@@ -482,6 +485,9 @@ def preflight(argv: list) -> int:
 def entry(argv: list | None = None) -> None:
     """``python -m tacmc``: preflight, then Hydra."""
     logging.getLogger("jax").setLevel(logging.WARNING)
+    import tacmc
+
+    tacmc.setup_process()  # before JAX starts: the host's devices, the compilation cache
     try:
         preflight(sys.argv[1:] if argv is None else list(argv))
     except ConfigError as e:

@@ -2,11 +2,10 @@
 ``hydra.callbacks``).
 
 * ``on_job_start`` runs in each job's own process (the basic launcher's, or a submitit job's
-  on this machine or on a SLURM node): it logs the JAX environment the job got. That
-  environment is set by ``import tacmc``, which a job process does before anything imports
-  JAX (unpickling the task function imports ``tacmc.cli.app``, hence ``tacmc``): XLA flags for
-  one host device per CPU of the job's own allocation, float64, the persistent
-  compilation cache. A job whose process had imported JAX first is warned about.
+  on this machine or on a SLURM node) before the job computes: it sets the process up
+  (:func:`tacmc.setup_process`: XLA flags for one host device per CPU of the job's own
+  allocation, the persistent compilation cache; float64 comes with ``import tacmc``) and
+  logs the JAX environment the job got. A job whose JAX had started first is warned about.
 * ``on_multirun_end`` gathers the sweep's cells into one Parquet dataset
   (:func:`tacmc.gather.gather`, ``SWEEP_DIR/dataset``). It runs only when every cell
   succeeded; after a failure or a kill, re-run the same command (complete cells are
@@ -34,9 +33,11 @@ class SweepCallback(Callback):
 
         import tacmc
 
-        if tacmc.JAX_PREIMPORTED:
-            log.warning("JAX was imported before tacmc in this job process: XLA flags "
-                        "(host device count) were not applied")
+        # before the job computes anything: one XLA device per CPU of this job's allocation
+        done = tacmc.setup_process()
+        if not done["applied"]:
+            log.warning("JAX had started in this job process before tacmc could split the "
+                        "host into %d devices", done["host_devices"])
         log.info("job pid %d: XLA_FLAGS=%r, x64=%s, compilation cache %s", os.getpid(),
                  os.environ.get("XLA_FLAGS", ""), jax.config.read("jax_enable_x64"),
                  jax.config.jax_compilation_cache_dir)

@@ -37,8 +37,10 @@ def test_unknown_key_is_rejected(tmp_path):
 
 
 SHARD_SCRIPT = """
-import sys, numpy as np, tacmc, jax
+import os, sys, numpy as np, tacmc, jax
 from tacmc.mc import engine
+tacmc.setup_process()
+assert jax.device_count() == int(os.environ["TACMC_HOST_DEVICES"])
 s = engine.Study(); s.chain.duration_s = 2.0; s.filter.chunk_s = 1.0
 r = engine.run(s, 20, progress=False)
 assert r["devices"] == jax.device_count()

@@ -266,7 +266,8 @@ def test_each_process_derives_its_own_device_count(tmp_path):
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=7",
            "TACMC_XLA_FLAGS_BASE": ""}
     env.pop("TACMC_HOST_DEVICES", None)
-    p = subprocess.run([sys.executable, "-c", "import tacmc, jax; print(jax.device_count())"],
+    script = "import tacmc, jax; tacmc.setup_process(); print(jax.device_count())"
+    p = subprocess.run([sys.executable, "-c", script],
                        env=env, capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr[-2000:]
     assert int(p.stdout.split()[-1]) == len(os.sched_getaffinity(0))
