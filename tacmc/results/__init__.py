@@ -34,6 +34,7 @@ from tacmc.results.storage import (  # noqa: F401
     find_runs,
     git_revision,
     is_complete,
+    is_run_dir,
     partial_files,
     provenance,
     read_manifest,

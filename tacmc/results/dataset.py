@@ -18,7 +18,10 @@ directory relative to the sweep. Only complete cells (:func:`tacmc.results.is_co
 are gathered; the others are listed under ``incomplete`` in ``dataset.json``.
 
 The dataset is built in a temporary directory next to its place and renamed into it, so a
-reader sees the old dataset or the new one, never a half-written one. Read it with
+reader sees the old dataset or the new one, never a half-written one. Only a previous
+dataset is ever replaced: an ``--out`` that is or lies inside a run directory, or that holds
+anything but a dataset's own files (a folder of the user's, a cell), stops the command with
+one line and exit status 2 before anything is touched (:func:`check_out`). Read it with
 
 * :func:`read_dataset` (partition columns with their types: bool, int64, double, string);
 * ``pandas.read_parquet("dataset/realisations")`` (partition columns as categories of text);
@@ -53,8 +56,59 @@ TABLES = {"realisations": R.REALISATIONS_FILE, "timeseries": R.TIMESERIES_FILE}
 _TYPES = ("bool", "int64", "double", "string")
 
 
+class UnsafeOutput(ValueError):
+    """``out`` holds something a gather would destroy (a cell, a folder of the user's)."""
+
+
 def is_dataset(path) -> bool:
     return (Path(path) / DATASET_MANIFEST).is_file()
+
+
+def _stranger(out: Path) -> str | None:
+    """Why the existing directory ``out`` is not just a previous dataset (its own
+    ``dataset.json`` and the part files it lists), or None when it is one."""
+    try:
+        m = read_manifest(out)
+        listed = {f["path"] for fs in m["files"].values() for f in fs}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return f"{out} is not a tacmc dataset (no readable {DATASET_MANIFEST})"
+    for top, dirs, files in os.walk(out):
+        dirs.sort()
+        for name in dirs:
+            if R.is_run_dir(Path(top) / name):
+                return f"{out} holds the run directory {Path(top) / name}"
+        for name in sorted(files):
+            rel = (Path(top) / name).relative_to(out).as_posix()
+            if rel != DATASET_MANIFEST and rel not in listed:
+                return f"{out} holds {rel}, which is not part of the dataset"
+    return None
+
+
+def check_out(out) -> None:
+    """Raise :class:`UnsafeOutput` (one line) unless writing the dataset at ``out`` loses
+    nothing: ``out`` must lie inside no run directory and be absent, an empty directory, or a
+    previous dataset holding only its own files."""
+    out = Path(out)
+    for anc in out.absolute().parents:
+        if R.is_run_dir(anc):
+            _refuse(out, f"lies inside the run directory {anc}")
+    if not out.exists() and not out.is_symlink():
+        return
+    if not out.is_dir():
+        _refuse(out, "exists and is not a directory")
+    if R.is_run_dir(out):
+        _refuse(out, "is a run directory (a cell of the sweep)")
+    if not any(out.iterdir()):
+        return
+    why = _stranger(out)
+    if why:
+        _refuse(out, why.removeprefix(f"{out} "))
+
+
+def _refuse(out: Path, why: str):
+    raise UnsafeOutput(f"--out {out}: {why}; allowed: a new or empty folder, or a previous "
+                       f"tacmc dataset (its {DATASET_MANIFEST} and part files only), outside "
+                       "every run directory")
 
 
 def read_manifest(path) -> dict:
@@ -136,8 +190,10 @@ def _clean_leftovers(out: Path) -> None:
 
 def gather(sweep_dir, out=None) -> Path:
     """Gather every complete cell at or below ``sweep_dir`` into one dataset (default
-    ``sweep_dir/dataset``), replacing any older one atomically. Returns its path. Raises
-    ValueError if no complete cell is found."""
+    ``sweep_dir/dataset``), replacing an older dataset there atomically. Returns its path.
+    Raises :class:`UnsafeOutput` (before touching anything) when ``out`` is anything but a
+    new folder or a previous dataset (:func:`check_out`), ValueError if no complete cell is
+    found."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -146,6 +202,7 @@ def gather(sweep_dir, out=None) -> Path:
     if not root.is_dir():
         raise FileNotFoundError(f"{root}: no such sweep directory")
     out = Path(out) if out is not None else root / DATASET_DIR
+    check_out(out)
     _clean_leftovers(out)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # incomplete cells are listed in dataset.json
@@ -261,6 +318,9 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     try:
         out = gather(a.sweep_dir, a.out)
+    except UnsafeOutput as e:
+        print(f"tacmc.gather: {e}", file=sys.stderr)
+        return 2
     except (ValueError, OSError) as e:
         print(f"tacmc.gather: {e}", file=sys.stderr)
         return 1

@@ -310,6 +310,31 @@ def is_complete(run_dir: str | os.PathLike, verify_hash: bool = True) -> bool:
     return True
 
 
+HYDRA_JOB_DIR = ".hydra"  # what Hydra writes into every job's directory
+
+
+def _is_run_manifest(path: Path) -> bool:
+    try:
+        m = json.loads(path.read_bytes())
+    except (OSError, ValueError):
+        return False
+    return isinstance(m, dict) and isinstance(m.get("files"), dict) and "format" in m
+
+
+def is_run_dir(path: str | os.PathLike) -> bool:
+    """True iff ``path`` is a run directory (a cell), complete or not: it holds a run
+    manifest, one of the two tables, or Hydra's ``.hydra`` job folder (a job that started
+    and may not have finished). Never raises."""
+    d = Path(path)
+    try:
+        return (d.is_dir() and ((d / HYDRA_JOB_DIR).is_dir()
+                                or (d / REALISATIONS_FILE).exists()
+                                or (d / TIMESERIES_FILE).exists()
+                                or _is_run_manifest(d / MANIFEST_FILE)))
+    except OSError:
+        return False
+
+
 def read_run(run_dir: str | os.PathLike) -> tuple:
     """``(realisations_df, timeseries_df, provenance)`` of a complete run directory."""
     run_dir = Path(run_dir)

@@ -201,6 +201,60 @@ def test_gather_partitions_are_typed_path_safe_and_replaced_atomically(tmp_path)
     assert sorted(p.name for p in sweep.iterdir()) == ["0", "1", "2", "dataset"]
 
 
+
+
+def _tree(root: Path) -> dict:
+    """Every file below ``root`` with its bytes (what a refused command must leave as is)."""
+    return {p.relative_to(root).as_posix(): p.read_bytes()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_gather_replaces_only_its_own_dataset_and_never_a_cell_or_a_user_folder(
+        tmp_path, capsys):
+    """``--out`` at a cell, inside a cell, at a folder of the user's, at the sweep itself, at
+    a file, or at a dataset something else was put into (a cell, a report): exit 2, one
+    line, every file kept. A new folder, an empty one or a previous dataset is written /
+    replaced."""
+    sweep = tmp_path / "sweep"
+    for i in range(2):
+        _fake_run(sweep / str(i), {"scenario": "moored", "matching": f"m{i}"})
+        (sweep / str(i) / ".hydra").mkdir()
+        (sweep / str(i) / ".hydra" / "overrides.yaml").write_text(f"- matching=m{i}\n")
+    (sweep / "notes").mkdir()
+    (sweep / "notes" / "todo.txt").write_text("rerun with 1000 realisations\n")
+    (sweep / "readme.txt").write_text("two cells\n")
+    odd, noted = tmp_path / "odd", tmp_path / "noted"  # datasets something was put into
+    for d in (odd, noted):
+        gather.gather(sweep, d)
+    _fake_run(odd / "cell", {"scenario": "x"})
+    (noted / "report.md").write_text("# findings\n")
+    before = _tree(tmp_path)
+    for out, what in [(sweep / "0", "is a run directory"),
+                      (sweep / "notes", "not a tacmc dataset"),
+                      (sweep, "not a tacmc dataset"),
+                      (sweep / "0" / "dataset", "inside the run directory"),
+                      (sweep / "1" / ".hydra", "inside the run directory"),
+                      (sweep / "readme.txt", "not a directory"),
+                      (odd, "holds the run directory"),
+                      (noted, "not part of the dataset")]:
+        code = gather.main([str(sweep), "--out", str(out)])
+        err = capsys.readouterr().err.splitlines()
+        assert code == 2, (out, err)
+        assert len(err) == 1 and err[0].startswith("tacmc.gather: --out") and what in err[0], err
+        assert "allowed" in err[0]
+        assert _tree(tmp_path) == before, out
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["noted", "odd", "sweep"]
+        assert [p.name for p in sweep.iterdir() if p.name.startswith(".")] == []
+    (tmp_path / "empty").mkdir()
+    for out in (tmp_path / "new" / "data", tmp_path / "empty", tmp_path / "empty"):
+        assert gather.main([str(sweep), "--out", str(out)]) == 0  # the last one replaces
+        m = gather.read_manifest(out)
+        assert sorted(c["run_dir"] for c in m["cells"]) == ["0", "1"]
+        assert m["tables"]["realisations"]["rows"] == 2 * 3 * 6
+    assert {f"sweep/{k}": v for k, v in _tree(sweep).items()} == \
+        {k: v for k, v in before.items() if k.startswith("sweep/")}  # nothing written there
+
+
 def _progress_lines(path: Path) -> int:
     return path.read_bytes().count(b"s simulated")
 
