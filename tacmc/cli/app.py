@@ -409,13 +409,98 @@ def _task_config(cfg: DictConfig) -> DictConfig:
     return task
 
 
+def job_output_dir(cfg: DictConfig, num: int | None = None) -> Path:
+    """The directory a job of ``cfg`` (a composed config, Hydra node included) writes, as
+    Hydra's ``run_job`` computes it: ``hydra.run.dir`` for a single run (``num`` None), else
+    ``hydra.sweep.dir``/``hydra.sweep.subdir`` with ``hydra.job.num`` and ``hydra.job.id``
+    set to ``num`` as the basic launcher sets them; absolute, symlinks resolved."""
+    cfg = copy.deepcopy(cfg)
+    if num is not None:
+        with open_dict(cfg):
+            cfg.hydra.job.num = num
+            cfg.hydra.job.id = num
+    hc = HydraConfig.instance()
+    orig = hc.cfg
+    hc.set_config(cfg)  # what ${hydra:...} in a directory reads
+    try:
+        if num is None:
+            where = str(cfg.hydra.run.dir)
+        else:
+            where = os.path.join(str(cfg.hydra.sweep.dir), str(cfg.hydra.sweep.subdir))
+    finally:
+        hc.cfg = orig
+    return Path(os.path.abspath(where)).resolve()
+
+
+def _where(i: int, ov: list) -> str:
+    return f"#{i} ({' '.join(ov)})" if ov else f"#{i}"
+
+
+def check_cell_dirs(master: DictConfig, cells: list, dirs: list) -> None:
+    """Every cell of a sweep must write a folder of its own: no two cells the same folder or
+    one inside the other (the later one overwrites or hides the earlier), none the sweep
+    folder or above it (the sweep's dataset would land inside a cell), none the sweep's
+    dataset folder. ``cells``: ``[(overrides, cfg)]``; ``dirs``: their :func:`job_output_dir`.
+    Raises ConfigError naming the two cells and the folder."""
+    from tacmc.results.dataset import DATASET_DIR
+
+    raw = OmegaConf.to_container(master.hydra.sweep, resolve=False).get("subdir")
+    key = f"hydra.sweep.subdir={raw!r}"
+    allowed = ("allowed: a subdir that differs between the cells and names a folder below "
+               "hydra.sweep.dir, e.g. ${hydra.job.num} (the default) or "
+               "${hydra.job.override_dirname}")
+    sweep = Path(os.path.abspath(str(master.hydra.sweep.dir))).resolve()
+    data = sweep / DATASET_DIR
+    owner: dict = {}
+    for i, d in enumerate(dirs):
+        if d == sweep or d in sweep.parents:
+            raise ConfigError(f"{key}: sweep cell {_where(i, cells[i][0])} would write into {d}, "
+                              f"which holds the sweep folder {sweep} and its dataset; {allowed}")
+        if d == data or data in d.parents:
+            raise ConfigError(f"{key}: sweep cell {_where(i, cells[i][0])} would write into the "
+                              f"sweep's dataset folder {data}; {allowed}")
+        if d in owner:
+            j = owner[d]
+            raise ConfigError(f"{key}: sweep cells {_where(j, cells[j][0])} and "
+                              f"{_where(i, cells[i][0])} would both write {d}; {allowed}")
+        owner[d] = i
+    for i, d in enumerate(dirs):
+        j = next((owner[p] for p in d.parents if p in owner), None)
+        if j is not None:
+            raise ConfigError(f"{key}: sweep cell {_where(i, cells[i][0])} would write {d}, "
+                              f"inside the folder {dirs[j]} of sweep cell "
+                              f"{_where(j, cells[j][0])}; {allowed}")
+
+
+def sweep_cells(loader, parser, master: DictConfig) -> list:
+    """``[(overrides, cfg)]`` of every cell of the multirun ``master`` (its sweeper params
+    and task overrides split as the basic sweeper splits them, in job order); ConfigError
+    naming the cell whose composition fails."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+
+    params = [f"{k}={v}" for k, v in (master.hydra.sweeper.get("params") or {}).items()]
+    params += list(master.hydra.overrides.task)
+    try:
+        parsed = parser.parse_overrides(params)
+        (batch,) = BasicSweeper.split_arguments(parsed, None)
+    except Exception as e:  # noqa: BLE001
+        raise ConfigError(one_line(e)) from None
+    cells = []
+    for i, ov in enumerate(batch):
+        try:
+            cells.append((list(ov), loader.load_sweep_config(master, list(ov))))
+        except Exception as e:  # noqa: BLE001
+            raise ConfigError(f"{one_line(e)} (sweep cell #{i}: {' '.join(ov)})") from None
+    return cells
+
+
 def preflight(argv: list) -> int:
     """Compose and validate every cell that ``argv`` (the command line after ``python -m
-    tacmc``) will run, and check the output directory. Raises ConfigError (one line) on the
+    tacmc``) will run, and check the output directories (writable; in a sweep, a folder of
+    its own for every cell: :func:`check_cell_dirs`). Raises ConfigError (one line) on the
     first problem; returns the number of cells checked, 0 when Hydra handles the command
     itself (``--help``, ``--cfg``, ``--info``, shell completion, another config dir)."""
     from hydra import initialize_config_dir
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra._internal.utils import get_args_parser
     from hydra.core.global_hydra import GlobalHydra
     from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -450,20 +535,7 @@ def preflight(argv: list) -> int:
             cells = [([], master)]
         else:
             _check_output_dir("hydra.sweep.dir", str(master.hydra.sweep.dir))
-            params = [f"{k}={v}" for k, v in (master.hydra.sweeper.get("params") or {}).items()]
-            params += list(master.hydra.overrides.task)
-            try:
-                parsed = parser.parse_overrides(params)
-                (batch,) = BasicSweeper.split_arguments(parsed, None)
-            except Exception as e:  # noqa: BLE001
-                raise ConfigError(one_line(e)) from None
-            cells = []
-            for i, ov in enumerate(batch):
-                try:
-                    cells.append((ov, loader.load_sweep_config(master, list(ov))))
-                except Exception as e:  # noqa: BLE001
-                    raise ConfigError(f"{one_line(e)} (sweep cell #{i}: {' '.join(ov)})") \
-                        from None
+            cells = sweep_cells(loader, parser, master)
         for i, (ov, cfg) in enumerate(cells):
             try:
                 to_study(_task_config(cfg))
@@ -472,6 +544,12 @@ def preflight(argv: list) -> int:
                 raise ConfigError(f"{e}{where}") from None
             except Exception as e:  # noqa: BLE001 - e.g. a missing mandatory value
                 raise ConfigError(one_line(e)) from None
+        if mode == RunMode.MULTIRUN:
+            try:
+                dirs = [job_output_dir(cfg, i) for i, (_, cfg) in enumerate(cells)]
+            except Exception as e:  # noqa: BLE001 - an interpolation that does not resolve
+                raise ConfigError(f"hydra.sweep.subdir: {one_line(e)}") from None
+            check_cell_dirs(master, cells, dirs)
     GlobalHydra.instance().clear()
     return len(cells)
 

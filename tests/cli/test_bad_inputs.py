@@ -106,6 +106,15 @@ CASES = [
      "not a directory"),
     ("unwritable sweep directory", "-m matching=vel,vel_att hydra.sweep.dir={blocked}/sweep",
      "hydra.sweep.dir", "not a directory"),
+    ("sweep cells sharing one folder", "-m mc.seed=1,2,3 hydra.sweep.subdir=cell",
+     "hydra.sweep.subdir", "cells #0 (mc.seed=1) and #1 (mc.seed=2) would both write"),
+    ("sweep cells sharing a folder by interpolation",
+     "-m mc.seed=1,2 chain.duration_s=2,4 hydra.sweep.subdir=d${{chain.duration_s}}",
+     "hydra.sweep.subdir", "#0 (mc.seed=1 chain.duration_s=2) and #2 (mc.seed=2 chain"),
+    ("a sweep cell in the sweep folder itself", "-m mc.seed=1 hydra.sweep.subdir=.",
+     "hydra.sweep.subdir", "holds the sweep folder"),
+    ("a sweep cell in the sweep's dataset folder", "-m mc.seed=1,2 hydra.sweep.subdir="
+     "dataset/${{hydra.job.num}}", "hydra.sweep.subdir", "dataset folder"),
 ]
 
 
@@ -146,3 +155,18 @@ def test_good_sweep_passes_the_preflight():
                           "filter.lever_arm_compensation=true,false",
                           "hydra/launcher=tacmc_local"]) == 4
     assert cli.preflight(["--cfg", "job"]) == 0  # Hydra's own commands are left to Hydra
+
+
+def test_sweep_cells_nested_in_one_another_are_refused(tmp_path):
+    """A cell writing inside another cell's folder hides it from every later gather (a run
+    directory is not searched further): refused like two cells in one folder."""
+    from omegaconf import OmegaConf
+
+    master = OmegaConf.create({"hydra": {"sweep": {"dir": str(tmp_path / "s"),
+                                                   "subdir": "${x}"}}})
+    cells = [(["x=a"], None), (["x=b"], None), (["x=a/b"], None)]
+    dirs = [tmp_path / "s" / "a", tmp_path / "s" / "b", tmp_path / "s" / "a" / "b"]
+    with pytest.raises(cli.ConfigError, match=r"^hydra.sweep.subdir='\$\{x\}': sweep cell #2 "
+                       r"\(x=a/b\) would write .*inside the folder .* of sweep cell #0 \(x=a\)"):
+        cli.check_cell_dirs(master, cells, dirs)
+    cli.check_cell_dirs(master, cells[:2], dirs[:2])  # side by side: fine

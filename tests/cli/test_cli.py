@@ -20,7 +20,9 @@ def test_bad_values_fail_at_once_naming_the_key_and_write_nothing(tmp_path):
     for arg, key in [("chain.filter_rate_hz=30", "chain.filter_rate_hz"),
                      ("chain.duration_s=abc", "chain.duration_s"),
                      ("matching=vel_rate master=platform", "filter.matching"),
-                     ("-m chain.duration_s=2,-5", "chain.duration_s")]:
+                     ("-m chain.duration_s=2,-5", "chain.duration_s"),
+                     ("-m mc.seed=1,2,3 hydra.sweep.subdir=cell chain.duration_s=2 "
+                      "filter.chunk_s=1 mc.n_realisations=2", "hydra.sweep.subdir")]:
         run_dir = tmp_path / key
         where = "sweep" if arg.startswith("-m") else "run"
         p = _tacmc(*arg.split(), f"hydra.{where}.dir={run_dir}", cwd=tmp_path)
