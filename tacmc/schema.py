@@ -13,11 +13,31 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields, is_dataclass
+from pathlib import Path
 from typing import Any
 
 
 class ConfigError(ValueError):
     """A configuration value is invalid; the message names the key."""
+
+
+# Field metadata of a key whose value names a file the cell reads (e.g. NN weights): the
+# file's SHA-256 is part of the cell's identity (tacmc.cli.app.config_hash), so that a
+# changed file recomputes the cell although the key's value did not change.
+INPUT_FILE = {"input_file": True}
+_ROOT = Path(__file__).resolve().parents[1]
+
+
+def resolve_file(path: str) -> Path:
+    """A file named by a config value: the path as given (absolute, or relative to the
+    working directory), or else relative to the project root (where shipped files such as
+    ``nnkf_weights/`` live), so that runs from any directory find it."""
+    p = Path(path)
+    if not p.is_absolute() and not p.is_file():
+        root = _ROOT / p
+        if root.is_file():
+            return root
+    return p
 
 
 @dataclass

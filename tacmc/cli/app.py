@@ -11,8 +11,11 @@ command (each cell of a sweep, whatever the launcher) and validates it — types
 keys, values, mutually inconsistent settings, the output directory — so that a bad value
 stops the command with one line naming the key and what is allowed (exit status 2) before
 anything is computed or written. A cell whose directory already holds complete results of
-the same configuration (config hash, seed, number of realisations, row counts; see
-:func:`tacmc.results.complete_for`) is skipped, so re-running a killed sweep finishes it.
+the same configuration (config hash — the resolved config and the SHA-256 of every input
+file it names, :func:`config_hash` — seed, number of realisations, row counts; see
+:func:`tacmc.results.complete_for`) is skipped, so re-running a killed sweep finishes it; a
+skipped cell written by another package version or git revision is kept and said so in one
+line (:func:`other_code_note`).
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from tacmc.mc.study import validate_study
-from tacmc.schema import AppConfig, ConfigError, McConfig, Study
+from tacmc.schema import AppConfig, ConfigError, McConfig, Study, resolve_file
 
 log = logging.getLogger("tacmc")
 
@@ -154,9 +157,60 @@ def to_study(cfg) -> tuple[AppConfig, Study]:
     return app, study
 
 
-def config_hash(app: AppConfig) -> str:
-    """Identity of a cell's configuration: SHA-256 (16 hex digits) of the resolved config."""
-    config_json = json.dumps(asdict(app), sort_keys=True, default=str)
+def _declared_files(obj, prefix: str) -> dict:
+    """{dotted key: value} of the non-empty fields of the dataclass ``obj`` (and of the
+    dataclasses inside it) declared :data:`tacmc.schema.INPUT_FILE`."""
+    out = {}
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if f.metadata.get("input_file") and isinstance(v, str) and v:
+            out[prefix + f.name] = v
+        elif dataclasses.is_dataclass(v):
+            out.update(_declared_files(v, f"{prefix}{f.name}."))
+    return out
+
+
+def input_files(app: AppConfig) -> dict:
+    """Every file the cell's configuration names — the keys declared
+    :data:`tacmc.schema.INPUT_FILE` in the schema and in the selected filter's Options (today
+    ``filter.options.weights`` of ``filter=nnkf``) — resolved as the code that reads it
+    resolves it (:func:`tacmc.schema.resolve_file`): ``{dotted key: Path}``."""
+    from tacmc import filters
+
+    named = _declared_files(app, "")
+    opts = filters.options(filters.get(app.filter.name), app.filter.options)
+    named.update(_declared_files(opts, "filter.options."))
+    return {k: resolve_file(v) for k, v in sorted(named.items())}
+
+
+def _file_sha256(path: Path) -> str | None:
+    try:
+        h = hashlib.sha256()
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+    except OSError:
+        return None
+    return h.hexdigest()
+
+
+def input_digests(app: AppConfig) -> dict:
+    """``{dotted key: {"path", "sha256"}}`` of :func:`input_files` (``sha256`` None for a
+    file that cannot be read): what the cell's provenance records and its hash covers."""
+    return {k: {"path": str(p), "sha256": _file_sha256(p)} for k, p in input_files(app).items()}
+
+
+def config_hash(app: AppConfig, inputs: dict | None = None) -> str:
+    """Identity of a cell: SHA-256 (16 hex digits) of the resolved config and, where the
+    config names input files, of their contents (``inputs``, default
+    :func:`input_digests`): a file overwritten in place (retrained weights) changes the
+    identity although the config does not. A config naming no file hashes as the config
+    alone."""
+    inputs = input_digests(app) if inputs is None else inputs
+    doc = asdict(app)
+    if inputs:
+        doc = {"config": doc, "inputs": {k: v["sha256"] for k, v in sorted(inputs.items())}}
+    config_json = json.dumps(doc, sort_keys=True, default=str)
     return hashlib.sha256(config_json.encode()).hexdigest()[:16]
 
 
@@ -190,8 +244,10 @@ def _swept_value(cfg, key: str, text: str):
     return v if isinstance(v, (bool, int, float, str)) else text
 
 
-def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None) -> dict:
-    """Run the cell and write its tables into ``out_dir``."""
+def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None,
+        inputs: dict | None = None) -> dict:
+    """Run the cell and write its tables into ``out_dir``. ``inputs``: the
+    :func:`input_digests` the caller checked the cell against (default: taken now)."""
 
     import numpy as np
 
@@ -199,6 +255,7 @@ def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None) 
     from tacmc import report, results
     from tacmc.mc import engine
 
+    inputs = input_digests(app) if inputs is None else inputs
     # the histories are reduced chunk by chunk inside engine.run: memory is bounded by one
     # chunk whatever the duration
     r = engine.run(study, app.mc.n_realisations, app.mc.seed, histories=False)
@@ -221,7 +278,7 @@ def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None) 
 
     diverged = [int(i) for i in r["realisation"][r["diverged"]]]
     prov = results.provenance(app.mc.n_realisations, r["wall_s"], {
-        "config_hash": config_hash(app), "seed": app.mc.seed,
+        "config_hash": config_hash(app, inputs), "inputs": inputs, "seed": app.mc.seed,
         "first_chunk_s": r["first_chunk_s"], "program_reused": r.get("program_reused"),
         "diverged": len(diverged),
         "diverged_realisations": diverged[:1000],
@@ -245,6 +302,27 @@ def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None) 
               f"{shown}")
     print(f"tables: {out_dir}")
     return r
+
+
+def other_code_note(run_dir: Path) -> str | None:
+    """One line when the complete cell in ``run_dir`` was written by another package version
+    or git revision than this code's (a revision is compared only where both are known);
+    None otherwise. The cell is kept: its identity is its configuration and inputs."""
+    import tacmc
+    from tacmc import results
+
+    try:
+        prov = results.read_manifest(run_dir).get("provenance", {})
+    except (OSError, ValueError):
+        return None
+    then_v, then_rev = prov.get("tacmc_version"), prov.get("git_rev")
+    now_v, now_rev = tacmc.__version__, results.git_revision()
+    known = {then_rev, now_rev}.isdisjoint({None, "unknown"})
+    if then_v == now_v and (not known or then_rev == now_rev):
+        return None
+    return (f"tacmc: {run_dir}: kept, written by tacmc {then_v} at git revision {then_rev}; "
+            f"this is tacmc {now_v} at {now_rev} (delete the folder to recompute it with "
+            "this code)")
 
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -271,10 +349,14 @@ def main(cfg) -> None:
         k = k.lstrip("+~")
         swept[k] = _swept_value(cfg, k, v)
     out_dir = Path(hc.runtime.output_dir)
-    h, seed, n = config_hash(app), app.mc.seed, app.mc.n_realisations
+    inputs = input_digests(app)
+    h, seed, n = config_hash(app, inputs), app.mc.seed, app.mc.n_realisations
     if results.complete_for(out_dir, h, seed, n, expected_rows(app)):
         print(f"tacmc: {out_dir}: complete (config {h}, seed {seed}, {n} realisations), "
               "skipped")
+        note = other_code_note(out_dir)
+        if note:
+            print(note)
         return
     gone = results.remove_partial(out_dir)
     if gone:

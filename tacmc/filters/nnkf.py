@@ -29,14 +29,14 @@ Weights are trained by ``python -m tacmc.cli.train_nnkf`` (:mod:`tacmc.cli.train
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from tacmc.filters import kalman
 from tacmc.filters.base import Built, Filter, Step
-from tacmc.schema import ConfigError
+from tacmc.schema import INPUT_FILE, ConfigError, resolve_file
 
 N_FEATURES = 17
 T_LOG_S = 10.0  # time scale of the log-time feature (s)
@@ -103,12 +103,7 @@ class Network:
 def resolve(path: str) -> Path:
     """A weights path as given, or else relative to the project root (where the shipped
     ``nnkf_weights/`` lives), so that runs from any directory find it."""
-    p = Path(path)
-    if not p.is_absolute() and not p.is_file():
-        root = Path(__file__).resolve().parents[2] / p
-        if root.is_file():
-            return root
-    return p
+    return resolve_file(path)
 
 
 def load(path: str) -> Network:
@@ -146,7 +141,9 @@ def check(study, weights: str) -> Network:
 
 @dataclass
 class Options:
-    weights: str = ""  # weights file (.npz) written by ``python -m tacmc.cli.train_nnkf``
+    # weights file (.npz) written by ``python -m tacmc.cli.train_nnkf``; an input file: its
+    # SHA-256 is part of the cell's identity
+    weights: str = field(default="", metadata=INPUT_FILE)
 
 
 def validate(study, o: Options, lay) -> None:

@@ -38,6 +38,72 @@ def test_unknown_key_is_rejected(tmp_path):
     assert p.returncode == 2 and "chain.duratoin_s: unknown key" in p.stderr
 
 
+TINY = ["chain.duration_s=2", "filter.chunk_s=1", "mc.n_realisations=2"]
+
+
+def _retrain(src, dst, scale: float) -> None:
+    """A weights file as a retraining leaves it: same path, same identity, other numbers."""
+    import numpy as np
+
+    with np.load(src, allow_pickle=False) as d:
+        data = {k: d[k] for k in d.files}
+    data["w0"] = data["w0"] * scale
+    with open(dst, "wb") as f:
+        np.savez(f, **data)
+
+
+def test_a_cell_is_recomputed_when_its_weights_file_changes_and_kept_across_code_revisions(
+        tmp_path):
+    """The identity of a cell covers the files it reads: the same command after the NN
+    weights file was overwritten recomputes (new numbers, the new file's SHA-256 in the
+    provenance). A complete cell written by other code is kept, and said so in one line."""
+    import hashlib
+    import json
+    from pathlib import Path
+
+    import pandas as pd
+
+    from tacmc import results
+
+    weights, run = tmp_path / "w.npz", tmp_path / "run"
+    shipped = Path(__file__).resolve().parents[2] / "nnkf_weights" / "vel_rate.npz"
+    _retrain(shipped, weights, 1.0)
+    args = ["filter=nnkf", f"filter.options.weights={weights}", *TINY, f"hydra.run.dir={run}"]
+
+    def final_errors():
+        real = pd.read_parquet(run / results.REALISATIONS_FILE)
+        return real.sort_values(["realisation", "quantity"])["final_error"].to_numpy()
+
+    def sha(path):
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+
+    p = _tacmc(*args, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-2000:]
+    first = final_errors()
+    m = results.read_manifest(run)
+    assert m["provenance"]["inputs"]["filter.options.weights"]["sha256"] == sha(weights)
+    # written by other code: kept as it is, one line says so
+    m["provenance"]["git_rev"], m["provenance"]["tacmc_version"] = "0" * 40, "0.0.1"
+    (run / results.MANIFEST_FILE).write_text(json.dumps(m))
+    kept = {f: (run / f).stat().st_mtime_ns for f in (results.REALISATIONS_FILE,
+                                                      results.TIMESERIES_FILE)}
+    p = _tacmc(*args, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "complete" in p.stdout and "skipped" in p.stdout
+    lines = [ln for ln in p.stdout.splitlines() if "0.0.1" in ln]
+    assert len(lines) == 1 and "0" * 40 in lines[0] and "kept" in lines[0], p.stdout
+    assert {f: (run / f).stat().st_mtime_ns for f in kept} == kept
+    # retrained weights at the same path: recomputed with them
+    _retrain(shipped, weights, 1.5)
+    p = _tacmc(*args, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "skipped" not in p.stdout, p.stdout
+    assert not (first == final_errors()).all()
+    m = results.read_manifest(run)
+    assert m["provenance"]["inputs"]["filter.options.weights"]["sha256"] == sha(weights)
+    assert m["provenance"]["git_rev"] == results.git_revision()
+
+
 SHARD_SCRIPT = """
 import sys, numpy as np, tacmc, jax
 from tacmc.mc import engine
