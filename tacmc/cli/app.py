@@ -495,8 +495,8 @@ def job_output_dir(cfg: DictConfig, num: int | None = None) -> Path:
     """The directory a job of ``cfg`` (a composed config, Hydra node included) writes, as
     Hydra's ``run_job`` computes it: ``hydra.run.dir`` for a single run (``num`` None), else
     ``hydra.sweep.dir``/``hydra.sweep.subdir`` with ``hydra.job.num`` and ``hydra.job.id``
-    set to ``num`` as the basic launcher sets them; absolute, symlinks resolved."""
-    cfg = copy.deepcopy(cfg)
+    set to ``num`` (in ``cfg``, whose Hydra node is then read-only) as the basic launcher
+    sets them; absolute, symlinks resolved."""
     if num is not None:
         with open_dict(cfg):
             cfg.hydra.job.num = num
@@ -554,6 +554,40 @@ def check_cell_dirs(master: DictConfig, cells: list, dirs: list) -> None:
                               f"{_where(j, cells[j][0])}; {allowed}")
 
 
+# The cell directories the preflight computed for the command this process runs, for the
+# sweep callback (tacmc.cli.sweep) to take instead of composing every cell once more.
+_PLANNED: dict = {}
+
+
+def overrides_of(master: DictConfig, which: str = "task") -> list:
+    """The command line's ``task`` (or ``hydra``) overrides as typed (interpolations kept)."""
+    return [str(o) for o in OmegaConf.to_container(master.hydra.overrides[which],
+                                                   resolve=False)]
+
+
+def _plan_key(master: DictConfig) -> tuple:
+    return (tuple(overrides_of(master)), tuple(overrides_of(master, "hydra")),
+            str(OmegaConf.to_container(master.hydra.sweep, resolve=False).get("subdir")))
+
+
+def _remember(master: DictConfig, dirs: list) -> None:
+    sweep = Path(os.path.abspath(str(master.hydra.sweep.dir))).resolve()
+    _PLANNED.clear()
+    _PLANNED[_plan_key(master)] = [d.relative_to(sweep) if sweep in d.parents else d
+                                   for d in dirs]
+
+
+def planned_cell_dirs(master: DictConfig) -> list | None:
+    """The run directories the preflight of this process computed for the multirun
+    ``master`` (re-anchored at its ``hydra.sweep.dir``, which may hold a later ``${now:}``),
+    or None when it computed none for this command."""
+    rel = _PLANNED.get(_plan_key(master))
+    if rel is None:
+        return None
+    sweep = Path(os.path.abspath(str(master.hydra.sweep.dir))).resolve()
+    return [d if d.is_absolute() else sweep / d for d in rel]
+
+
 def sweep_cells(loader, parser, master: DictConfig) -> list:
     """``[(overrides, cfg)]`` of every cell of the multirun ``master`` (its sweeper params
     and task overrides split as the basic sweeper splits them, in job order); ConfigError
@@ -561,7 +595,7 @@ def sweep_cells(loader, parser, master: DictConfig) -> list:
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
 
     params = [f"{k}={v}" for k, v in (master.hydra.sweeper.get("params") or {}).items()]
-    params += list(master.hydra.overrides.task)
+    params += overrides_of(master)
     try:
         parsed = parser.parse_overrides(params)
         (batch,) = BasicSweeper.split_arguments(parsed, None)
@@ -632,6 +666,7 @@ def preflight(argv: list) -> int:
             except Exception as e:  # noqa: BLE001 - an interpolation that does not resolve
                 raise ConfigError(f"hydra.sweep.subdir: {one_line(e)}") from None
             check_cell_dirs(master, cells, dirs)
+            _remember(master, dirs)
     GlobalHydra.instance().clear()
     return len(cells)
 

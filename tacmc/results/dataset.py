@@ -15,7 +15,11 @@ column order; values are written ``true``/``false``, as numbers, or as text, URI
 the directory names only (the Hive convention); each file keeps every other column, the
 cell's provenance in its schema metadata (key ``tacmc``), and gains ``run_dir``, the cell's
 directory relative to the sweep. Only complete cells (:func:`tacmc.results.is_complete`)
-are gathered; the others are listed under ``incomplete`` in ``dataset.json``.
+are gathered; the others are listed under ``incomplete`` in ``dataset.json``. A sweep
+records its cells' directories in ``SWEEP_DIR/sweep.json`` as it starts
+(:func:`write_sweep_cells`); its end-of-sweep gather takes those only and lists complete
+cells of earlier sweeps into the same folder under ``left_out``; a gather by hand takes
+every complete cell and lists those the record does not name under ``other_sweeps``.
 
 The dataset is built in a temporary directory next to its place and renamed into it, so a
 reader sees the old dataset or the new one, never a half-written one. Only a previous
@@ -52,6 +56,7 @@ from tacmc.results.storage import find_runs
 DATASET_DIR = "dataset"
 DATASET_MANIFEST = "dataset.json"
 DATASET_FORMAT = 1
+SWEEP_FILE = "sweep.json"  # the cell directories of the latest sweep into the folder
 TABLES = {"realisations": R.REALISATIONS_FILE, "timeseries": R.TIMESERIES_FILE}
 _TYPES = ("bool", "int64", "double", "string")
 
@@ -181,6 +186,38 @@ def _candidates(root: Path, skip: list) -> list:
     return sorted(found)
 
 
+def write_sweep_cells(sweep_dir, cells, overrides) -> Path:
+    """Record (atomically) the run directories ``cells`` of the sweep now starting in
+    ``sweep_dir`` and its command-line ``overrides``: ``SWEEP_DIR/sweep.json``. Paths below
+    the sweep are stored relative to it."""
+    root = Path(sweep_dir)
+    doc = {"format": DATASET_FORMAT,
+           "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+           "overrides": [str(o) for o in overrides],
+           "cells": [_rel(Path(c), root) if _below(Path(c), root) else str(Path(c).resolve())
+                     for c in cells]}
+    path = root / SWEEP_FILE
+    with R._atomic_file(path) as f:
+        f.write((json.dumps(doc, indent=2) + "\n").encode())
+    return path
+
+
+def read_sweep_cells(sweep_dir) -> list | None:
+    """The run directories :func:`write_sweep_cells` recorded for the latest sweep into
+    ``sweep_dir`` (absolute), or None when there is no readable record."""
+    root = Path(sweep_dir)
+    try:
+        doc = json.loads((root / SWEEP_FILE).read_bytes())
+        return [(root / c).resolve() for c in doc["cells"]]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _below(d: Path, root: Path) -> bool:
+    r = root.resolve()
+    return d.resolve() == r or r in d.resolve().parents
+
+
 def _clean_leftovers(out: Path) -> None:
     for p in out.parent.glob(f".{out.name}.*-*"):
         if p.is_dir() and (p.name.startswith(f".{out.name}.tmp-")
@@ -188,15 +225,48 @@ def _clean_leftovers(out: Path) -> None:
             shutil.rmtree(p, ignore_errors=True)
 
 
-def gather(sweep_dir, out=None) -> Path:
-    """Gather every complete cell at or below ``sweep_dir`` into one dataset (default
+def _select(root: Path, out: Path, cells) -> dict:
+    """Which cells a gather takes: ``runs`` (complete run directories), ``incomplete``,
+    ``left_out`` (complete cells below ``root`` not among ``cells``) and ``other_sweeps``
+    (gathered cells the latest sweep's record does not list; ``cells`` None only)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # incomplete cells are listed in dataset.json
+        try:
+            found = find_runs(root)
+        except ValueError:  # no complete cell: said below
+            found = []
+    found = [d for d in found if not _below(d, out)]
+    if cells is None:
+        done = {d.resolve() for d in found}
+        latest = read_sweep_cells(root)
+        return {"runs": found, "left_out": [],
+                "incomplete": [_rel(d, root) for d in _candidates(root, [out.resolve()])
+                               if d.resolve() not in done],
+                "other_sweeps": [] if latest is None else
+                [_rel(d, root) for d in found if d.resolve() not in set(latest)]}
+    wanted = [Path(c) for c in cells]
+    keys = {d.resolve() for d in wanted}
+    return {"runs": [d for d in wanted if R.is_complete(d)],
+            "incomplete": [_rel(d, root) for d in wanted if not R.is_complete(d)],
+            "left_out": [_rel(d, root) for d in found if d.resolve() not in keys],
+            "other_sweeps": []}
+
+
+def gather(sweep_dir, out=None, cells=None) -> Path:
+    """Gather the complete cells of ``sweep_dir`` into one dataset (default
     ``sweep_dir/dataset``), replacing an older dataset there atomically. Returns its path.
+
+    ``cells``: the run directories of one sweep (the sweep callback passes those of the
+    sweep that just ran); complete cells of the folder that are not among them — those of
+    an earlier sweep into the same folder — are left out and listed under ``left_out`` in
+    ``dataset.json``. None: every complete cell at or below ``sweep_dir``; those the latest
+    sweep's record (``sweep.json``) does not list are listed under ``other_sweeps``.
+
     Raises :class:`UnsafeOutput` (before touching anything) when ``out`` is anything but a
     new folder or a previous dataset (:func:`check_out`), ValueError if no complete cell is
     found."""
     import pyarrow as pa
     import pyarrow.parquet as pq
-
 
     root = Path(sweep_dir)
     if not root.is_dir():
@@ -204,14 +274,11 @@ def gather(sweep_dir, out=None) -> Path:
     out = Path(out) if out is not None else root / DATASET_DIR
     check_out(out)
     _clean_leftovers(out)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # incomplete cells are listed in dataset.json
-        runs = find_runs(root)
-    runs = [d for d in runs if d.resolve() != out.resolve() and out.resolve() not in
-            d.resolve().parents]
-    done = {d.resolve() for d in runs}
-    incomplete = [_rel(d, root) for d in _candidates(root, [out.resolve()])
-                  if d.resolve() not in done]
+    sel = _select(root, out, cells)
+    runs, incomplete = sel["runs"], sel["incomplete"]
+    if not runs:
+        where = [str(c) for c in cells] if cells is not None else [str(root)]
+        raise ValueError(f"no complete run found in {where}")
 
     cells = []
     for d in runs:
@@ -270,6 +337,8 @@ def gather(sweep_dir, out=None) -> Path:
                        "rows": {k: c["manifest"]["files"][k]["rows"] for k in TABLES},
                        "provenance": c["provenance"]} for c in cells],
             "incomplete": incomplete,
+            "left_out": sel["left_out"],
+            "other_sweeps": sel["other_sweeps"],
         }
         with open(tmp / DATASET_MANIFEST, "wb") as f:
             f.write((json.dumps(manifest, indent=2, sort_keys=True, default=str) + "\n")
@@ -332,4 +401,8 @@ def main(argv=None) -> int:
     for d in m["incomplete"]:
         print(f"tacmc.gather: {d}: incomplete, not gathered (re-run the sweep to finish it)",
               file=sys.stderr)
+    if m["other_sweeps"]:
+        print(f"tacmc.gather: warning: {len(m['other_sweeps'])} gathered cell(s) were not "
+              f"written by the latest sweep into {a.sweep_dir} ({SWEEP_FILE}), the dataset "
+              f"mixes sweeps: {', '.join(m['other_sweeps'])}", file=sys.stderr)
     return 0

@@ -255,6 +255,59 @@ def test_gather_replaces_only_its_own_dataset_and_never_a_cell_or_a_user_folder(
         {k: v for k, v in before.items() if k.startswith("sweep/")}  # nothing written there
 
 
+
+TINY = ["chain.duration_s=2", "filter.chunk_s=1", "mc.n_realisations=2"]
+
+
+def test_a_reused_sweep_folder_gathers_only_the_cells_of_the_sweep_that_ran(tmp_path, capsys):
+    """``-m mc.seed=1,2`` then ``-m mc.seed=3`` into one folder: the second sweep's dataset
+    holds its one cell (seed 3), leaves the first sweep's cell 1 (seed 2) out with one line
+    naming it, and deletes nothing; gathering the folder by hand takes both complete cells
+    and says which one the latest sweep did not write."""
+    sweep = tmp_path / "sweep"
+    for seeds in ("1,2", "3"):
+        p = _tacmc("-m", f"mc.seed={seeds}", *TINY, f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+        assert p.returncode == 0, p.stderr[-3000:]
+    data = gather.read_dataset(sweep / "dataset", "realisations")
+    assert sorted(set(data["seed"])) == [3] and len(data) == 2 * N_Q
+    assert set(data["run_dir"]) == {"0"}
+    warn = [ln for ln in p.stderr.splitlines() if "left out" in ln]
+    assert len(warn) == 1 and warn[0].endswith(": 1"), p.stderr[-2000:]
+    assert results.is_complete(sweep / "1")
+    assert sorted(set(pd.read_parquet(sweep / "1" / results.REALISATIONS_FILE)["seed"])) == [2]
+    capsys.readouterr()
+    assert gather.main([str(sweep)]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "latest sweep" in err[0] and err[0].endswith(": 1"), err
+    data = gather.read_dataset(sweep / "dataset", "realisations")
+    assert sorted(set(data["seed"])) == [2, 3] and len(data) == 2 * 2 * N_Q
+
+
+
+def test_the_sweep_callback_knows_each_cells_folder_with_or_without_the_preflight(tmp_path):
+    """The folders the callback records for the sweep are the ones Hydra's jobs write: from
+    the preflight of the same process, or composed anew when no preflight ran."""
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.types import RunMode
+
+    from tacmc.cli import app
+    from tacmc.cli import sweep as callback
+
+    argv = ["-m", "mc.seed=1,2", "matching=vel,vel_att", "hydra.sweep.subdir=s${mc.seed}/"
+            "${hydra.job.num}", f"hydra.sweep.dir={tmp_path / 'S'}"]
+    want = [tmp_path / "S" / f"s{seed}" / str(i)
+            for i, seed in enumerate((1, 1, 2, 2))]
+    assert app.preflight(argv) == 4
+    with initialize_config_dir(config_dir=app.CONF_DIR, version_base=None):
+        master = GlobalHydra.instance().config_loader().load_configuration(
+            "config", argv[1:], RunMode.MULTIRUN)
+        assert callback.planned_cell_dirs(master) == want  # the preflight's
+        app._PLANNED.clear()
+        assert callback.planned_cell_dirs(master) == want  # composed here
+    assert list(tmp_path.iterdir()) == []
+
+
 def _progress_lines(path: Path) -> int:
     return path.read_bytes().count(b"s simulated")
 
