@@ -94,7 +94,7 @@ def check_out(out) -> None:
     nothing: ``out`` must lie inside no run directory and be absent, an empty directory, or a
     previous dataset holding only its own files."""
     out = Path(out)
-    for anc in out.absolute().parents:
+    for anc in out.resolve().parents:
         if R.is_run_dir(anc):
             _refuse(out, f"lies inside the run directory {anc}")
     if not out.exists() and not out.is_symlink():
