@@ -236,18 +236,20 @@ def _select(root: Path, out: Path, cells) -> dict:
         except ValueError:  # no complete cell: said below
             found = []
     found = [d for d in found if not _below(d, out)]
+    done = {d.resolve() for d in found}
     if cells is None:
-        done = {d.resolve() for d in found}
         latest = read_sweep_cells(root)
+        latest = None if latest is None else set(latest)
         return {"runs": found, "left_out": [],
                 "incomplete": [_rel(d, root) for d in _candidates(root, [out.resolve()])
                                if d.resolve() not in done],
                 "other_sweeps": [] if latest is None else
-                [_rel(d, root) for d in found if d.resolve() not in set(latest)]}
+                [_rel(d, root) for d in found if d.resolve() not in latest]}
     wanted = [Path(c) for c in cells]
+    ok = [d.resolve() in done or R.is_complete(d) for d in wanted]  # outside root: check
     keys = {d.resolve() for d in wanted}
-    return {"runs": [d for d in wanted if R.is_complete(d)],
-            "incomplete": [_rel(d, root) for d in wanted if not R.is_complete(d)],
+    return {"runs": [d for d, k in zip(wanted, ok, strict=True) if k],
+            "incomplete": [_rel(d, root) for d, k in zip(wanted, ok, strict=True) if not k],
             "left_out": [_rel(d, root) for d in found if d.resolve() not in keys],
             "other_sweeps": []}
 
