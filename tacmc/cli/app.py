@@ -11,8 +11,11 @@ command (each cell of a sweep, whatever the launcher) and validates it — types
 keys, values, mutually inconsistent settings, the output directory — so that a bad value
 stops the command with one line naming the key and what is allowed (exit status 2) before
 anything is computed or written. A cell whose directory already holds complete results of
-the same configuration (config hash, seed, number of realisations, row counts; see
-:func:`tacmc.results.complete_for`) is skipped, so re-running a killed sweep finishes it.
+the same configuration (config hash — the resolved config and the SHA-256 of every input
+file it names, :func:`config_hash` — seed, number of realisations, row counts; see
+:func:`tacmc.results.complete_for`) is skipped, so re-running a killed sweep finishes it; a
+skipped cell written by another package version or git revision is kept and said so in one
+line (:func:`other_code_note`).
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from tacmc.mc.study import validate_study
-from tacmc.schema import AppConfig, ConfigError, McConfig, Study
+from tacmc.schema import AppConfig, ConfigError, McConfig, Study, resolve_file
 
 log = logging.getLogger("tacmc")
 
@@ -154,11 +157,61 @@ def to_study(cfg) -> tuple[AppConfig, Study]:
     return app, study
 
 
-def config_hash(app: AppConfig) -> str:
-    """Identity of a cell's configuration: SHA-256 (16 hex digits) of the resolved config."""
-    d = asdict(app)
-    d.pop("progress", None)  # how a run is shown is not what it computes
-    config_json = json.dumps(d, sort_keys=True, default=str)
+def _declared_files(obj, prefix: str) -> dict:
+    """{dotted key: value} of the non-empty fields of the dataclass ``obj`` (and of the
+    dataclasses inside it) declared :data:`tacmc.schema.INPUT_FILE`."""
+    out = {}
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if f.metadata.get("input_file") and isinstance(v, str) and v:
+            out[prefix + f.name] = v
+        elif dataclasses.is_dataclass(v):
+            out.update(_declared_files(v, f"{prefix}{f.name}."))
+    return out
+
+
+def input_files(app: AppConfig) -> dict:
+    """Every file the cell's configuration names — the keys declared
+    :data:`tacmc.schema.INPUT_FILE` in the schema and in the selected filter's Options (today
+    ``filter.options.weights`` of ``filter=nnkf``) — resolved as the code that reads it
+    resolves it (:func:`tacmc.schema.resolve_file`): ``{dotted key: Path}``."""
+    from tacmc import filters
+
+    named = _declared_files(app, "")
+    opts = filters.options(filters.get(app.filter.name), app.filter.options)
+    named.update(_declared_files(opts, "filter.options."))
+    return {k: resolve_file(v) for k, v in sorted(named.items())}
+
+
+def _file_sha256(path: Path) -> str | None:
+    try:
+        h = hashlib.sha256()
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+    except OSError:
+        return None
+    return h.hexdigest()
+
+
+def input_digests(app: AppConfig) -> dict:
+    """``{dotted key: {"path", "sha256"}}`` of :func:`input_files` (``sha256`` None for a
+    file that cannot be read): what the cell's provenance records and its hash covers."""
+    return {k: {"path": str(p), "sha256": _file_sha256(p)} for k, p in input_files(app).items()}
+
+
+def config_hash(app: AppConfig, inputs: dict | None = None) -> str:
+    """Identity of a cell: SHA-256 (16 hex digits) of the resolved config and, where the
+    config names input files, of their contents (``inputs``, default
+    :func:`input_digests`): a file overwritten in place (retrained weights) changes the
+    identity although the config does not. A config naming no file hashes as the config
+    alone."""
+    inputs = input_digests(app) if inputs is None else inputs
+    doc = asdict(app)
+    doc.pop("progress", None)  # how a run is shown is not what it computes
+    if inputs:
+        doc = {"config": doc, "inputs": {k: v["sha256"] for k, v in sorted(inputs.items())}}
+    config_json = json.dumps(doc, sort_keys=True, default=str)
     return hashlib.sha256(config_json.encode()).hexdigest()[:16]
 
 
@@ -192,8 +245,10 @@ def _swept_value(cfg, key: str, text: str):
     return v if isinstance(v, (bool, int, float, str)) else text
 
 
-def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None) -> dict:
-    """Run the cell and write its tables into ``out_dir``."""
+def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None,
+        inputs: dict | None = None) -> dict:
+    """Run the cell and write its tables into ``out_dir``. ``inputs``: the
+    :func:`input_digests` the caller checked the cell against (default: taken now)."""
 
     import numpy as np
 
@@ -201,6 +256,7 @@ def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None) 
     from tacmc import report, results
     from tacmc.mc import engine
 
+    inputs = input_digests(app) if inputs is None else inputs
     # the histories are reduced chunk by chunk inside engine.run: memory is bounded by one
     # chunk whatever the duration
     r = engine.run(study, app.mc.n_realisations, app.mc.seed, progress=app.progress,
@@ -224,7 +280,7 @@ def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None) 
 
     diverged = [int(i) for i in r["realisation"][r["diverged"]]]
     prov = results.provenance(app.mc.n_realisations, r["wall_s"], {
-        "config_hash": config_hash(app), "seed": app.mc.seed,
+        "config_hash": config_hash(app, inputs), "inputs": inputs, "seed": app.mc.seed,
         "first_chunk_s": r["first_chunk_s"], "program_reused": r.get("program_reused"),
         "diverged": len(diverged),
         "diverged_realisations": diverged[:1000],
@@ -249,6 +305,27 @@ def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None) 
               f"{shown}")
     print(f"tables: {out_dir}")
     return r
+
+
+def other_code_note(run_dir: Path) -> str | None:
+    """One line when the complete cell in ``run_dir`` was written by another package version
+    or git revision than this code's (a revision is compared only where both are known);
+    None otherwise. The cell is kept: its identity is its configuration and inputs."""
+    import tacmc
+    from tacmc import results
+
+    try:
+        prov = results.read_manifest(run_dir).get("provenance", {})
+    except (OSError, ValueError):
+        return None
+    then_v, then_rev = prov.get("tacmc_version"), prov.get("git_rev")
+    now_v, now_rev = tacmc.__version__, results.git_revision()
+    known = {then_rev, now_rev}.isdisjoint({None, "unknown"})
+    if then_v == now_v and (not known or then_rev == now_rev):
+        return None
+    return (f"tacmc: {run_dir}: kept, written by tacmc {then_v} at git revision {then_rev}; "
+            f"this is tacmc {now_v} at {now_rev} (delete the folder to recompute it with "
+            "this code)")
 
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -277,10 +354,14 @@ def main(cfg) -> None:
         k = k.lstrip("+~")
         swept[k] = _swept_value(cfg, k, v)
     out_dir = Path(hc.runtime.output_dir)
-    h, seed, n = config_hash(app), app.mc.seed, app.mc.n_realisations
+    inputs = input_digests(app)
+    h, seed, n = config_hash(app, inputs), app.mc.seed, app.mc.n_realisations
     if results.complete_for(out_dir, h, seed, n, expected_rows(app)):
         print(f"tacmc: {out_dir}: complete (config {h}, seed {seed}, {n} realisations), "
               "skipped")
+        note = other_code_note(out_dir)
+        if note:
+            print(note)
         return
     gone = results.remove_partial(out_dir)
     if gone:
@@ -415,13 +496,132 @@ def _task_config(cfg: DictConfig) -> DictConfig:
     return task
 
 
+def job_output_dir(cfg: DictConfig, num: int | None = None) -> Path:
+    """The directory a job of ``cfg`` (a composed config, Hydra node included) writes, as
+    Hydra's ``run_job`` computes it: ``hydra.run.dir`` for a single run (``num`` None), else
+    ``hydra.sweep.dir``/``hydra.sweep.subdir`` with ``hydra.job.num`` and ``hydra.job.id``
+    set to ``num`` (in ``cfg``, whose Hydra node is then read-only) as the basic launcher
+    sets them; absolute, symlinks resolved."""
+    if num is not None:
+        with open_dict(cfg):
+            cfg.hydra.job.num = num
+            cfg.hydra.job.id = num
+    hc = HydraConfig.instance()
+    orig = hc.cfg
+    hc.set_config(cfg)  # what ${hydra:...} in a directory reads
+    try:
+        if num is None:
+            where = str(cfg.hydra.run.dir)
+        else:
+            where = os.path.join(str(cfg.hydra.sweep.dir), str(cfg.hydra.sweep.subdir))
+    finally:
+        hc.cfg = orig
+    return Path(os.path.abspath(where)).resolve()
+
+
+def _where(i: int, ov: list) -> str:
+    return f"#{i} ({' '.join(ov)})" if ov else f"#{i}"
+
+
+def check_cell_dirs(master: DictConfig, cells: list, dirs: list) -> None:
+    """Every cell of a sweep must write a folder of its own: no two cells the same folder or
+    one inside the other (the later one overwrites or hides the earlier), none the sweep
+    folder or above it (the sweep's dataset would land inside a cell), none the sweep's
+    dataset folder. ``cells``: ``[(overrides, cfg)]``; ``dirs``: their :func:`job_output_dir`.
+    Raises ConfigError naming the two cells and the folder."""
+    from tacmc.results.dataset import DATASET_DIR
+
+    raw = OmegaConf.to_container(master.hydra.sweep, resolve=False).get("subdir")
+    key = f"hydra.sweep.subdir={raw!r}"
+    allowed = ("allowed: a subdir that differs between the cells and names a folder below "
+               "hydra.sweep.dir, e.g. ${hydra.job.num} (the default) or "
+               "${hydra.job.override_dirname}")
+    sweep = Path(os.path.abspath(str(master.hydra.sweep.dir))).resolve()
+    data = sweep / DATASET_DIR
+    owner: dict = {}
+    for i, d in enumerate(dirs):
+        if d == sweep or d in sweep.parents:
+            raise ConfigError(f"{key}: sweep cell {_where(i, cells[i][0])} would write into {d}, "
+                              f"which holds the sweep folder {sweep} and its dataset; {allowed}")
+        if d == data or data in d.parents:
+            raise ConfigError(f"{key}: sweep cell {_where(i, cells[i][0])} would write into the "
+                              f"sweep's dataset folder {data}; {allowed}")
+        if d in owner:
+            j = owner[d]
+            raise ConfigError(f"{key}: sweep cells {_where(j, cells[j][0])} and "
+                              f"{_where(i, cells[i][0])} would both write {d}; {allowed}")
+        owner[d] = i
+    for i, d in enumerate(dirs):
+        j = next((owner[p] for p in d.parents if p in owner), None)
+        if j is not None:
+            raise ConfigError(f"{key}: sweep cell {_where(i, cells[i][0])} would write {d}, "
+                              f"inside the folder {dirs[j]} of sweep cell "
+                              f"{_where(j, cells[j][0])}; {allowed}")
+
+
+# The cell directories the preflight computed for the command this process runs, for the
+# sweep callback (tacmc.cli.sweep) to take instead of composing every cell once more.
+_PLANNED: dict = {}
+
+
+def overrides_of(master: DictConfig, which: str = "task") -> list:
+    """The command line's ``task`` (or ``hydra``) overrides as typed (interpolations kept)."""
+    return [str(o) for o in OmegaConf.to_container(master.hydra.overrides[which],
+                                                   resolve=False)]
+
+
+def _plan_key(master: DictConfig) -> tuple:
+    return (tuple(overrides_of(master)), tuple(overrides_of(master, "hydra")),
+            str(OmegaConf.to_container(master.hydra.sweep, resolve=False).get("subdir")))
+
+
+def _remember(master: DictConfig, dirs: list) -> None:
+    sweep = Path(os.path.abspath(str(master.hydra.sweep.dir))).resolve()
+    _PLANNED.clear()
+    _PLANNED[_plan_key(master)] = [d.relative_to(sweep) if sweep in d.parents else d
+                                   for d in dirs]
+
+
+def planned_cell_dirs(master: DictConfig) -> list | None:
+    """The run directories the preflight of this process computed for the multirun
+    ``master`` (re-anchored at its ``hydra.sweep.dir``, which may hold a later ``${now:}``),
+    or None when it computed none for this command."""
+    rel = _PLANNED.get(_plan_key(master))
+    if rel is None:
+        return None
+    sweep = Path(os.path.abspath(str(master.hydra.sweep.dir))).resolve()
+    return [d if d.is_absolute() else sweep / d for d in rel]
+
+
+def sweep_cells(loader, parser, master: DictConfig) -> list:
+    """``[(overrides, cfg)]`` of every cell of the multirun ``master`` (its sweeper params
+    and task overrides split as the basic sweeper splits them, in job order); ConfigError
+    naming the cell whose composition fails."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+
+    params = [f"{k}={v}" for k, v in (master.hydra.sweeper.get("params") or {}).items()]
+    params += overrides_of(master)
+    try:
+        parsed = parser.parse_overrides(params)
+        (batch,) = BasicSweeper.split_arguments(parsed, None)
+    except Exception as e:  # noqa: BLE001
+        raise ConfigError(one_line(e)) from None
+    cells = []
+    for i, ov in enumerate(batch):
+        try:
+            cells.append((list(ov), loader.load_sweep_config(master, list(ov))))
+        except Exception as e:  # noqa: BLE001
+            raise ConfigError(f"{one_line(e)} (sweep cell #{i}: {' '.join(ov)})") from None
+    return cells
+
+
 def preflight(argv: list) -> int:
     """Compose and validate every cell that ``argv`` (the command line after ``python -m
-    tacmc``) will run, and check the output directory. Raises ConfigError (one line) on the
+    tacmc``) will run, and check the output directories (writable; in a sweep, a folder of
+    its own for every cell: :func:`check_cell_dirs`). Raises ConfigError (one line) on the
     first problem; returns the number of cells checked, 0 when Hydra handles the command
     itself (``--help``, ``--cfg``, ``--info``, shell completion, another config dir)."""
     from hydra import initialize_config_dir
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra._internal.utils import get_args_parser
     from hydra.core.global_hydra import GlobalHydra
     from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -456,20 +656,7 @@ def preflight(argv: list) -> int:
             cells = [([], master)]
         else:
             _check_output_dir("hydra.sweep.dir", str(master.hydra.sweep.dir))
-            params = [f"{k}={v}" for k, v in (master.hydra.sweeper.get("params") or {}).items()]
-            params += list(master.hydra.overrides.task)
-            try:
-                parsed = parser.parse_overrides(params)
-                (batch,) = BasicSweeper.split_arguments(parsed, None)
-            except Exception as e:  # noqa: BLE001
-                raise ConfigError(one_line(e)) from None
-            cells = []
-            for i, ov in enumerate(batch):
-                try:
-                    cells.append((ov, loader.load_sweep_config(master, list(ov))))
-                except Exception as e:  # noqa: BLE001
-                    raise ConfigError(f"{one_line(e)} (sweep cell #{i}: {' '.join(ov)})") \
-                        from None
+            cells = sweep_cells(loader, parser, master)
         for i, (ov, cfg) in enumerate(cells):
             try:
                 to_study(_task_config(cfg))
@@ -478,6 +665,13 @@ def preflight(argv: list) -> int:
                 raise ConfigError(f"{e}{where}") from None
             except Exception as e:  # noqa: BLE001 - e.g. a missing mandatory value
                 raise ConfigError(one_line(e)) from None
+        if mode == RunMode.MULTIRUN:
+            try:
+                dirs = [job_output_dir(cfg, i) for i, (_, cfg) in enumerate(cells)]
+            except Exception as e:  # noqa: BLE001 - an interpolation that does not resolve
+                raise ConfigError(f"hydra.sweep.subdir: {one_line(e)}") from None
+            check_cell_dirs(master, cells, dirs)
+            _remember(master, dirs)
     GlobalHydra.instance().clear()
     return len(cells)
 
