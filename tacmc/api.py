@@ -99,7 +99,7 @@ def run(overrides=(), out=None, progress: bool = False, quiet: bool = True) -> R
 
     tacmc.setup_process()
     app, study = compose(overrides)
-    app.progress = progress
+    app.progress = "auto" if progress else "never"
     out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="tacmc-run-"))
     out.mkdir(parents=True, exist_ok=True)
     sink = io.StringIO() if quiet else None

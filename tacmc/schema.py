@@ -178,9 +178,9 @@ class AppConfig:
     filter: FilterConfig = field(default_factory=FilterConfig)
     mc: McConfig = field(default_factory=McConfig)
     scenario: str = "moored"  # label of the scenario group, for the tables
-    # a progress bar on a terminal (simulated time, realisation-steps/s, ETA); never on a
-    # pipe or a file; not part of a cell's identity
-    progress: bool = True
+    # the progress line (simulated time, realisation-steps/s, ETA): auto (on a terminal
+    # only) | always (also into a pipe or a log file) | never; not part of a cell's identity
+    progress: str = "auto"
 
 
 def _fail(key, value, allowed):

@@ -123,6 +123,10 @@ def validate_app(app: AppConfig, study: Study) -> None:
     f, ch = app.filter, app.chain
     from tacmc import matching
 
+    if app.progress not in ("auto", "always", "never"):
+        raise ConfigError(f"progress={app.progress!r}: must be one of ['always', 'auto', "
+                          "'never']")
+
     if f.matching not in matching.schemes():
         # a scheme is a file in conf/matching (a typo here would label one scheme's rows
         # with another name)

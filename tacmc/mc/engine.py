@@ -41,6 +41,9 @@ from tacmc.schema import Study
 from tacmc.truth import flexure
 from tacmc.units import ARCMIN
 
+# blocks of realisations advanced together in the chunk program (experiment: SIMD lanes)
+_WORK_BLOCKS = int(__import__("os").environ.get("TACMC_WORK_BLOCKS", "0"))
+
 DELAY_FEEDBACK_S = 1e-3  # σ of the latency residual below which Δ̂ is fed back (s)
 
 
@@ -288,13 +291,13 @@ def device_programs(eng: Engine, n_store: int):
     def chunk(carry, j0):
         blocked = jax.tree.map(lambda x: x.reshape((-1, batch.BLOCK) + x.shape[1:]), carry)
         fn = jax.vmap(lambda c: eng.advance_one(c, j0, n_store))
-        out = jax.lax.map(fn, blocked)
+        out = jax.lax.map(fn, blocked, batch_size=_WORK_BLOCKS or None)
         return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
 
     return init_all, chunk
 
 
-def run(study: Study, n_realisations: int, seed: int = 0, progress: bool = True,
+def run(study: Study, n_realisations: int, seed: int = 0, progress: bool | str = True,
         histories: bool = True) -> dict:
     """Run a study; return NumPy arrays: t_s (T_s,), err/sigma (N, T_s, n), nees (N, T_s),
     diverged (N,), realisation (N,), plus quantities, compile/run wall times.
@@ -353,7 +356,7 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool = True,
     # wall second; tqdm is silent when stderr is not a terminal (disable=None)
     steps_per_chunk = n_realisations * chunk_epochs * eng.chain.steps_per_epoch
     bar = tqdm(total=n_chunks * chunk_epochs * eng.dt, unit="s", unit_scale=False,
-               desc="[tacmc] simulated", file=sys.stderr, disable=None if progress else True,
+               desc="[tacmc] simulated", file=sys.stderr, disable=_bar_disabled(progress),
                bar_format="{desc} {n:.0f}/{total:.0f} s |{bar}| {elapsed}<{remaining}"
                           "{postfix}", dynamic_ncols=True)
     for k in range(n_chunks):
@@ -393,6 +396,14 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool = True,
     return {"t_s": t_s, "err": sel.err, "sigma": sel.sigma, "nees": sel.nees,
             "diverged": sel.diverged[:, -1] | ~np.all(np.isfinite(sel.err), axis=(1, 2)),
             **common}
+
+
+def _bar_disabled(progress) -> bool | None:
+    """tqdm's ``disable`` for ``progress``: True / "auto" a bar on a terminal only (None),
+    "always" also into a pipe or file, False / "never" none."""
+    if progress is True or progress == "auto":
+        return None
+    return progress != "always"
 
 
 def converged_threshold(quantities, arcmin: float) -> np.ndarray:

@@ -94,7 +94,7 @@ def test_submitit_local_sweep_runs_each_cell_in_its_own_jax_process(local):
         env = prov["jax_env"]
         assert prov["x64"] is True
         assert prov["device_count"] == len(os.sched_getaffinity(0))
-        assert env["jax_imported_before_tacmc"] is False
+        assert env["host_devices_applied"] is True  # the split reached the job process
         assert env["compilation_cache"], "job process without the persistent compilation cache"
         pids.add(env["pid"])
     assert len(pids) == 2 and os.getpid() not in pids  # one process per job
@@ -309,7 +309,7 @@ def test_the_sweep_callback_knows_each_cells_folder_with_or_without_the_prefligh
 
 
 def _progress_lines(path: Path) -> int:
-    return path.read_bytes().count(b"s simulated")
+    return path.read_bytes().count(b"[tacmc] simulated")
 
 
 def test_sigkill_mid_cell_then_resume(tmp_path):
@@ -318,7 +318,7 @@ def test_sigkill_mid_cell_then_resume(tmp_path):
     table complete, no duplicate rows, no partial file."""
     sweep = tmp_path / "sweep"
     args = _cmd("-m", "chain.duration_s=10,60", "filter.chunk_s=2", "filter.store_every_s=1",
-                "mc.n_realisations=3", f"hydra.sweep.dir={sweep}")
+                "mc.n_realisations=3", f"hydra.sweep.dir={sweep}", "progress=always")
     err = tmp_path / "first.err"
     with open(tmp_path / "first.out", "wb") as out, open(err, "wb") as errf:
         p = subprocess.Popen(args, cwd=tmp_path, stdout=out, stderr=errf,
@@ -330,7 +330,7 @@ def test_sigkill_mid_cell_then_resume(tmp_path):
                 assert time.monotonic() < deadline
                 time.sleep(0.05)
             n0 = _progress_lines(err)
-            while _progress_lines(err) < n0 + 2:  # cell 1 has simulated two chunks
+            while _progress_lines(err) < n0 + 3:  # cell 1: its first line, two chunks
                 assert p.poll() is None, err.read_text()[-2000:]
                 assert time.monotonic() < deadline
                 time.sleep(0.05)
