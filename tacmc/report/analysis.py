@@ -53,6 +53,9 @@ COMPARISON_COLUMNS = (
     "n",
 )
 REPORT_FILE = "report.md"
+NEVER = "never"
+# time columns in which inf / NaN means "did not happen": printed as NEVER
+TIME_COLUMNS = ("conv_median_s", "settling_s")
 
 
 # --------------------------------------------------------------------------------------
@@ -212,9 +215,10 @@ def comparison_table(
     Columns: ``by...``, ``quantity``, ``unit``, ``rms`` (final-error RMS), ``median_abs``,
     ``p95_abs`` (median and 95th percentile of |final error|), ``sigma_rms`` (RMS of the final
     filter σ), ``conv_median_s`` (median convergence time; a realisation that never converged
-    counts as +inf, so inf means more than half never did), ``n_converged``, ``diverged``
-    (count) and ``n`` (all realisations). Diverged realisations are excluded from every
-    statistic but counted. Values in display units (see :func:`display_unit`).
+    counts as +inf, so inf — printed ``never`` — means more than half never did),
+    ``n_converged``, ``diverged`` (count) and ``n`` (all realisations). Diverged realisations
+    are excluded from every statistic but counted. Values in display units (see
+    :func:`display_unit`).
     """
     df = realisations_df
     need = [c for c in R.REALISATION_COLUMNS if c not in df.columns]
@@ -301,20 +305,35 @@ def _escape(s: str) -> str:
     return s.replace("\\", "\\\\").replace("|", "\\|").replace("\r", " ").replace("\n", " ")
 
 
-def to_markdown(df: pd.DataFrame, floatfmt: str = ".4g") -> str:
+def fmt_time(v, floatfmt: str = ".4g") -> str:
+    """A time in s as text: ``"never"`` for inf or NaN (a convergence or settling that did not
+    happen), else ``floatfmt``."""
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return _fmt(v, floatfmt)
+    return NEVER if not math.isfinite(x) else _fmt(x, floatfmt)
+
+
+def to_markdown(df: pd.DataFrame, floatfmt: str = ".4g", never: Sequence[str] = TIME_COLUMNS
+                ) -> str:
     """GitHub-flavoured Markdown table of ``df`` (no index): numeric columns right-aligned,
-    floats with ``floatfmt``, NaN/None as empty cells, ``|`` escaped."""
+    floats with ``floatfmt``, NaN/None as empty cells, ``|`` escaped. In the columns named in
+    ``never`` (times of convergence or settling) inf and NaN print as ``never``."""
     cols = [str(c) for c in df.columns]
     numeric = [
         pd.api.types.is_numeric_dtype(df[c]) and not pd.api.types.is_bool_dtype(df[c])
         for c in df.columns
     ]
+    as_time = [c in set(never) for c in df.columns]
     lines = [
         "| " + " | ".join(_escape(c) for c in cols) + " |",
         "|" + "|".join("---:" if n else ":---" for n in numeric) + "|",
     ]
     for row in df.itertuples(index=False, name=None):
-        lines.append("| " + " | ".join(_escape(_fmt(v, floatfmt)) for v in row) + " |")
+        cells = [fmt_time(v, floatfmt) if t else _fmt(v, floatfmt)
+                 for v, t in zip(row, as_time, strict=True)]
+        lines.append("| " + " | ".join(_escape(c) for c in cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -568,8 +587,8 @@ def write_report(
         "Statistics over the non-diverged realisations; `diverged` counts the others and `n` "
         "is all realisations. `rms`: RMS of the final error; `median_abs`, `p95_abs`: median "
         "and 95th percentile of |final error|; `sigma_rms`: RMS of the final filter σ; "
-        "`conv_median_s`: median convergence time (a never-converged realisation counts as "
-        "inf).",
+        "`conv_median_s`: median convergence time (never: more than half of the realisations "
+        "never converged).",
         "",
         to_markdown(table),
         "## Diverged realisations",

@@ -103,3 +103,34 @@ def test_diverged_realisation_is_flagged_counted_excluded_and_listed(tmp_path, m
     assert "1 of 4 realisations diverged" in md
     div = report.diverged_table(real)
     assert div["realisations"].tolist() == ["2"] and isinstance(div, pd.DataFrame)
+
+
+def test_summary_prints_never_for_a_convergence_that_did_not_happen(tmp_path, monkeypatch,
+                                                                     capsys):
+    """The cell's printed table says ``never`` where no realisation converged (the median
+    convergence time is +inf inside), not ``inf``; a converged axis prints its time."""
+    import numpy as np
+    from omegaconf import OmegaConf
+
+    from tacmc.cli import app as cli
+    from tacmc.mc import engine
+    from tacmc.units import ARCMIN
+
+    app_cfg = OmegaConf.structured(cli.AppConfig)
+    app_cfg.chain.duration_s, app_cfg.filter.chunk_s, app_cfg.mc.n_realisations = 3.0, 3.0, 4
+    app, study = cli.to_study(app_cfg)
+    q = [f"{g}_{a}" for g in ("dv", "phi", "mu", "theta", "theta_dot") for a in "xyz"]
+    err = np.full((4, 3, len(q)), 30 * ARCMIN)  # far above the 1′ convergence threshold
+    err[:, :, q.index("theta_z")] = 0.1 * ARCMIN  # below it from the first stored time
+    fake = {"t_s": np.array([1.0, 2.0, 3.0]), "err": err, "sigma": np.full_like(err, 1e-4),
+            "nees": np.full((4, 3), 15.0), "diverged": np.zeros(4, dtype=bool),
+            "realisation": np.arange(4), "quantities": q, "dof": len(q), "wall_s": 0.1,
+            "first_chunk_s": 0.05}
+    monkeypatch.setattr(engine, "run", lambda *a, **k: fake)
+    cli.run(app, study, tmp_path / "cell")
+    rows = {ln.split(" | ")[0].lstrip("| "): ln.split(" | ")
+            for ln in capsys.readouterr().out.splitlines() if ln.startswith("| ")}
+    col = rows["quantity"].index("conv_median_s")
+    assert [rows[f"mu_{a}"][col] for a in "xyz"] == ["never"] * 3
+    assert rows["theta_z"][col] == "1"
+    assert not any("inf" in cell for r in rows.values() for cell in r)

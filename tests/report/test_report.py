@@ -160,6 +160,19 @@ def test_to_markdown_format():
     )
 
 
+def test_never_is_printed_for_inf_and_nan_times():
+    df = pd.DataFrame({"quantity": ["mu_x", "mu_y", "mu_z"],
+                       "rms": [1.0, math.inf, 2.0],
+                       "conv_median_s": [12.5, math.inf, math.nan],
+                       "settling_s": [math.nan, 3.0, math.inf]})
+    rows = report.to_markdown(df).strip().split("\n")[2:]
+    assert rows == ["| mu_x | 1 | 12.5 | never |",
+                    "| mu_y | inf | never | 3 |",
+                    "| mu_z | 2 | never | never |"]
+    assert "inf" not in report.to_markdown(df[["conv_median_s"]])
+    assert report.fmt_time(math.inf) == "never" and report.fmt_time(7.0) == "7"
+
+
 def test_plot_envelopes_subset(tmp_path):
     _, ts = _make_run(tmp_path / "r", {"filter": "kf"}, nees=False)
     out = tmp_path / "plots"
