@@ -26,3 +26,11 @@ from tacmc.report.analysis import (  # noqa: F401
     varying_columns,
     write_report,
 )
+from tacmc.report.honesty import (  # noqa: F401
+    VERDICT_RULE,
+    VERDICTS,
+    Verdict,
+    cell_settling,
+    honesty_verdict,
+    settling_time,
+)
