@@ -3,8 +3,11 @@
 ``python -m tacmc.report RUN_OR_MULTIRUN_DIR [...] [--out DIR] [--by KEY,KEY] [--unit arcmin]``
 reads every complete run (a directory whose ``manifest.json`` validates, see
 :func:`tacmc.results.is_complete`) found at or below the given paths — a single run
-directory, a Hydra multirun directory, or several — and writes ``report.md`` with the
-comparison table, a provenance summary and the envelope plots (PNG) into ``--out``.
+directory, a Hydra multirun directory, or several — and writes into ``--out``
+``report.html`` (one self-contained page: a comparison table with one row per cell and its
+verdict, small-multiple plots, the long tables) and ``report.md`` (the same tables, the
+plots as PNG files beside it). Times that never came (a convergence, a settling) print as
+``never``.
 
 Display units (values are SI in the tables): angles (quantities whose group starts with
 ``phi``, ``mu`` or ``theta``, except ``theta_dot``) in arcmin by default, ``theta_dot`` in
@@ -28,6 +31,13 @@ import numpy as np
 import pandas as pd
 
 from tacmc import results as R
+from tacmc.report.honesty import (
+    NEES_T_MIN_S,
+    VERDICT_GROUPS,
+    VERDICT_RULE,
+    cell_settling,
+    honesty_verdict,
+)
 from tacmc.results.storage import _as_list, find_runs
 from tacmc.units import ARCMIN, ARCSEC, DEG, MRAD
 
@@ -53,6 +63,7 @@ COMPARISON_COLUMNS = (
     "n",
 )
 REPORT_FILE = "report.md"
+HTML_FILE = "report.html"
 NEVER = "never"
 # time columns in which inf / NaN means "did not happen": printed as NEVER
 TIME_COLUMNS = ("conv_median_s", "settling_s")
@@ -348,9 +359,10 @@ def _cell_label(by: list, key: tuple) -> str:
     return ", ".join(f"{k}={_fmt(v, '.4g')}" for k, v in zip(by, key, strict=True))
 
 
-def _plot_cells(df: pd.DataFrame, by: list) -> list:
-    """``[(label, rows)]`` per cell; a cell spread over several runs is split per run so that
-    one line never zigzags between runs."""
+def _cell_units(df: pd.DataFrame, by: list) -> list:
+    """``[(key, label, rows)]`` per cell, sorted by key; a cell spread over several runs is
+    split per run (its key then ends with the ``run_dir``) so that one line never zigzags
+    between runs and one row of a table never mixes them."""
     keys = list(by)
     if "run_dir" in df.columns:
         per_cell = [g["run_dir"].nunique() for _, g in _groups(df, keys)]
@@ -366,7 +378,12 @@ def _plot_cells(df: pd.DataFrame, by: list) -> list:
         out.sort(key=lambda x: x[0])
     except TypeError:
         pass
-    return [(label, g) for _, label, g in out]
+    return out
+
+
+def _plot_cells(df: pd.DataFrame, by: list) -> list:
+    """``[(label, rows)]`` per cell (see :func:`_cell_units`)."""
+    return [(label, g) for _, label, g in _cell_units(df, by)]
 
 
 def _save_png(fig, path: Path) -> Path:
@@ -487,6 +504,250 @@ def plot_envelopes(
     return paths
 
 
+GROUP_SYMBOLS = {"mu": "μ", "theta": "θ", "phi": "φ", "dv": "δv", "theta_dot": "dθ/dt"}
+AXIS_COLOURS = {"x": "C0", "y": "C1", "z": "C2"}
+LOG_SPAN = 10.0  # a figure's values spanning more than this factor get a log axis
+
+
+def _grid(n: int) -> tuple:
+    """``(rows, cols)`` of the small multiples for ``n`` cells."""
+    cols = 1 if n == 1 else 2 if n in (2, 4) else 3 if n <= 9 else 4
+    return -(-n // cols), cols
+
+
+def _spans_decades(values) -> bool:
+    v = np.concatenate([np.ravel(np.asarray(x, dtype=float)) for x in values] or [np.empty(0)])
+    v = v[np.isfinite(v) & (v > 0)]
+    return bool(v.size) and v.max() / v.min() > LOG_SPAN
+
+
+def _log_axis(axes) -> None:
+    """Log value axis shared by ``axes``, ticks as plain numbers (0.3, 2, 100); which minor
+    ticks get a label is matplotlib's choice (none when the axis spans many decades)."""
+    from matplotlib.ticker import LogFormatter
+
+    class Plain(LogFormatter):
+        def __call__(self, x, pos=None):
+            return f"{x:g}" if super().__call__(x, pos) else ""
+
+    axes[0].set_yscale("log")
+    axes[0].yaxis.set_major_formatter(Plain(labelOnlyBase=False))
+    axes[0].yaxis.set_minor_formatter(Plain(labelOnlyBase=False))
+    for ax in axes:
+        ax.grid(True, which="minor", alpha=0.12)
+
+
+def _small_multiples(n: int, panel=(4.2, 2.7)):
+    from matplotlib.figure import Figure
+
+    rows, cols = _grid(n)
+    fig = Figure(figsize=(panel[0] * cols + 0.4, panel[1] * rows + 1.1), layout="constrained")
+    axes = fig.subplots(rows, cols, sharex=True, sharey=True, squeeze=False).ravel()
+    for ax in axes[n:]:
+        ax.set_visible(False)
+    return fig, axes[:n], cols
+
+
+def _label_outer(axes, cols: int, n: int, xlabel: str, ylabel: str) -> None:
+    for i, ax in enumerate(axes):
+        if i % cols == 0:
+            ax.set_ylabel(ylabel)
+        # the bottom panel of each column carries the time axis (the last row may be short)
+        if i + cols >= n:
+            ax.set_xlabel(xlabel)
+            ax.tick_params(labelbottom=True)
+
+
+def _panel_title(ax, label: str) -> None:
+    import textwrap
+
+    ax.set_title(textwrap.fill(label, 46), fontsize=9)
+
+
+def plot_cells(
+    timeseries_df: pd.DataFrame,
+    out_dir,
+    by: Sequence[str] | None,
+    groups: Sequence[str] | None = None,
+    unit: str = "arcmin",
+    rate_unit: str = "arcsec/s",
+    nees_t_min: float = NEES_T_MIN_S,
+) -> list:
+    """Small multiples, one panel per cell (``by`` columns) on shared axes: for each quantity
+    group (μ, θ, φ first, then the others found; ``groups`` picks) ``cells_<group>.png`` with
+    the ensemble RMS error (solid) and the filter σ (dashed) of each axis in that axis' colour
+    — the RMS is ≥ 0, so of the ±σ envelope its upper half σ is the one to compare it with —
+    and, when the table has NEES columns, ``cells_nees.png`` with the mean NEES and its χ²
+    95 % band per cell, the time from which the verdict judges it dotted. A figure whose
+    positive values span more than a decade has a log value axis; the legend sits below the
+    panels, outside the data. Returns the paths written.
+    """
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    df = timeseries_df
+    need = [c for c in R.TIMESERIES_COLUMNS if c not in df.columns]
+    if need:
+        raise ValueError(f"timeseries_df: missing columns {need}")
+    by = _check_by(df, by, "timeseries_df")
+    found = list(dict.fromkeys(R.quantity_group(q) for q in pd.unique(df["quantity"])))
+    if groups is None:
+        groups = [g for g in VERDICT_GROUPS if g in found] + [
+            g for g in found if g not in VERDICT_GROUPS]
+    else:
+        groups = [groups] if isinstance(groups, str) else list(groups)
+        unknown = [g for g in groups if g not in found]
+        if unknown:
+            raise ValueError(f"groups: {unknown} not in the timeseries table (found {found})")
+    out_dir = Path(out_dir)
+    cells = _cell_units(df, by)
+    n = len(cells)
+    paths = []
+    for group in groups:
+        fig, axes, cols = _small_multiples(n)
+        seen, label = [], "SI"
+        for ax, (_, clabel, g) in zip(axes, cells, strict=True):
+            gq = g[g["quantity"].map(R.quantity_group) == group]
+            for q, r in gq.groupby("quantity", sort=False):
+                label, factor = display_unit(q, unit, rate_unit)
+                r = r.sort_values("t_s")
+                t = r["t_s"].to_numpy(dtype=float)
+                rms = r["rms"].to_numpy(dtype=float) / factor
+                sig = r["sigma"].to_numpy(dtype=float) / factor
+                colour = AXIS_COLOURS.get(R.quantity_axis(q), "C3")
+                ax.plot(t, rms, color=colour, lw=1.6)
+                ax.plot(t, sig, color=colour, lw=1.1, ls="--")
+                seen += [rms, sig]
+            if gq.empty:
+                ax.text(0.5, 0.5, "not estimated", transform=ax.transAxes, ha="center",
+                        va="center", color="0.4")
+            ax.grid(True, which="major", alpha=0.3)
+            _panel_title(ax, clabel)
+        if _spans_decades(seen):
+            _log_axis(axes)
+        else:
+            axes[0].set_ylim(bottom=0.0)
+        sym = GROUP_SYMBOLS.get(group, group)
+        _label_outer(axes, cols, n, "t [s]", f"{sym} [{label}]")
+        handles = [Line2D([], [], color=c, lw=1.6, label=f"{sym}$_{a}$")
+                   for a, c in AXIS_COLOURS.items()]
+        handles += [Line2D([], [], color="k", lw=1.6, label="ensemble RMS error"),
+                    Line2D([], [], color="k", lw=1.1, ls="--", label="filter σ (RMS)")]
+        fig.legend(handles=handles, loc="outside lower center", ncols=len(handles),
+                   fontsize="small", frameon=False)
+        fig.suptitle(f"{sym} ({group}): ensemble RMS error and filter σ per axis, one panel "
+                     "per cell")
+        paths.append(_save_png(fig, out_dir / f"cells_{group}.png"))
+
+    if "nees_mean" in df.columns and df["nees_mean"].notna().any():
+        fig, axes, cols = _small_multiples(n)
+        seen, dofs = [], set()
+        t_max = -math.inf
+        for ax, (_, clabel, g) in zip(axes, cells, strict=True):
+            r = g.drop_duplicates("t_s").sort_values("t_s")
+            t = r["t_s"].to_numpy(dtype=float)
+            m = r["nees_mean"].to_numpy(dtype=float)
+            lo = r["nees_lo"].to_numpy(dtype=float)
+            hi = r["nees_hi"].to_numpy(dtype=float)
+            if np.isfinite(m).any():
+                ax.fill_between(t, lo, hi, color="C2", alpha=0.22, lw=0)
+                ax.plot(t, m, color="k", lw=1.5)
+                seen += [m, lo, hi]
+                dofs |= set(int(d) for d in r["nees_dof"].dropna())
+                t_max = max(t_max, float(np.nanmax(t)))
+            else:
+                ax.text(0.5, 0.5, "no NEES stored", transform=ax.transAxes, ha="center",
+                        va="center", color="0.4")
+            ax.grid(True, alpha=0.3)
+            _panel_title(ax, clabel)
+        if t_max >= nees_t_min:
+            for ax in axes:
+                ax.axvline(nees_t_min, color="0.35", lw=1.0, ls=":")
+        if _spans_decades(seen):
+            _log_axis(axes)
+        dof_s = f", dof {', '.join(map(str, sorted(dofs)))}" if dofs else ""
+        _label_outer(axes, cols, n, "t [s]", "mean NEES [-]")
+        handles = [Line2D([], [], color="k", lw=1.5, label=f"mean NEES{dof_s}"),
+                   Patch(facecolor="C2", alpha=0.22, label="χ² 95 % band"),
+                   Line2D([], [], color="0.35", lw=1.0, ls=":",
+                          label=f"verdict judges from {nees_t_min:g} s")]
+        fig.legend(handles=handles, loc="outside lower center", ncols=len(handles),
+                   fontsize="small", frameon=False)
+        fig.suptitle("Mean NEES over the realisations with its χ² 95 % band, one panel per cell")
+        paths.append(_save_png(fig, out_dir / "cells_nees.png"))
+    return paths
+
+
+# --------------------------------------------------------------------------------------
+# One row per cell: what a user decides with
+# --------------------------------------------------------------------------------------
+
+
+def _verdict_quantities(ts: pd.DataFrame) -> list:
+    """The μ, θ, φ axes found in the table, in that order (group-major)."""
+    have = set(pd.unique(ts["quantity"]))
+    return [q for q in R.quantity_names(VERDICT_GROUPS) if q in have]
+
+
+def cell_summary(
+    realisations_df: pd.DataFrame,
+    timeseries_df: pd.DataFrame,
+    by: Sequence[str] | None,
+    wall_time_s: dict | None = None,
+    unit: str = "arcmin",
+) -> pd.DataFrame:
+    """One row per cell (``by`` columns; a cell spread over several runs gives one row per
+    run, with a ``run`` column): the numbers to choose a configuration with.
+
+    Columns: ``by...``, then for each μ, θ, φ axis found ``<q>_rms`` (ensemble RMS error at
+    the last stored time) and ``<q>_sigma`` (the filter σ, RMS over realisations, there), in
+    ``unit``; ``verdict`` with its ``reason`` (:func:`honesty_verdict`), ``ratio_min`` /
+    ``ratio_max`` (of final RMS/σ), ``nees_in_band`` (share of the stored times from 20 s on
+    with the mean NEES inside its χ² band), ``diverged`` and ``n`` (realisations),
+    ``settling_s`` and ``settling_quantity`` (:func:`cell_settling`: the latest ensemble
+    settling time over those axes, NaN = never) and ``wall_time_s`` (summed over the cell's
+    runs, from ``wall_time_s``: run_dir -> seconds, e.g. from provenance).
+    """
+    real, ts = realisations_df, timeseries_df
+    by = _check_by(ts, by, "timeseries_df")
+    _check_by(real, by, "realisations_df")
+    qs = _verdict_quantities(ts)
+    real_by_key = dict(_groups(real, by))
+    rows = []
+    for key, _, g in _cell_units(ts, by):
+        row = dict(zip(by, key[: len(by)], strict=True))
+        runs = list(pd.unique(g["run_dir"])) if "run_dir" in g.columns else []
+        if len(key) > len(by):
+            row["run"] = Path(str(key[-1])).name
+        if runs and "run_dir" in real.columns:
+            rr = real.loc[real["run_dir"].isin(runs)]
+        else:
+            rr = real_by_key.get(tuple(key[: len(by)]), real.iloc[:0])
+        for q in qs:
+            _, factor = display_unit(q, unit)
+            r = g[g["quantity"] == q]
+            last = r.sort_values("t_s").iloc[-1] if len(r) else None
+            row[f"{q}_rms"] = math.nan if last is None else float(last["rms"]) / factor
+            row[f"{q}_sigma"] = math.nan if last is None else float(last["sigma"]) / factor
+        v = honesty_verdict(g)
+        ratios = list(v.ratios.values())
+        row["verdict"] = v.verdict
+        row["reason"] = v.reason
+        row["ratio_min"] = min(ratios) if ratios else math.nan
+        row["ratio_max"] = max(ratios) if ratios else math.nan
+        row["nees_in_band"] = v.nees_inside
+        keys = [c for c in ("run_dir", "realisation") if c in rr.columns]
+        per = rr.drop_duplicates(keys) if keys else rr
+        row["diverged"] = int(per["diverged"].to_numpy(dtype=bool).sum())
+        row["n"] = int(len(per))
+        row["settling_s"], row["settling_quantity"] = cell_settling(g)
+        walls = [(wall_time_s or {}).get(str(d)) for d in runs]
+        walls = [float(w) for w in walls if w is not None and w == w]
+        row["wall_time_s"] = sum(walls) if walls else math.nan
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
 # --------------------------------------------------------------------------------------
 # Report
 # --------------------------------------------------------------------------------------
@@ -528,6 +789,35 @@ def _diverged_lines(real, by, col, runs, root) -> list:
             to_markdown(div)]
 
 
+def _summary_markdown(summary: pd.DataFrame, by: list, qs: list) -> str:
+    """The per-cell table as Markdown: ``rms / σ`` per axis, 3 significant digits."""
+    from tacmc.report import html as H
+
+    keys = by + (["run"] if "run" in summary.columns else [])
+    out = pd.DataFrame({k: summary[k] for k in keys})
+    for q in qs:
+        out[f"{q} rms / σ"] = [f"{H.fmt_sig(a)} / {H.fmt_sig(b)}"
+                               for a, b in zip(summary[f"{q}_rms"], summary[f"{q}_sigma"],
+                                               strict=True)]
+    out["verdict"] = summary["verdict"]
+    out["diverged"] = [f"{int(d)} / {int(n)}" for d, n in zip(summary["diverged"],
+                                                               summary["n"], strict=True)]
+    out["settling_s"] = [H.fmt_seconds(v) for v in summary["settling_s"]]
+    out["wall_time_s"] = [H.fmt_sig(v) for v in summary["wall_time_s"]]
+    return to_markdown(out, never=())
+
+
+def _cells_caption(group: str, unit: str, rate_unit: str) -> str:
+    if group == "nees":
+        return ("Mean NEES over the realisations (solid) and its χ² 95 % band (shaded) per "
+                "cell; the verdict judges it from the dotted time on.")
+    label, _ = display_unit(f"{group}_x", unit, rate_unit)
+    return (f"{GROUP_SYMBOLS.get(group, group)} in {label}: ensemble RMS error (solid) and "
+            "the filter's σ (dashed, RMS over realisations) of each axis in one colour, one "
+            "panel per cell on shared axes. The RMS is never negative, so the σ line is the "
+            "upper half of the ±σ envelope; honest filters keep the two together.")
+
+
 def write_report(
     paths,
     out_dir,
@@ -535,10 +825,16 @@ def write_report(
     unit: str = "arcmin",
     rate_unit: str = "arcsec/s",
 ) -> Path:
-    """Write ``report.md`` (and the envelope PNGs) into ``out_dir``; returns its path.
+    """Write ``report.md`` and ``report.html`` (with the PNGs they show) into ``out_dir``;
+    returns the path of ``report.md``.
 
-    ``by`` defaults to every config column that varies across the runs found.
+    ``report.html`` is one self-contained page (figures embedded, CSS inline, no script):
+    first the comparison table, one row per cell (:func:`cell_summary`), then the small
+    multiples (:func:`plot_cells`), then the long tables. ``by`` defaults to every config
+    column that varies across the runs found.
     """
+    from tacmc.report import html as H
+
     col = _collect(paths)
     real, ts = col.real, col.ts
     runs = [Path(k) for k in col.runs]
@@ -547,6 +843,10 @@ def write_report(
     by = _check_by(real, by, "realisations")
     out_dir = Path(out_dir)
     table = comparison_table(real, by, unit=unit, rate_unit=rate_unit)
+    walls = {k: col.provenance[k].get("wall_time_s") for k in col.runs}
+    summary = cell_summary(real, ts, by, wall_time_s=walls, unit=unit)
+    qs = _verdict_quantities(ts)
+    cell_pngs = plot_cells(ts, out_dir, by, unit=unit, rate_unit=rate_unit)
     pngs = plot_envelopes(ts, out_dir, by, unit=unit, rate_unit=rate_unit)
 
     # Runs are labelled relative to the common directory of the paths given (e.g. the
@@ -574,21 +874,38 @@ def write_report(
     now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     by_s = ", ".join(f"`{c}`" for c in by) if by else "(nothing varies: one cell)"
     rate_note = f"theta_dot in {rate_unit}"
-    lines = [
-        "# tacmc Monte Carlo report",
-        "",
-        f"Generated {now} from {len(runs)} run(s) under `{root if root is not None else '.'}`.",
-        "",
-        f"Cells compared by: {by_s}.",
-        "",
-        "## Final errors",
-        "",
+    where = root if root is not None else "."
+    cells_note = (
+        f"One row per cell. Final ensemble RMS error / filter σ (RMS over realisations) at the "
+        f"last stored time, in {unit}; `settling_s`: the latest, over the μ, θ, φ axes, "
+        "ensemble settling time (first stored time after which the RMS stays within 10 % of "
+        "its final value; never: it did not settle before the end); `wall_time_s`: the "
+        "cell's run time (provenance).")
+    final_note = (
         f"Units: angles (phi, mu, theta) in {unit}, {rate_note}, dv in m/s, times in s. "
         "Statistics over the non-diverged realisations; `diverged` counts the others and `n` "
         "is all realisations. `rms`: RMS of the final error; `median_abs`, `p95_abs`: median "
         "and 95th percentile of |final error|; `sigma_rms`: RMS of the final filter σ; "
         "`conv_median_s`: median convergence time (never: more than half of the realisations "
-        "never converged).",
+        "never converged).")
+    lines = [
+        "# tacmc Monte Carlo report",
+        "",
+        f"Generated {now} from {len(runs)} run(s) under `{where}`.",
+        "",
+        f"Cells compared by: {by_s}. The same report as one page: "
+        f"[{HTML_FILE}]({HTML_FILE}).",
+        "",
+        "## Cells",
+        "",
+        cells_note,
+        "",
+        _summary_markdown(summary, by, qs),
+        f"Verdict — {VERDICT_RULE}",
+        "",
+        "## Final errors",
+        "",
+        final_note,
         "",
         to_markdown(table),
         "## Diverged realisations",
@@ -598,6 +915,11 @@ def write_report(
         "",
         to_markdown(prov_df, floatfmt=".4g"),
     ]
+    if cell_pngs:
+        lines += ["## Cells over time", ""]
+        for p in cell_pngs:
+            rel = os.path.relpath(p, out_dir).replace(os.sep, "/")
+            lines += [f"![{p.stem}]({rel})", ""]
     if pngs:
         lines += ["## Envelopes", ""]
         for p in pngs:
@@ -607,13 +929,64 @@ def write_report(
     path = out_dir / REPORT_FILE
     with R._atomic_file(path) as f:
         f.write(text.encode("utf-8"))
+
+    # the same report as one self-contained page
+    div = diverged_table(real, by)
+    if not div.empty:
+        label = {k: col.labels[k] or _run_label(r, root)
+                 for k, r in zip(col.runs, runs, strict=True)}
+        div.insert(len(by), "run", [label.get(k, k) for k in div.pop("run_dir")])
+    n_all = int(real.drop_duplicates(["run_dir", "realisation"]).shape[0])
+    body = [
+        "<h1>tacmc Monte Carlo report</h1>",
+        f'<p class="meta">Generated {H.esc(now)} from {len(runs)} run(s) under '
+        f"<code>{H.esc(where)}</code>; cells compared by "
+        + (", ".join(f"<code>{H.esc(c)}</code>" for c in by) if by
+           else "nothing (one cell)") + f"; {n_all} realisations in all.</p>",
+        "<h2>Comparison</h2>",
+        f"<p>One row per cell. Per μ, θ, φ axis: the final ensemble RMS error (bold) over the "
+        f"filter σ (RMS over realisations) at the last stored time, in {H.esc(unit)}; a cell "
+        "is tinted red where RMS/σ &gt; 1.25 and amber where RMS/σ &lt; 0.8. "
+        "<i>settling</i>: the latest ensemble settling time over those axes (first stored "
+        "time after which the RMS stays within 10 % of its final value; <i>never</i>: it did "
+        "not settle before the end), with the axis that set it; <i>wall time</i>: the run "
+        "time from provenance.</p>",
+        H.comparison(summary, by, qs, unit),
+        f'<p class="rule"><b>Verdict.</b> {H.esc(VERDICT_RULE)}</p>',
+        "<h2>Over time</h2>",
+    ]
+    for p in cell_pngs:
+        group = p.stem.removeprefix("cells_")
+        body.append(H.figure(p.read_bytes(), p.stem,
+                             H.esc(_cells_caption(group, unit, rate_unit))))
+    body += [
+        "<h2>Tables</h2>",
+        "<h3>Final errors, every quantity</h3>",
+        f"<p>{H.esc(final_note).replace('`', '')}</p>",
+        H.table(table, times=TIME_COLUMNS),
+        "<h3>Diverged realisations</h3>",
+        (H.table(div) if not div.empty else
+         f"<p>None: all {n_all} realisations kept a finite estimate and a positive definite "
+         "covariance.</p>"),
+        "<h3>Runs</h3>",
+        H.table(prov_df),
+    ]
+    if pngs:
+        body.append("<details><summary>Envelopes: every cell overlaid, with the q05–q95 "
+                    "band of the signed error</summary>")
+        body += [H.figure(p.read_bytes(), p.stem) for p in pngs]
+        body.append("</details>")
+    page = H.document("tacmc Monte Carlo report", body)
+    with R._atomic_file(out_dir / HTML_FILE) as f:
+        f.write(page.encode("utf-8"))
     return path
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m tacmc.report",
-        description="Report (Markdown table, provenance, envelope plots) over tacmc runs.",
+        description="Report (report.md and a self-contained report.html: comparison table, "
+        "verdicts, provenance, plots) over tacmc runs.",
     )
     parser.add_argument("paths", nargs="+", help="run directories or Hydra multirun directories")
     parser.add_argument("--out", default=None, help="output directory (default: FIRST/report)")

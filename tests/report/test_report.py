@@ -1,6 +1,9 @@
-"""Report layer: loading runs (single and Hydra multirun), comparison table, Markdown, plots."""
+"""Report layer: loading runs (single and Hydra multirun), comparison table, Markdown, plots,
+the per-cell summary and report.html."""
 
+import base64
 import math
+from html.parser import HTMLParser
 
 import numpy as np
 import pandas as pd
@@ -8,6 +11,7 @@ import pytest
 
 from tacmc import report
 from tacmc import results as R
+from tacmc.report import html as report_html
 from tacmc.units import ARCMIN, ARCSEC
 
 GROUPS = ["dv", "mu", "theta_dot"]
@@ -173,6 +177,14 @@ def test_never_is_printed_for_inf_and_nan_times():
     assert report.fmt_time(math.inf) == "never" and report.fmt_time(7.0) == "7"
 
 
+def test_three_significant_digits():
+    cases = {8.9: "8.90", 10.34: "10.3", 1234.0: "1230", 0.012345: "0.0123", 9.996: "10.0",
+             0.0954: "0.0954", -2.0: "-2.00", 0.0: "0", 1.5e-5: "1.50e-05", 3: "3",
+             math.nan: "", "kf": "kf", True: "true"}
+    for v, want in cases.items():
+        assert report_html.fmt_sig(v) == want, v
+
+
 def test_plot_envelopes_subset(tmp_path):
     _, ts = _make_run(tmp_path / "r", {"filter": "kf"}, nees=False)
     out = tmp_path / "plots"
@@ -190,7 +202,10 @@ def test_write_report_over_multirun(multirun, tmp_path):
     text = path.read_text()
     assert path == out / "report.md"
     table_rows = [ln for ln in text.splitlines() if ln.startswith("| ")]
-    assert table_rows[0].startswith("| filter | quantity | unit | rms |")
+    # first the one-row-per-cell table, then every quantity
+    assert table_rows[0].startswith("| filter | mu_x rms / σ | mu_y rms / σ |")
+    assert [ln.split(" | ")[0] for ln in table_rows[1:3]] == ["| kf", "| ukf"]
+    assert sum(ln.startswith("| filter | quantity | unit | rms |") for ln in table_rows) == 1
     kf = [ln for ln in table_rows if ln.startswith("| kf | mu_x |")]
     ukf = [ln for ln in table_rows if ln.startswith("| ukf | mu_x |")]
     assert len(kf) == 1 and len(ukf) == 1
@@ -232,3 +247,108 @@ def test_single_run_default_out_and_no_varying_column(tmp_path):
     assert "| quantity | unit | rms |" in text
     assert not (run / "report" / "nees.png").exists()
     assert R.is_complete(run)  # the report directory does not disturb the run
+
+
+def test_cell_summary_one_row_per_cell(multirun):
+    with pytest.warns(UserWarning, match="incomplete"):
+        real, ts = report.load(multirun)
+    walls = {d: 3.5 + i for i, d in enumerate(sorted(real["run_dir"].unique()))}
+    s = report.cell_summary(real, ts, ["filter"], wall_time_s=walls)
+    assert s["filter"].tolist() == ["kf", "ukf"] and "run" not in s.columns
+    kf = s.set_index("filter").loc["kf"]
+    last = ts[(ts["filter"] == "kf") & (ts["quantity"] == "mu_y")].sort_values("t_s").iloc[-1]
+    assert kf["mu_y_rms"] == pytest.approx(last["rms"] / ARCMIN)
+    assert kf["mu_y_sigma"] == pytest.approx(0.5)
+    assert "phi_x_rms" not in s.columns  # not estimated in these runs: no column
+    assert (kf["diverged"], kf["n"], kf["wall_time_s"]) == (1, 6, 3.5)
+    assert kf["verdict"] in report.VERDICTS and kf["reason"].startswith("RMS/σ")
+    assert kf["ratio_max"] == pytest.approx(max(kf[f"mu_{a}_rms"] / 0.5 for a in "xyz"))
+    # a cell spread over two runs gives one row per run, never a mix
+    run0 = multirun / "2024-05-01" / "12-00-00" / "0"
+    again = multirun.parent / "again"
+    _make_run(again, {"scenario": "paper", "matching": "vel_att",
+                      "lever_arm_compensation": True, "filter": "kf"}, seed=5)
+    real2, ts2 = report.load([run0, again])
+    s2 = report.cell_summary(real2, ts2, ["filter"])
+    assert sorted(s2["run"]) == ["0", "again"] and s2["wall_time_s"].isna().all()
+
+
+def test_plot_cells_small_multiples(tmp_path):
+    _, ts = _make_run(tmp_path / "r", {"filter": "kf"})
+    ts = pd.concat([ts, ts.assign(filter="ukf")])
+    paths = report.plot_cells(ts, tmp_path / "p", ["filter"])
+    # μ first (the verdict's groups lead), then the other groups, then the NEES panels
+    assert [p.name for p in paths] == ["cells_mu.png", "cells_dv.png", "cells_theta_dot.png",
+                                       "cells_nees.png"]
+    assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in paths)
+    assert [p.name for p in report.plot_cells(ts, tmp_path / "p", ["filter"], groups="mu")] == [
+        "cells_mu.png", "cells_nees.png"]
+    with pytest.raises(ValueError, match="groups"):
+        report.plot_cells(ts, tmp_path / "p", ["filter"], groups=["phi"])
+
+
+class _Page(HTMLParser):
+    """The parts of report.html the tests look at: images, the comparison table's rows."""
+
+    def __init__(self):
+        super().__init__()
+        self.imgs, self.rows, self.scripts, self.links = [], [], 0, []
+        self._in_cmp = self._row = None
+        self._text = []
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "img":
+            self.imgs.append(a)
+        elif tag == "script":
+            self.scripts += 1
+        elif tag in ("link", "iframe", "object", "embed"):
+            self.links.append(tag)
+        elif tag == "table" and a.get("id") == "comparison":
+            self._in_cmp = True
+        elif tag == "tr" and self._in_cmp and "cell" in (a.get("class") or "").split():
+            self._row = []
+        elif tag == "td" and self._row is not None:
+            self._text = []
+
+    def handle_endtag(self, tag):
+        if tag == "table":
+            self._in_cmp = None
+        elif tag == "td" and self._row is not None:
+            self._row.append(" ".join("".join(self._text).split()))
+        elif tag == "tr" and self._row is not None:
+            self.rows.append(self._row)
+            self._row = None
+
+    def handle_data(self, data):
+        self._text.append(data)
+
+
+def test_report_html_is_self_contained(multirun, tmp_path):
+    out = tmp_path / "rep"
+    with pytest.warns(UserWarning, match="incomplete"):
+        report.write_report(multirun, out)
+    page = (out / report.HTML_FILE).read_text(encoding="utf-8")
+    assert page.startswith("<!doctype html>") and "<style>" in page
+    p = _Page()
+    p.feed(page)
+    assert p.scripts == 0 and p.links == []  # no script, nothing fetched
+    assert "http://" not in page and "https://" not in page
+    pngs = sorted(out.glob("*.png"))
+    assert len(p.imgs) == len(pngs) > 0
+    for img in p.imgs:
+        head, _, data = img["src"].partition(",")
+        assert head == "data:image/png;base64"
+        assert base64.b64decode(data)[:8] == b"\x89PNG\r\n\x1a\n"
+        assert img.get("alt")
+    # one row per cell: its key, the 3 μ axes (no θ, φ here), verdict, diverged, settling,
+    # wall time
+    assert [r[0] for r in p.rows] == ["kf", "ukf"]
+    kf = p.rows[0]
+    assert len(kf) == 1 + 3 + 4
+    assert all(c.endswith("σ 0.500") for c in kf[1:4])
+    assert kf[4].startswith("overconfidentRMS/σ")  # RMS ≈ 1′ over σ = 0.5′
+    assert kf[5] == "1 / 6" and kf[7] == "3.50"
+    assert report.VERDICT_RULE.split(":")[0] in page and "[0.8, 1.25]" in page
+    # the page comes before the long tables: comparison, plots, then every quantity
+    assert page.index('id="comparison"') < page.index("<img") < page.index("every quantity")
