@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test run bench bench-quick lint clean
+.PHONY: install test run bench bench-quick lint browser clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -31,5 +31,19 @@ bench-quick: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check tacmc tests experiments
 
+# headless Chromium for the test that renders report.html (tests/report/test_report.py):
+# Debian's chromium package, installed with apt-get when no Chromium is on PATH (as root, or
+# with password-less sudo); fails, saying why, when it cannot be installed
+browser:
+	@if command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1; then \
+	  echo "browser: $$(command -v chromium || command -v chromium-browser)"; \
+	elif ! command -v apt-get >/dev/null 2>&1; then \
+	  echo "browser: no Chromium and no apt-get here: install Chromium by hand" >&2; exit 1; \
+	else \
+	  if [ "$$(id -u)" = 0 ]; then SUDO=; else SUDO="sudo -n"; fi; \
+	  $$SUDO apt-get update && \
+	  $$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y chromium; \
+	fi
+
 clean:
-	rm -rf $(VENV) outputs multirun .pytest_cache
+	rm -rf $(VENV) outputs multirun .pytest_cache test-artifacts

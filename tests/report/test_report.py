@@ -1,9 +1,17 @@
 """Report layer: loading runs (single and Hydra multirun), comparison table, Markdown, plots,
-the per-cell summary and report.html."""
+the per-cell summary and report.html (parsed, and rendered by headless Chromium)."""
 
 import base64
+import html
+import json
 import math
+import os
+import re
+import shutil
+import struct
+import subprocess
 from html.parser import HTMLParser
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -352,3 +360,71 @@ def test_report_html_is_self_contained(multirun, tmp_path):
     assert report.VERDICT_RULE.split(":")[0] in page and "[0.8, 1.25]" in page
     # the page comes before the long tables: comparison, plots, then every quantity
     assert page.index('id="comparison"') < page.index("<img") < page.index("every quantity")
+
+
+# ---- the page in a real browser -------------------------------------------------------
+
+ARTIFACTS = Path(os.environ.get("TACMC_TEST_ARTIFACTS",
+                                Path(__file__).resolve().parents[2] / "test-artifacts"))
+BROWSERS = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
+# added to a copy of the page only: the page itself has no script
+PROBE = """<script>
+window.addEventListener("load", function () {
+  var imgs = Array.prototype.map.call(document.images, function (i) {
+    return {w: i.naturalWidth, h: i.naturalHeight, complete: i.complete};
+  });
+  var pre = document.createElement("pre");
+  pre.id = "probe";
+  pre.textContent = JSON.stringify({images: imgs,
+                                    height: document.documentElement.scrollHeight});
+  document.body.appendChild(pre);
+});
+</script>
+"""
+
+
+def _chromium(*args, profile):
+    exe = next((shutil.which(b) for b in BROWSERS if shutil.which(b)), None)
+    if exe is None:
+        pytest.skip("report.html not checked in a browser: no Chromium on PATH (looked for "
+                    + ", ".join(BROWSERS) + "); `make browser` installs Debian's chromium "
+                    "package with apt-get, and .ci/run runs it before the tests")
+    cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
+           "--no-first-run", f"--user-data-dir={profile}", *args]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
+    assert p.returncode == 0, p.stderr[-2000:]
+    return p.stdout
+
+
+def test_report_html_in_headless_chromium(multirun, tmp_path, capsys):
+    """Chromium opens report.html from file://: every image decoded (naturalWidth > 0), the
+    comparison table rendered with one row per cell; a full-page screenshot is kept."""
+    out = tmp_path / "rep"
+    with pytest.warns(UserWarning, match="incomplete"):
+        report.write_report(multirun, out)
+    page = out / report.HTML_FILE
+    probe = out / "probe.html"
+    probe.write_text(page.read_text(encoding="utf-8").replace("</body>", PROBE + "</body>"),
+                     encoding="utf-8")
+    dom = _chromium("--virtual-time-budget=10000", "--dump-dom", probe.as_uri(),
+                    profile=tmp_path / "profile")
+    p = _Page()
+    p.feed(dom)
+    m = re.search(r'<pre id="probe">(.*?)</pre>', dom, re.S)
+    assert m, "the page's load event never fired: " + dom[-500:]
+    got = json.loads(html.unescape(m.group(1)))
+    assert len(got["images"]) == len(list(out.glob("*.png"))) > 0
+    assert all(i["complete"] and i["w"] > 0 and i["h"] > 0 for i in got["images"]), got
+    assert [r[0] for r in p.rows] == ["kf", "ukf"]  # one rendered row per cell
+
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    shot = ARTIFACTS / "report.png"
+    shot.unlink(missing_ok=True)
+    height = min(max(int(got["height"]), 600), 16000)
+    _chromium(f"--window-size=1400,{height}", f"--screenshot={shot}", page.as_uri(),
+              profile=tmp_path / "profile")
+    with capsys.disabled():
+        print(f"\nscreenshot of report.html: {shot}")
+    assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    w, h = struct.unpack(">II", shot.read_bytes()[16:24])
+    assert (w, h) == (1400, height)
