@@ -366,6 +366,7 @@ def test_report_html_is_self_contained(multirun, tmp_path):
 
 ARTIFACTS = Path(os.environ.get("TACMC_TEST_ARTIFACTS",
                                 Path(__file__).resolve().parents[2] / "test-artifacts"))
+SHOT_WIDTH = 1400  # px
 BROWSERS = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 # added to a copy of the page only: the page itself has no script
 PROBE = """<script>
@@ -406,8 +407,9 @@ def test_report_html_in_headless_chromium(multirun, tmp_path, capsys):
     probe = out / "probe.html"
     probe.write_text(page.read_text(encoding="utf-8").replace("</body>", PROBE + "</body>"),
                      encoding="utf-8")
-    dom = _chromium("--virtual-time-budget=10000", "--dump-dom", probe.as_uri(),
-                    profile=tmp_path / "profile")
+    # the probe measures the page at the screenshot's width, so the height fits it
+    dom = _chromium(f"--window-size={SHOT_WIDTH},900", "--virtual-time-budget=10000",
+                    "--dump-dom", probe.as_uri(), profile=tmp_path / "profile")
     p = _Page()
     p.feed(dom)
     m = re.search(r'<pre id="probe">(.*?)</pre>', dom, re.S)
@@ -421,10 +423,10 @@ def test_report_html_in_headless_chromium(multirun, tmp_path, capsys):
     shot = ARTIFACTS / "report.png"
     shot.unlink(missing_ok=True)
     height = min(max(int(got["height"]), 600), 16000)
-    _chromium(f"--window-size=1400,{height}", f"--screenshot={shot}", page.as_uri(),
+    _chromium(f"--window-size={SHOT_WIDTH},{height}", f"--screenshot={shot}", page.as_uri(),
               profile=tmp_path / "profile")
     with capsys.disabled():
         print(f"\nscreenshot of report.html: {shot}")
     assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     w, h = struct.unpack(">II", shot.read_bytes()[16:24])
-    assert (w, h) == (1400, height)
+    assert (w, h) == (SHOT_WIDTH, height)
