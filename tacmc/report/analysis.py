@@ -807,6 +807,16 @@ def _summary_markdown(summary: pd.DataFrame, by: list, qs: list) -> str:
     return to_markdown(out, never=())
 
 
+def _short_revs(prov_df: pd.DataFrame) -> pd.DataFrame:
+    """``git_rev`` cut to 12 hex digits (keeping ``-dirty``), so the table fits a screen."""
+    if "git_rev" not in prov_df.columns:
+        return prov_df
+    def short(r):
+        r = str(r)
+        return r[:12] + ("-dirty" if r.endswith("-dirty") else "")
+    return prov_df.assign(git_rev=[short(r) for r in prov_df["git_rev"]])
+
+
 def _cells_caption(group: str, unit: str, rate_unit: str) -> str:
     if group == "nees":
         return ("Mean NEES over the realisations (solid) and its χ² 95 % band (shaded) per "
@@ -969,7 +979,7 @@ def write_report(
          f"<p>None: all {n_all} realisations kept a finite estimate and a positive definite "
          "covariance.</p>"),
         "<h3>Runs</h3>",
-        H.table(prov_df),
+        H.table(_short_revs(prov_df)),
     ]
     if pngs:
         body.append("<details><summary>Envelopes: every cell overlaid, with the q05–q95 "
