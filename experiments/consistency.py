@@ -1,14 +1,18 @@
 """Consistency of a filter whose model matches the simulated truth (the issue-3 check).
 
     python experiments/consistency.py [--n 64] [--duration 300] [--mu 5] [--flexure 5]
-        [--matching vel] [--shared-noise none|flexure|all] [--master master_navigation]
+        [--matching vel] [--shared-noise none|flexure|all] [--rate-h nominal|increment]
+        [--master master_navigation] [--default]
 
 21-state KF (bias states), physical tuning, the master grade given (default the navigation-
 grade master), the paper's slave grade with its
 biases drawn per realisation, μ drawn from the filter's prior (σ = --mu arcmin, zero mean),
 flexure σ = --flexure arcmin, rigid lever arm (no flexure-induced arm). Prints the fraction
 of stored times at which the mean NEES lies inside its 95 % χ² interval and, per state,
-the final RMS error over the RMS filter σ.
+the final RMS error over the RMS filter σ. ``--default``: the default study instead (the
+paper's §7 case: fixed slave biases, 15 states, flexure-induced lever arm in the truth),
+with only --matching, --shared-noise and --rate-h applied. The NEES share counts the stored
+times after the first 20 s.
 """
 
 from __future__ import annotations
@@ -30,32 +34,49 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--matching", default="vel")
     ap.add_argument("--shared-noise", default="none")
+    ap.add_argument("--rate-h", default="nominal")
     ap.add_argument("--master", default="master_navigation")
+    ap.add_argument("--default", action="store_true", help="the default study (§7 case)")
     a = ap.parse_args(argv)
     s = engine.Study()
     c = s.chain
     c.duration_s = a.duration
-    c.sensors.master_imu, c.sensors.slave_imu = a.master, "paper_slave_random"
-    c.errors.mu_arcmin = [0.0, 0.0, 0.0]
-    c.errors.mu_sigma_arcmin = [a.mu] * 3
-    c.errors.flexure_sigma_arcmin = [a.flexure] * 3
-    c.errors.flexure_lever_arm = False
-    s.filter.bias_states = True
+    if not a.default:
+        c.sensors.master_imu, c.sensors.slave_imu = a.master, "paper_slave_random"
+        c.errors.mu_arcmin = [0.0, 0.0, 0.0]
+        c.errors.mu_sigma_arcmin = [a.mu] * 3
+        c.errors.flexure_sigma_arcmin = [a.flexure] * 3
+        c.errors.flexure_lever_arm = False
+        s.filter.bias_states = True
     s.filter.matching, s.filter.shared_noise = a.matching, a.shared_noise
+    s.filter.rate_h = a.rate_h
     s.filter.chunk_s = min(60.0, a.duration)
     r = engine.run(s, a.n, a.seed, progress=False)
+    m = measure(r)
+    print(f"{'default study, ' if a.default else ''}{a.matching}, rate_h {a.rate_h}, shared "
+          f"noise {a.shared_noise}, master {c.sensors.master_imu}: {a.n} realisations × "
+          f"{a.duration:g} s: mean NEES inside its 95 % interval at {m['inside']:.0%} of "
+          f"stored times after 20 s; final {m['nees'][-1]:.2f} [{m['lo'][-1]:.2f}, "
+          f"{m['hi'][-1]:.2f}] for {r['dof']} dof; {m['diverged']} diverged")
+    for q, ratio, bias in zip(r["quantities"], m["ratio"], m["bias"], strict=True):
+        print(f"  {q:12s} final RMS / σ = {ratio:5.2f}   mean error / its standard error = "
+              f"{bias:6.1f}")
+
+
+def measure(r, after_s: float = 20.0) -> dict:
+    """From :func:`tacmc.mc.engine.run`'s result: ``ratio`` (per state) the final RMS error
+    over the RMS σ, ``bias`` the final mean error over its standard error, ``inside`` the
+    share of stored times after ``after_s`` at which the mean NEES lies in its 95 % χ²
+    interval, and the NEES series ``nees``, ``lo``, ``hi``."""
     valid = ~r["diverged"]
     ns = results.nees_summary(r["nees"], valid, dof=r["dof"])
     inside = (ns["mean"] >= ns["lo"]) & (ns["mean"] <= ns["hi"])
-    print(f"{a.matching}, shared noise {a.shared_noise}, master {a.master}: "
-          f"{a.n} realisations × {a.duration:g} s: mean NEES inside its 95 % interval at "
-          f"{inside.mean():.0%} of stored times; final {ns['mean'][-1]:.2f} "
-          f"[{ns['lo'][-1]:.2f}, {ns['hi'][-1]:.2f}] for {r['dof']} dof; "
-          f"{int((~valid).sum())} diverged")
-    e, sg = r["err"][:, -1], r["sigma"][:, -1]
-    for i, q in enumerate(r["quantities"]):
-        ratio = np.sqrt(np.mean(e[valid, i] ** 2)) / np.sqrt(np.mean(sg[valid, i] ** 2))
-        print(f"  {q:12s} final RMS / σ = {ratio:5.2f}")
+    e, sg = r["err"][valid, -1], r["sigma"][valid, -1]
+    rms = np.sqrt(np.mean(e**2, axis=0))
+    return {"ratio": rms / np.sqrt(np.mean(sg**2, axis=0)),
+            "bias": e.mean(axis=0) / (e.std(axis=0, ddof=1) / np.sqrt(e.shape[0])),
+            "inside": float(inside[r["t_s"] > after_s].mean()), "nees": ns["mean"],
+            "lo": ns["lo"], "hi": ns["hi"], "diverged": int((~valid).sum())}
 
 
 if __name__ == "__main__":

@@ -113,7 +113,10 @@ class FilterConfig:
     # conf/matching/<matching>.yaml
     channels: list[str] = field(default_factory=list)
     lever_arm_compensation: bool = True  # rigid lever-arm term removed from z_v (and z_f)
-    rate_h: str = "nominal"  # nominal (no φ column) | paper (the paper's H, φ open-loop)
+    # nominal (no φ column) | paper (the paper's H, φ open-loop) | increment (the change of
+    # the slave's attitude against master × estimated mounting: a delayed-state row whose
+    # noise is the master's only, docs/filter.md)
+    rate_h: str = "nominal"
     model: str = "rigid"  # rigid | integrated (flexure-induced lever arm in the velocity row)
     bias_states: bool = False  # add slave gyro and accelerometer biases (21 states)
     lever_arm_states: bool = False  # add the lever-arm error δr (3, master axes, m)

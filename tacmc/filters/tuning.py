@@ -30,6 +30,7 @@ import numpy as np
 from jax import Array
 
 from tacmc.filters.error_model import Layout, NoiseDensities
+from tacmc.frames import earth
 from tacmc.frames.rotation import skew
 from tacmc.nav import platform
 from tacmc.sensors import imu as sensors
@@ -92,6 +93,7 @@ def paper(lay: Layout, cfg, dt: float, filt=None) -> Tuning:
     # the paper has no specific-force channel: (1e-4 g)² assumed, like its δv Q
     # the paper treats measurement and process noise as independent: no shared part
     r = {"velocity": jnp.full(3, 0.1**2), "rate": jnp.full(3, (0.01 * DEG_PER_H) ** 2),
+         "rate_increment": jnp.full(3, (0.01 * DEG_PER_H * dt) ** 2),
          "attitude": jnp.full(3, ARCMIN**2), "specific_force": jnp.full(3, (1e-4 * G) ** 2)}
     return Tuning(jnp.asarray(np.concatenate(p0)), False, q, r, jnp.zeros(3), jnp.zeros(3),
                   False)
@@ -117,7 +119,10 @@ def physical(lay: Layout, cfg, dt: float, filt=None) -> Tuning:
     flex_arm_v2 = ((beta * sig) ** 2 + (0.2 * sig) ** 2) * arm**2 if ec.flexure_lever_arm \
         else np.zeros(3)
     # δv₀: the slave starts from the master's velocity + the rigid lever-arm velocity
-    p0 = [flex_arm_v2 + 1e-3**2, att_error_var(cfg), mu_var + floor, sig**2 + floor,
+    # φ₀ also holds the turn between the master's navigation frame and the slave's own, at
+    # the lever arm's distance: |r₀|/R_e (0.49″ for 15 m)
+    frame = (np.linalg.norm(ec.lever_arm_m) / earth.A) ** 2
+    p0 = [flex_arm_v2 + 1e-3**2, att_error_var(cfg) + frame, mu_var + floor, sig**2 + floor,
           (beta * sig) ** 2 + floor]
     tau_b = 60.0
     gb, ab = _bias_p0(lay, s_spec)
@@ -152,7 +157,10 @@ def physical(lay: Layout, cfg, dt: float, filt=None) -> Tuning:
     r_sf = vrw2 / dt + (beta**2 * sig * np.linalg.norm(ec.lever_arm_m)) ** 2 + (1e-6 * G) ** 2
     if not lay.has("nabla"):  # a bias that is not a state sits in z_f: count it as noise
         r_sf = r_sf + ab
+    # the increment form's noise: the master's gyro over one interval (its attitude change)
+    r_inc = np.asarray(m_spec.gyro_arw) ** 2 * dt + (1e-3 * DEG_PER_H * dt) ** 2
     r = {"velocity": jnp.asarray(r_vel), "rate": jnp.asarray(r_rate),
+         "rate_increment": jnp.asarray(r_inc),
          "attitude": jnp.asarray(r_att), "specific_force": jnp.asarray(r_sf)}
     return Tuning(jnp.asarray(np.concatenate(p0)), True, q, r,
                   jnp.asarray(np.asarray(s_spec.gyro_arw, dtype=float) ** 2),
@@ -178,7 +186,14 @@ def initial_covariance(lay: Layout, t: Tuning, c_s_n) -> Array:
         a = c_s_n @ (p_mu + p_th) @ c_s_n.T
         turned = sum(t.p0_diag[phi][k] * skew(e) @ a @ skew(e).T
                      for k, e in enumerate(jnp.eye(3)))
+        # the mounting is the rotation exp([μ×]) exp([θ₀×]) = exp([(μ + θ₀ + ½ μ×θ₀ + …)×]):
+        # φ₀ − Ĉ(μ + θ₀) = ½ Ĉ μ×θ₀, uncorrelated with μ and θ₀, of covariance
+        # ¼ Ĉ Σ_k var(μ_k) [e_k×] P_θ [e_k×]ᵀ Ĉᵀ (3.5″ for 40′ and 10′: small against the
+        # rate row's noise, hundreds of σ where the increment row pins φ − Ĉ(μ + θ))
+        bch = sum(t.p0_diag[mu][k] * skew(e) @ p_th @ skew(e).T
+                  for k, e in enumerate(jnp.eye(3)))
         p = p.at[phi, phi].set(a + jnp.diag(t.p0_diag[phi]) + 0.25 * turned
+                               + 0.25 * c_s_n @ bch @ c_s_n.T
                                + jnp.eye(3) * (1e-3 * ARCSEC) ** 2)
         p = p.at[phi, mu].set(c_s_n @ p_mu).at[mu, phi].set(p_mu @ c_s_n.T)
         p = p.at[phi, th].set(c_s_n @ p_th).at[th, phi].set(p_th @ c_s_n.T)

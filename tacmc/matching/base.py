@@ -51,5 +51,10 @@ class Channel(NamedTuple):
     noise_cross: Callable[[Context], Array] | None = None
     # (3,) ∂z/∂Δ: the row of a master-data latency residual Δ (None: no latency row)
     delay_row: Callable[[Context], Array] | None = None
+    # the channel as a delayed-state measurement (filter.rate_h=increment): (layout, slave
+    # q_s^n, master q_m^n, C_{s0}^m, state x) ↦ (r (3,), G (3, n)), a residual r ≈ G (x_true
+    # − x) + noise evaluated at the state estimate x; the engine measures r at this epoch's
+    # prior minus r at the previous epoch's posterior (None: no such form)
+    increment: Callable | None = None
     needs_master_imu: bool = False  # reads the master's increments (not from a platform)
     description: str = ""

@@ -15,13 +15,25 @@ the state as w_φ = −Ĉ∫n_g (and, through the tilt, w_δv = −[f^n×]Ĉ∫n
 flexure's driving noise η (density q_θ) is in z_ω through θ̇_mean − θ̇_k =
 −(1/T)∫η(s)(s − t_{k−1})ds and in w_θ̇ ≈ ∫η, w_θ ≈ ∫η(t_k − s)ds. Hence C = E[e⁻ vᵀ]:
 C_φ = −Ĉ diag(q_g), C_δv = −[f^n×]Ĉ diag(q_g) T/2, C_θ̇ = −diag(q_θ) T/2, C_θ = −diag(q_θ) T²/6.
+
+Increment form (``rate_h = "increment"``, docs/filter.md): the increments of both IMUs over
+the interval, as integrated by the two INSs, measured as the change of the slave's attitude
+against master × the estimated mounting,
+
+    r(x̂) = φ-angle(Ĉ_s^n, Ĉ_m^n C_{s0}^m exp([μ̂×]) exp([θ̂×])) − φ̂ ≈ G (x − x̂) − φ_m
+    G = [0, I, −D̂ exp(−[θ̂×]) J_r(μ̂), −D̂ J_r(θ̂), 0 | 0, 0],  D̂ = Ĉ_m^n C_{s0}^m exp([μ̂×]) exp([θ̂×])
+    ν_k = r_k(x̂⁻_k) − r_{k−1}(x̂⁺_{k−1}) = G_k e⁻_k − G_{k−1} e⁺_{k−1} − (φ_m,k − φ_m,k−1)
+
+The slave gyro's noise is in φ only (the slave's increments are the input of the state's
+propagation), the master's over the interval is the noise; the engine eliminates
+e⁺_{k−1} = Φ⁻¹(e⁻_k − w_k) (:func:`delayed_state`).
 """
 
 from __future__ import annotations
 
 import jax.numpy as jnp
 
-from tacmc.frames.rotation import skew
+from tacmc.frames.rotation import attitude_error, exp_so3, quat_to_dcm, right_jacobian, skew
 from tacmc.matching.base import Channel, Context, Rows
 from tacmc.truth import flexure
 
@@ -55,6 +67,41 @@ def noise_cross(lay, tun, c_s_n, f_n, dt):
     return c
 
 
+def increment(lay, slave_q, master_q, c_s0_m, x):
+    """(r (3,), G (3, n)): the slave attitude q_s^n against master q_m^n × the mounting
+    estimated in x, less x's φ, and its Jacobian in the true state at x (``rate_h=increment``).
+
+    With C_s^n = (I − [φ×])⁻¹Ĉ_s^n, Ĉ_m^n = (I − [φ_m×]) C_m^n and the true mounting
+    exp([μ×]) exp([θ×]) = exp([μ̂×]) exp([θ̂×]) exp([b×]), b = exp(−[θ̂×]) J_r(μ̂) δμ
+    + J_r(θ̂) δθ to first order: r = (φ − φ̂) − D̂ b − φ_m. Linearised at the estimate, not
+    at zero: the ½ α × (α × ω) of a 40′ mounting is ten times the master's noise over an
+    interval, the error of the estimate is not."""
+    c_s_n = quat_to_dcm(slave_q)
+    mu, th = x[lay.sl("mu")], x[lay.sl("theta")]
+    e_th = exp_so3(th)
+    d = quat_to_dcm(master_q) @ c_s0_m @ exp_so3(mu) @ e_th
+    r = attitude_error(c_s_n, d) - x[lay.sl("phi")]
+    g = jnp.zeros((3, lay.n))
+    g = g.at[:, lay.sl("phi")].set(jnp.eye(3))
+    g = g.at[:, lay.sl("mu")].set(-d @ e_th.T @ right_jacobian(mu))
+    g = g.at[:, lay.sl("theta")].set(-d @ right_jacobian(th))
+    return r, g
+
+
+def delayed_state(r_now, g_now, r_prev, g_prev, phi, qd, r_master, x_prior):
+    """The increment-form row as an ordinary measurement of the prior state with noise
+    correlated to the process noise (Brown & Hwang's delayed-state measurement).
+
+    ν = r_now − r_prev = G_k e⁻ − G_{k−1} e⁺_{k−1} + n with e⁻ = Φ e⁺_{k−1} + w, hence
+    ν = (G_k − A) e⁻ + A w + n, A = G_{k−1} Φ⁻¹: H = G_k − A, R = A Q_d Aᵀ + R_m,
+    C = E[e⁻ (A w + n)ᵀ] = Q_d Aᵀ. Returns (z, H, R, C) with z = ν + H x̂⁻, so that a filter's
+    z − H x̂⁻ is ν. Exact for the linear model: e⁺_{k−1} and the earlier rows' noise are
+    independent of w and n."""
+    a = jnp.linalg.solve(phi.T, g_prev.T).T
+    h = g_now - a
+    return (r_now - r_prev) + h @ x_prior, h, a @ qd @ a.T + jnp.diag(r_master), qd @ a.T
+
+
 def _rows(ctx: Context) -> Rows:
     z, h = measure(ctx.lay, ctx.out, ctx.dt, ctx.c_s0_m, ctx.paper_h)
     return Rows(z, h, ctx.tuning.r["rate"], lambda x: h @ x)
@@ -67,5 +114,5 @@ def _delay_row(ctx: Context):
 CHANNEL = Channel("rate", _rows,
                   noise_cross=lambda ctx: noise_cross(ctx.lay, ctx.tuning, ctx.c_s_n, ctx.f_n,
                                                       ctx.dt),
-                  delay_row=_delay_row, needs_master_imu=True,
+                  delay_row=_delay_row, increment=increment, needs_master_imu=True,
                   description="slave − mapped master angular rate, slave axes (rad/s)")

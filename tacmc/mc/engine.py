@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import jax.scipy.linalg
 import numpy as np
 
 from tacmc import chain, filters, matching, results
@@ -34,11 +35,12 @@ from tacmc.frames.rotation import (
     rotvec_to_quat,
     skew,
 )
+from tacmc.matching.rate import delayed_state
 from tacmc.mc import batch, programs
 from tacmc.mc.study import layout_of, validate_study
 from tacmc.schema import Study
-from tacmc.truth import flexure
-from tacmc.units import ARCMIN
+from tacmc.truth import flexure, mounting
+from tacmc.units import ARCMIN, DEG
 
 DELAY_FEEDBACK_S = 1e-3  # σ of the latency residual below which Δ̂ is fed back (s)
 
@@ -48,6 +50,9 @@ class FilterCarry(NamedTuple):
     v_prev: jax.Array  # slave velocity at the previous epoch (m/s) for f^n
     w_prev: jax.Array  # master body rate at the previous epoch (rad/s), for ω̇
     delay_hat: jax.Array  # s: the latency the filter reads its slave data with (0 without)
+    # per channel, for the increment form (filter.rate_h=increment): its (r, G) at the last
+    # epoch's posterior (tacmc.matching.rate.increment); None for the other channels
+    prev: tuple = ()
 
 
 class Histories(NamedTuple):
@@ -91,6 +96,10 @@ def build(study: Study, record=None):
     if fc.shared_noise != "all":
         tun = tun._replace(shared_gyro=jnp.zeros(3), shared_accel=jnp.zeros(3))
     channels = matching.channels_of(matching.scheme_channels(fc))
+    # channels measured in increment form: a delayed-state row (tacmc.matching.rate)
+    incr = tuple(fc.rate_h == "increment" and c.increment is not None for c in channels)
+    c_s0_m_nominal = mounting.nominal(jnp.asarray(cfg.errors.nominal_mounting_deg,
+                                                  dtype=jnp.float64) * DEG)
     r0 = jnp.asarray(cfg.errors.lever_arm_m, dtype=jnp.float64)  # the surveyed arm
     r_surveyed = r0 if fc.lever_arm_compensation else jnp.zeros(3)  # the arm compensated
     # the paper's rate row has a φ column: feeding φ back leaves z_ω unchanged, so φ stays
@@ -121,8 +130,12 @@ def build(study: Study, record=None):
             p0 = p0.at[dv, dv].add(a @ p_dr @ a.T).at[dv, dr].set(a @ p_dr)
             p0 = p0.at[dr, dv].set(p_dr @ a.T)
         p0 = p0 * p0_scale2
-        return FilterCarry(filt.init(jnp.zeros(lay.n), p0, n_meas), c.slave_ins.v, c.node.w_m,
-                           jnp.zeros(()))
+        x0 = jnp.zeros(lay.n)
+        # the master's first sample is its initial solution (tacmc.chain: the delay line's)
+        prev = tuple(chan.increment(lay, c.slave_ins.q, c.master_ins.q, c_s0_m_nominal, x0)
+                     if inc else None for chan, inc in zip(channels, incr, strict=True))
+        return FilterCarry(filt.init(x0, p0, n_meas), c.slave_ins.v, c.node.w_m,
+                           jnp.zeros(()), prev)
 
     def epoch_model(real, fcar: FilterCarry, out: chain.EpochOutput):
         """The error model and the scheme's measurements of one epoch."""
@@ -132,7 +145,7 @@ def build(study: Study, record=None):
         f_n = (v - fcar.v_prev) / dt - earth.gravity_n(llh) + jnp.cross(2 * w_ie + w_en, v)
         phi_m = error_model.transition(lay, f_n, w_ie + w_en, c_s_n, flex_disc, dt)
         qd = error_model.process_noise(lay, tun.q, c_s_n, flex_disc, dt) \
-            if plugin.covariance else None
+            if plugin.covariance or any(incr) else None
         c_s0_m = real.mount.c_s0_m
         master_rate = c_s0_m @ out.slave_rate if platform_master else out.master_rate
         if lay.has("delay"):  # the slave's data read Δ̂ late: the rows see Δ − Δ̂
@@ -144,21 +157,31 @@ def build(study: Study, record=None):
         ctx = matching.Context(lay, out_m, dt, c_s0_m, r0, master_rate, fcar.w_prev,
                                (v - fcar.v_prev) / dt, c_s_n, f_n, fc.lever_arm_compensation,
                                fc.model == "integrated", paper_h, large, tun)
+        with_cross = fc.shared_noise != "none" or any(incr)
+        x_prior = phi_m @ fcar.state.x
         zs, hs, rs, cs, hfuns = [], [], [], [], []
-        for chan in channels:
+        for chan, inc, prev in zip(channels, incr, fcar.prev, strict=True):
+            if inc:  # the delayed-state row, as a row of the prior with correlated noise
+                r_now, g_now = chan.increment(lay, out_m.slave_q, out_m.master_q, c_s0_m,
+                                              x_prior)
+                z, h, r, cc = delayed_state(r_now, g_now, *prev, phi_m, qd,
+                                                          tun.r["rate_increment"], x_prior)
+                zs.append(z), hs.append(h), rs.append(r), cs.append(cc)
+                hfuns.append(lambda x, h=h: h @ x)
+                continue
             rows = chan.measure(ctx)
-            h, r = rows.h, rows.r
+            h, r = rows.h, jnp.diag(rows.r)
             if lay.has("delay"):
                 a = chan.delay_row(ctx)
                 h = h.at[:, lay.sl("delay")].set(a[:, None])
-                r = r + jit2 * a**2
+                r = r + jnp.diag(jit2 * a**2)
                 hfuns.append(lambda x, h=h: h @ x)
             else:
                 hfuns.append(rows.hx)
             zs.append(rows.z), hs.append(h), rs.append(r)
-            if fc.shared_noise != "none":
+            if with_cross:
                 cs.append(chan.noise_cross(ctx) if chan.noise_cross is not None
-                          else jnp.zeros((lay.n, 3)))
+                          and fc.shared_noise != "none" else jnp.zeros((lay.n, 3)))
         if large:
             def fx(x):
                 return error_model.propagate_large(lay, x, phi_m, f_n, w_ie + w_en, c_s_n, dt)
@@ -167,12 +190,13 @@ def build(study: Study, record=None):
                 return phi_m @ x
         return base.EpochModel(
             out.t, phi_m, qd, fx, jnp.concatenate(zs), jnp.concatenate(hs),
-            jnp.diag(jnp.concatenate(rs)),
+            jax.scipy.linalg.block_diag(*rs),
             lambda x: jnp.concatenate([hf(x) for hf in hfuns]),
-            None if fc.shared_noise == "none" else jnp.concatenate(cs, axis=1),
+            jnp.concatenate(cs, axis=1) if with_cross else None,
             c_s0_m.T @ master_rate, f_n, c_s_n), master_rate
 
     def filter_epoch(real, fcar: FilterCarry, c: chain.Carry, out: chain.EpochOutput):
+        e_out = out
         e, master_rate = epoch_model(real, fcar, out)
         res = filt.step(fcar.state, e)
         if record is not None:
@@ -220,13 +244,18 @@ def build(study: Study, record=None):
         c = c._replace(slave_ins=ins)
         out = out._replace(slave_v=ins.v, slave_q=ins.q)
         s = s._replace(x=x)
+        # the increment rows' residual at this posterior, after the feedback: the next
+        # epoch's row differences against it
+        prev = tuple(chan.increment(lay, ins.q, e_out.master_q, real.mount.c_s0_m, x)
+                     if inc else None
+                     for chan, inc in zip(channels, incr, strict=True))
         err = s.x - _truth_state(lay, real, c, out, r_surveyed,
                                  delay_s - delay_hat)
         sigma = jnp.sqrt(jnp.diag(s.p))
         # the KF's factor of its final P (the update's, or the hold-off check's)
         ne = kalman.nees(err, s.p) if chol_p is None else kalman.nees_factor(err, chol_p)
         ne = jnp.where(s.diverged, jnp.nan, ne)  # a diverged realisation has no NEES
-        return (FilterCarry(s, ins.v, master_rate, delay_hat), c, err, sigma, ne, aux)
+        return (FilterCarry(s, ins.v, master_rate, delay_hat, prev), c, err, sigma, ne, aux)
 
     class Carry(NamedTuple):
         real: chain.Realisation

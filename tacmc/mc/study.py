@@ -39,7 +39,7 @@ def validate_study(s: Study) -> Study:
     from tacmc.filters import tuning
 
     allowed = {"misalignment": {"small", "large"},
-               "rate_h": {"nominal", "paper"}, "model": {"rigid", "integrated"},
+               "rate_h": {"nominal", "paper", "increment"}, "model": {"rigid", "integrated"},
                "feedback": {"closed", "open"},
                "tuning": set(tuning.PRESETS), "shared_noise": {"none", "flexure", "all"}}
     for key, values in allowed.items():
@@ -78,6 +78,19 @@ def validate_study(s: Study) -> Study:
         raise ConfigError(f"filter.rate_h='paper': the paper's rate-row H needs a rate channel, "
                           f"which filter.matching={f.matching!r} does not have; use "
                           f"filter.rate_h=nominal or a matching with rate")
+    if f.rate_h == "increment":
+        why = None
+        if "rate" not in names:
+            why = f"needs a rate channel, which filter.matching={f.matching!r} does not have"
+        elif not (plugin.cross_covariance and plugin.covariance):
+            why = (f"its row has noise correlated with the process noise, which "
+                   f"filter.name={f.name!r} does not carry")
+        elif f.misalignment != "small":
+            why = "its row is linear in φ: needs filter.misalignment=small"
+        elif f.delay_state:
+            why = "its row has no latency column: needs filter.delay_state=false"
+        if why:
+            raise ConfigError(f"filter.rate_h='increment': {why}; use filter.rate_h=nominal")
     if f.model == "integrated" and "velocity" not in names:
         raise ConfigError(f"filter.model='integrated': the integrated flexure + lever-arm model "
                           f"acts on the velocity row, which filter.matching={f.matching!r} does "

@@ -1,0 +1,70 @@
+"""The rate channel's increment form (filter.rate_h=increment): a delayed-state row.
+
+``delayed_state`` turns ν_k = G_k x_k − G_{k−1} x_{k−1} + n_k into a row of the prior with
+noise correlated to the process noise; checked here against the posterior of the joint
+Gaussian of every draw (no recursion), and in the chain against the nominal row.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from tacmc.filters import kalman as kf
+from tacmc.matching.rate import delayed_state
+
+
+def test_delayed_state_row_equals_the_joint_gaussian_posterior():
+    """x_k = Φ x_{k−1} + w_k (4 states, random Φ, Q_d of rank 2), z_k = G_k x_k −
+    G_{k−1} x_{k−1} + n_k (2 rows, new G every step): the KF with the row from
+    ``delayed_state`` ends with the mean and covariance of x_K given z_1..z_K obtained by
+    conditioning the joint Gaussian of x_0, w_1..K, n_1..K directly."""
+    rng = np.random.default_rng(3)
+    n, m, steps = 4, 2, 6
+    phi = np.eye(n) + 0.3 * rng.normal(size=(n, n))
+    b = rng.normal(size=(n, 2))
+    qd = b @ b.T  # singular, like the mounting's zero process noise
+    rn = np.diag([0.05, 0.2])
+    p0 = np.diag([1.0, 2.0, 0.5, 1.5])
+    gs = [rng.normal(size=(m, n)) for _ in range(steps + 1)]
+    # draws: x_0 (n), w_1..K (n each), n_1..K (m each)
+    dim = n + steps * n + steps * m
+    cov = np.zeros((dim, dim))
+    cov[:n, :n] = p0
+    for k in range(steps):
+        i = n + k * n
+        cov[i:i + n, i:i + n] = qd
+        j = n + steps * n + k * m
+        cov[j:j + m, j:j + m] = rn
+    xs = [np.eye(n, dim)]
+    for k in range(steps):
+        w = np.zeros((n, dim))
+        w[:, n + k * n:n + (k + 1) * n] = np.eye(n)
+        xs.append(phi @ xs[-1] + w)
+    zs = []
+    for k in range(1, steps + 1):
+        v = np.zeros((m, dim))
+        v[:, n + steps * n + (k - 1) * m:n + steps * n + k * m] = np.eye(m)
+        zs.append(gs[k] @ xs[k] - gs[k - 1] @ xs[k - 1] + v)
+    zz, xx = np.vstack(zs), xs[-1]
+    draw = rng.multivariate_normal(np.zeros(dim), cov)
+    z_obs = zz @ draw
+    pxz = xx @ cov @ zz.T
+    szz = zz @ cov @ zz.T
+    post_p = xx @ cov @ xx.T - pxz @ np.linalg.solve(szz, pxz.T)
+    post_x = pxz @ np.linalg.solve(szz, z_obs)
+
+    # the filter: residuals r = G(x − x̂) + …, so r_k(x̂⁻) − r_{k−1}(x̂⁺) is the innovation
+    s = kf.init(jnp.zeros(n), jnp.asarray(p0))
+    x_post_prev = np.zeros(n)
+    for k in range(1, steps + 1):
+        prior = kf.predict(s, jnp.asarray(phi), jnp.asarray(qd))
+        x_pr = np.asarray(prior.x)
+        nu = z_obs[(k - 1) * m:k * m] - gs[k] @ x_pr + gs[k - 1] @ x_post_prev
+        z, h, r, c = delayed_state(jnp.asarray(nu), jnp.asarray(gs[k]), jnp.zeros(m),
+                                   jnp.asarray(gs[k - 1]), jnp.asarray(phi), jnp.asarray(qd),
+                                   jnp.asarray(np.diag(rn)), jnp.asarray(x_pr))
+        s = kf.update(prior, z, h, r, c)[0]
+        x_post_prev = np.asarray(s.x)
+    np.testing.assert_allclose(np.asarray(s.p), post_p, rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(s.x), post_x, rtol=1e-8, atol=1e-10)
