@@ -68,3 +68,34 @@ def test_delayed_state_row_equals_the_joint_gaussian_posterior():
         x_post_prev = np.asarray(s.x)
     np.testing.assert_allclose(np.asarray(s.p), post_p, rtol=1e-8, atol=1e-12)
     np.testing.assert_allclose(np.asarray(s.x), post_x, rtol=1e-8, atol=1e-10)
+
+
+def test_increment_row_keeps_phi_honest_where_the_nominal_row_does_not():
+    """The matched study of experiments/consistency.py (21 states, slave biases drawn per
+    realisation, no flexure-induced arm), vel_rate, 64 × 120 s: with rate_h=increment every
+    φ axis ends with RMS/σ in [0.8, 1.25] (measured 1.07, 1.14, 0.92); the nominal row
+    leaves it (φ_z 0.48: the slave gyro noise counted in the rate row as well as in φ).
+    64 realisations: ±9 % (1σ) on each ratio."""
+    import importlib.util
+    from pathlib import Path
+
+    from tacmc.mc import engine
+
+    path = Path(__file__).resolve().parents[2] / "experiments" / "consistency.py"
+    spec = importlib.util.spec_from_file_location("consistency", path)
+    cons = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cons)
+    ratios = {}
+    for rate_h in ("increment", "nominal"):
+        s = engine.Study()
+        c = s.chain
+        c.duration_s = 120.0
+        c.sensors.slave_imu = "paper_slave_random"
+        c.errors.mu_arcmin, c.errors.mu_sigma_arcmin = [0.0] * 3, [5.0] * 3
+        c.errors.flexure_sigma_arcmin, c.errors.flexure_lever_arm = [5.0] * 3, False
+        s.filter.bias_states, s.filter.rate_h, s.filter.chunk_s = True, rate_h, 60.0
+        r = engine.run(s, 64, 0, progress=False)
+        assert not r["diverged"].any()
+        ratios[rate_h] = cons.measure(r)["ratio"][3:6]
+    assert np.all((ratios["increment"] >= 0.8) & (ratios["increment"] <= 1.25)), ratios
+    assert np.any((ratios["nominal"] < 0.8) | (ratios["nominal"] > 1.25)), ratios
