@@ -53,6 +53,11 @@ class Tuning(NamedTuple):
     shared_gyro: Array
     shared_accel: Array
     flexure_shared: bool
+    # P₀'s arcsecond-level parts of φ₀ (½ Ĉ μ×θ₀; the 0.49″ turn between the two navigation
+    # frames): true for every model, resolved only by the increment-form rate row
+    # (filter.rate_h=increment), which pins φ − Ĉ(μ + θ) to the master's noise; left out
+    # elsewhere, where they move nothing measurable, so that published figures keep their bits
+    p0_second_order: bool = False
 
 
 def _bias_p0(lay: Layout, spec: sensors.ImuSpec):
@@ -121,7 +126,8 @@ def physical(lay: Layout, cfg, dt: float, filt=None) -> Tuning:
     # δv₀: the slave starts from the master's velocity + the rigid lever-arm velocity
     # φ₀ also holds the turn between the master's navigation frame and the slave's own, at
     # the lever arm's distance: |r₀|/R_e (0.49″ for 15 m)
-    frame = (np.linalg.norm(ec.lever_arm_m) / earth.A) ** 2
+    fine = filt is not None and filt.rate_h == "increment"
+    frame = (np.linalg.norm(ec.lever_arm_m) / earth.A) ** 2 if fine else 0.0
     p0 = [flex_arm_v2 + 1e-3**2, att_error_var(cfg) + frame, mu_var + floor, sig**2 + floor,
           (beta * sig) ** 2 + floor]
     tau_b = 60.0
@@ -164,7 +170,8 @@ def physical(lay: Layout, cfg, dt: float, filt=None) -> Tuning:
          "attitude": jnp.asarray(r_att), "specific_force": jnp.asarray(r_sf)}
     return Tuning(jnp.asarray(np.concatenate(p0)), True, q, r,
                   jnp.asarray(np.asarray(s_spec.gyro_arw, dtype=float) ** 2),
-                  jnp.asarray(np.asarray(s_spec.accel_vrw, dtype=float) ** 2), True)
+                  jnp.asarray(np.asarray(s_spec.accel_vrw, dtype=float) ** 2), True,
+                  p0_second_order=fine)
 
 
 PRESETS = {"paper": paper, "physical": physical}
@@ -190,11 +197,12 @@ def initial_covariance(lay: Layout, t: Tuning, c_s_n) -> Array:
         # φ₀ − Ĉ(μ + θ₀) = ½ Ĉ μ×θ₀, uncorrelated with μ and θ₀, of covariance
         # ¼ Ĉ Σ_k var(μ_k) [e_k×] P_θ [e_k×]ᵀ Ĉᵀ (3.5″ for 40′ and 10′: small against the
         # rate row's noise, hundreds of σ where the increment row pins φ − Ĉ(μ + θ))
-        bch = sum(t.p0_diag[mu][k] * skew(e) @ p_th @ skew(e).T
-                  for k, e in enumerate(jnp.eye(3)))
-        p = p.at[phi, phi].set(a + jnp.diag(t.p0_diag[phi]) + 0.25 * turned
-                               + 0.25 * c_s_n @ bch @ c_s_n.T
-                               + jnp.eye(3) * (1e-3 * ARCSEC) ** 2)
+        p_phi = a + jnp.diag(t.p0_diag[phi]) + 0.25 * turned
+        if t.p0_second_order:
+            bch = sum(t.p0_diag[mu][k] * skew(e) @ p_th @ skew(e).T
+                      for k, e in enumerate(jnp.eye(3)))
+            p_phi = p_phi + 0.25 * c_s_n @ bch @ c_s_n.T
+        p = p.at[phi, phi].set(p_phi + jnp.eye(3) * (1e-3 * ARCSEC) ** 2)
         p = p.at[phi, mu].set(c_s_n @ p_mu).at[mu, phi].set(p_mu @ c_s_n.T)
         p = p.at[phi, th].set(c_s_n @ p_th).at[th, phi].set(p_th @ c_s_n.T)
     return p

@@ -43,8 +43,12 @@ from tacmc.schema import Study
 from tacmc.truth import flexure, mounting
 from tacmc.units import ARCMIN, DEG
 
-# blocks of realisations advanced together in the chunk program (experiment: SIMD lanes)
-_WORK_BLOCKS = int(__import__("os").environ.get("TACMC_WORK_BLOCKS", "0"))
+# Blocks of 16 realisations the chunk program advances together, as one vmap of
+# WORK_BLOCKS × 16 lanes (the block stays the unit of reproducibility: results are
+# bit-identical for any number of work blocks, tested; 8 against 1: 6.66, 6.76 s against
+# 7.41, 7.08 s per 30 s chunk of 1000 realisations, alternated on the idle 2-core machine,
+# `python experiments/lanes.py --n 1000 --duration 90 --chunk 30 --work 1,8 --rounds 2`)
+WORK_BLOCKS = 8
 
 DELAY_FEEDBACK_S = 1e-3  # σ of the latency residual below which Δ̂ is fed back (s)
 
@@ -308,11 +312,22 @@ class Engine(NamedTuple):
     epoch_model: object
 
 
-def device_programs(eng: Engine, n_store: int):
+def work_blocks(n_per_device: int, most: int = WORK_BLOCKS) -> int:
+    """Blocks advanced together on a device holding ``n_per_device`` blocks: a power of two,
+    at most ``most``, and at most half the blocks (so that the loop over groups of blocks
+    runs at least twice: XLA inlines a loop of trip count 1 and fuses it differently)."""
+    w = 1
+    while w * 2 <= min(most, n_per_device // 2):
+        w *= 2
+    return w
+
+
+def device_programs(eng: Engine, n_store: int, n_work: int = 1):
     """The two functions :func:`run` compiles for each device (through
     :func:`tacmc.mc.programs.lifted`): ``init_all(base_key, block_ids)`` draws and initialises
     the blocks' realisations; ``chunk(carry, j0)`` advances them from epoch j0 by
-    ``n_store × store_every`` epochs, returning (carry, Histories of the stored epochs)."""
+    ``n_store × store_every`` epochs, ``n_work`` blocks at a time (their number a multiple of
+    it), returning (carry, Histories of the stored epochs)."""
 
     def init_all(key, local_ids):
         return batch.map_blocks(eng.init_one, key, local_ids)
@@ -320,21 +335,24 @@ def device_programs(eng: Engine, n_store: int):
     def chunk(carry, j0):
         blocked = jax.tree.map(lambda x: x.reshape((-1, batch.BLOCK) + x.shape[1:]), carry)
         fn = jax.vmap(lambda c: eng.advance_one(c, j0, n_store))
-        out = jax.lax.map(fn, blocked, batch_size=_WORK_BLOCKS or None)
+        out = jax.lax.map(fn, blocked, batch_size=n_work if n_work > 1 else None)
         return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
 
     return init_all, chunk
 
 
 def run(study: Study, n_realisations: int, seed: int = 0, progress: bool | str = True,
-        histories: bool = True) -> dict:
+        histories: bool = True, work: int = WORK_BLOCKS) -> dict:
     """Run a study; return NumPy arrays: t_s (T_s,), err/sigma (N, T_s, n), nees (N, T_s),
     diverged (N,), realisation (N,), plus quantities, compile/run wall times.
 
     ``histories=False``: the per-realisation histories are not kept; each chunk is reduced
     as it arrives (:class:`tacmc.results.StreamingSummary`), so memory is bounded by one
     chunk whatever the duration, and the result has ``summary`` (its ``finish()``) instead
-    of ``err``, ``sigma`` and ``nees``."""
+    of ``err``, ``sigma`` and ``nees``.
+
+    ``work``: at most this many blocks of realisations advanced together per device (speed
+    only: the results do not depend on it)."""
     eng = build(study)
     fc = study.filter
     n_epochs = eng.chain.n_epochs
@@ -355,12 +373,15 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool | str =
     # at least two blocks per device: XLA inlines a loop of trip count 1, and the
     # different fusion changes the last bits (measured)
     n_pad = max(-len(ids_np) % ndev, 2 * ndev - len(ids_np))
+    # and to a multiple of the work blocks per device
+    n_work = work_blocks((len(ids_np) + n_pad) // ndev, work)
+    n_pad += -((len(ids_np) + n_pad) // ndev) % n_work * ndev
     ids_np = np.concatenate([ids_np, ids_np[-1] + 1 + np.arange(n_pad)])
     groups = np.split(ids_np, ndev)
     base = jax.random.key(seed)
     t_start = time.perf_counter()
 
-    init_all, chunk = device_programs(eng, n_store)
+    init_all, chunk = device_programs(eng, n_store, n_work)
 
     # The configuration's numbers are arguments of the compiled programs (tacmc.mc.programs):
     # a sweep cell that differs from an earlier one only in numbers reuses its program.
@@ -412,6 +433,7 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool | str =
     wall = time.perf_counter() - t_start
     common = {"realisation": idx, "quantities": quantities, "dof": eng.layout.n,
               "wall_s": wall, "first_chunk_s": compile_s, "n_blocks": len(ids_np),
+              "work_blocks": n_work,
               "devices": ndev,
               # the chunk program came from an earlier cell and was not compiled again
               "program_reused": reused and programs.traces(chunk_prog.compiled) == n_traced}
