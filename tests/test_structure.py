@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1] / "tacmc"
 # bottom modules); the edge of the package (cli, the commands) may import anything. results
 # (tables, statistics, storage) comes before mc: the engine reduces each chunk with the
 # results' streaming statistics as it arrives
-BOTTOM = ["tacmc", "tacmc.units", "tacmc.schema"]
+BOTTOM = ["tacmc", "tacmc.units", "tacmc.schema", "tacmc.registry"]
 STAGES = ["tacmc.frames", "tacmc.truth", "tacmc.sensors", "tacmc.nav", "tacmc.chain",
           "tacmc.matching", "tacmc.filters", "tacmc.results", "tacmc.mc", "tacmc.report",
           "tacmc.cli", "tacmc.gather", "tacmc.__main__"]

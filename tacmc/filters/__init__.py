@@ -16,30 +16,15 @@ pick it up from :data:`FILTERS`.
 from __future__ import annotations
 
 import dataclasses
-import importlib
-import pkgutil
 
 from tacmc.filters.base import Filter
+from tacmc.registry import discover
 from tacmc.schema import ConfigError
 
 _NOT_FILTERS = {"base", "kalman", "sigma_point", "error_model", "tuning"}
 
 
-def _discover() -> dict:
-    found = {}
-    for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
-        if info.name in _NOT_FILTERS:
-            continue
-        mod = importlib.import_module(f"{__name__}.{info.name}")
-        f = getattr(mod, "FILTER", None)
-        if isinstance(f, Filter):
-            if f.name in found:
-                raise RuntimeError(f"two filters named {f.name!r}")
-            found[f.name] = f
-    return found
-
-
-FILTERS: dict[str, Filter] = _discover()
+FILTERS: dict[str, Filter] = discover(__name__, __path__, "FILTER", Filter, _NOT_FILTERS)
 
 
 def get(name: str) -> Filter:

@@ -13,29 +13,13 @@ adding a channel is one new module here plus its R in :mod:`tacmc.filters.tuning
 
 from __future__ import annotations
 
-import importlib
-import pkgutil
 from pathlib import Path
 
 from tacmc.matching.base import Channel, Context, Rows  # noqa: F401
+from tacmc.registry import discover
 from tacmc.schema import ConfigError
 
-
-def _discover() -> dict:
-    found = {}
-    for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
-        if info.name == "base":
-            continue
-        mod = importlib.import_module(f"{__name__}.{info.name}")
-        ch = getattr(mod, "CHANNEL", None)
-        if isinstance(ch, Channel):
-            if ch.name in found:
-                raise RuntimeError(f"two matching channels named {ch.name!r}")
-            found[ch.name] = ch
-    return found
-
-
-CHANNELS: dict[str, Channel] = _discover()
+CHANNELS: dict[str, Channel] = discover(__name__, __path__, "CHANNEL", Channel, {"base"})
 
 
 SCHEMES_DIR = Path(__file__).resolve().parents[2] / "conf" / "matching"
