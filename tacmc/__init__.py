@@ -19,88 +19,13 @@ persistent compilation cache are set by :func:`setup_process`, which the entry p
 (``python -m tacmc``, its job processes, :func:`run`) before JAX starts computing.
 """
 
-import os as _os
-
 import jax as _jax
 
+# float64 throughout: a float32 latitude resolves only ~0.4 m, and the inverse-pair checks
+# need ~1e-9 rad
 _jax.config.update("jax_enable_x64", True)
 
-# what setup_process did in this process (None: not called)
-PROCESS: dict | None = None
-
-
-def _host_cpus() -> int:
-    """CPUs this process may run on (the SLURM / cgroup allocation, not the whole node)."""
-    try:
-        return len(_os.sched_getaffinity(0)) or 1
-    except (AttributeError, OSError):  # pragma: no cover - platforms without affinity
-        return _os.cpu_count() or 1
-
-
-def _cache_dir() -> str | None:
-    import hashlib
-    import platform
-
-    env = _os.environ.get("TACMC_COMPILATION_CACHE")
-    if env == "0":
-        return None
-    if env:
-        return env
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next((ln for ln in f if ln.startswith("model name")), "")
-    except OSError:
-        cpu = platform.processor()
-    key = hashlib.sha256(f"{cpu}|{platform.machine()}|{_jax.__version__}".encode()).hexdigest()
-    return _os.path.join(_os.path.expanduser("~"), ".cache", "tacmc", "jax",
-                         f"{platform.node()}-{key[:12]}")
-
-
-def setup_process(host_devices: int | None = None, cache: bool = True) -> dict:
-    """Prepare this process for tacmc's Monte Carlo runs; call before JAX computes anything.
-
-    * The host CPU is split into one XLA device per CPU this process may use (its affinity,
-      e.g. a SLURM allocation), so the engine runs realisations on every core:
-      ``host_devices``, else ``TACMC_HOST_DEVICES``, else the CPU count; 1 or 0 leaves
-      ``XLA_FLAGS`` alone. A job process (submitit, SLURM, a subprocess) inherits the flags
-      its parent built for the parent's CPUs; ``TACMC_XLA_FLAGS_BASE`` keeps the flags as
-      they were before tacmc added to them, so every process derives its own count. XLA
-      reads the flags when JAX first computes: if that has happened already, the split
-      cannot apply and a warning says so.
-    * A persistent compilation cache per machine (``~/.cache/tacmc/jax/<host>-<cpu hash>``,
-      thresholds 0 so small programs are cached too; a CPU cache is never shared between
-      machines); ``TACMC_COMPILATION_CACHE=0`` turns it off, any other value is the
-      directory.
-
-    Idempotent; returns what it did (also in :data:`PROCESS`)."""
-    global PROCESS
-    if PROCESS is not None:
-        return PROCESS
-    import warnings
-
-    base = _os.environ.setdefault("TACMC_XLA_FLAGS_BASE", _os.environ.get("XLA_FLAGS", ""))
-    if host_devices is None:
-        host_devices = int(_os.environ.get("TACMC_HOST_DEVICES") or _host_cpus())
-    flags = base
-    if host_devices > 1 and "xla_force_host_platform_device_count" not in base:
-        flags = f"{base} --xla_force_host_platform_device_count={host_devices}".strip()
-    _os.environ["XLA_FLAGS"] = flags
-    cache_dir = _cache_dir() if cache else None
-    if cache_dir:
-        _jax.config.update("jax_compilation_cache_dir", cache_dir)
-        _jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
-        _jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    applied = True
-    if host_devices > 1 and _jax.default_backend() == "cpu":
-        have = _jax.local_device_count()
-        applied = have == host_devices or "xla_force_host_platform_device_count" in base
-        if not applied:
-            warnings.warn(f"tacmc.setup_process: JAX had started before the host could be "
-                          f"split into {host_devices} devices; running on {have} "
-                          "(call it before any JAX computation)", stacklevel=2)
-    PROCESS = {"host_devices": host_devices, "xla_flags": flags, "applied": applied,
-               "compilation_cache": cache_dir}
-    return PROCESS
+from tacmc.process import setup_process  # noqa: E402,F401
 
 
 def __getattr__(name):  # the library API, imported on first use (it pulls in Hydra)

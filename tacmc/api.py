@@ -94,10 +94,10 @@ def run(overrides=(), out=None, progress: bool = False, quiet: bool = True) -> R
     temporary directory. ``quiet``: keep the command line's summary off stdout. Prepares the
     process first (:func:`tacmc.setup_process`: one XLA device per core, compilation cache),
     with a warning if JAX had already started."""
-    import tacmc
     from tacmc.cli import app as cli
+    from tacmc.process import setup_process
 
-    tacmc.setup_process()
+    setup_process()
     app, study = compose(overrides)
     app.progress = "auto" if progress else "never"
     out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="tacmc-run-"))

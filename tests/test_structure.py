@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1] / "tacmc"
 # bottom modules); the edge of the package (cli, the commands) may import anything. results
 # (tables, statistics, storage) comes before mc: the engine reduces each chunk with the
 # results' streaming statistics as it arrives
-BOTTOM = ["tacmc", "tacmc.units", "tacmc.schema", "tacmc.registry"]
+BOTTOM = ["tacmc", "tacmc.units", "tacmc.schema", "tacmc.registry", "tacmc.process"]
 STAGES = ["tacmc.frames", "tacmc.truth", "tacmc.sensors", "tacmc.nav", "tacmc.chain",
           "tacmc.matching", "tacmc.filters", "tacmc.results", "tacmc.mc", "tacmc.report",
           "tacmc.cli", "tacmc.gather", "tacmc.__main__"]
@@ -98,6 +98,10 @@ def test_the_cycle_finder_finds_cycles():
 
 def test_no_import_cycle():
     g = graph()
+    # the package root is a facade: besides its bottom part (float64, the version) it
+    # re-exports the Python API lazily (tacmc.run, tacmc.load); modules that import the
+    # root import that bottom part, so the facade's lazy edges are left out
+    g["tacmc"] = {m for m in g["tacmc"] if m in BOTTOM or m == "tacmc.process"}
     # the package root's own set-up imports nothing of tacmc; a package __init__ that
     # re-exports its submodules is an edge package → submodule, never back
     cycle = find_cycle(g)

@@ -256,8 +256,7 @@ def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None,
 
     import numpy as np
 
-    import tacmc
-    from tacmc import report, results
+    from tacmc import process, report, results
     from tacmc.mc import engine
 
     inputs = input_digests(app) if inputs is None else inputs
@@ -290,7 +289,7 @@ def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None,
         "diverged_realisations": diverged[:1000],
         "jax_env": {"xla_flags": os.environ.get("XLA_FLAGS", ""),
                     "compilation_cache": jax.config.jax_compilation_cache_dir,
-                    "host_devices_applied": (tacmc.PROCESS or {}).get("applied"),
+                    "host_devices_applied": (process.state() or {}).get("applied"),
                     "pid": os.getpid()}})
     results.write_run(out_dir, real_df, ts_df, prov)
     table = report.comparison_table(real_df, by=None)
