@@ -21,13 +21,9 @@ import sys
 from pathlib import Path
 
 from tacmc import report
+from tacmc.report import paper
 
-PAPER = {  # Table 1, arcmin (the table's header says degrees; the text says arcmin)
-    False: {"mu_x": 39.5, "mu_y": 5.5, "mu_z": 12.8, "theta_x": 42.6, "theta_y": 3.4,
-            "theta_z": 13.7},
-    True: {"mu_x": 2.4, "mu_y": 3.8, "mu_z": 0.02, "theta_x": 0.34, "theta_y": 1.7,
-           "theta_z": 1.4},
-}
+PAPER = paper.TABLE1  # Table 1, arcmin (tacmc.report.paper)
 
 
 def sweep(out: Path, n: int, extra: list[str]) -> None:

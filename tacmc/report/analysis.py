@@ -31,6 +31,7 @@ import numpy as np
 import pandas as pd
 
 from tacmc import results as R
+from tacmc.report import paper
 from tacmc.report.honesty import (
     NEES_T_MIN_S,
     VERDICT_GROUPS,
@@ -723,12 +724,17 @@ def cell_summary(
             rr = real.loc[real["run_dir"].isin(runs)]
         else:
             rr = real_by_key.get(tuple(key[: len(by)]), real.iloc[:0])
+        cell = {c: rr[c].iloc[0] for c in cell_columns(rr)} if len(rr) else {}
+        published = paper.table1(cell)
         for q in qs:
             _, factor = display_unit(q, unit)
             r = g[g["quantity"] == q]
             last = r.sort_values("t_s").iloc[-1] if len(r) else None
             row[f"{q}_rms"] = math.nan if last is None else float(last["rms"]) / factor
             row[f"{q}_sigma"] = math.nan if last is None else float(last["sigma"]) / factor
+            # the paper's one run where the cell is the paper's (arcmin)
+            row[f"{q}_paper"] = (published[q] * ARCMIN / factor
+                                 if published and q in published else math.nan)
         v = honesty_verdict(g)
         ratios = list(v.ratios.values())
         row["verdict"] = v.verdict

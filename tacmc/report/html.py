@@ -153,7 +153,8 @@ def comparison(
 ) -> str:
     """The wide comparison table, one ``<tr class="cell">`` per row of ``summary`` (see
     :func:`tacmc.report.analysis.cell_summary`): the cell's keys, the final RMS over σ of each
-    μ, θ, φ axis (tinted when RMS/σ leaves ``band``), verdict, diverged, settling, wall time."""
+    μ, θ, φ axis (tinted when RMS/σ leaves ``band``; where the cell is the paper's, the
+    paper's one-run figure under it), verdict, diverged, settling, wall time."""
     keys = list(by) + (["run"] if "run" in summary.columns else [])
     groups: dict = {}
     for q in quantities:
@@ -184,8 +185,11 @@ def comparison(
             if not np.isfinite(rms) and not np.isfinite(sig):
                 tds.append(f'<td class="{cls}">–</td>')
                 continue
+            pub = r.get(f"{q}_paper", math.nan)
+            pub = (f'<span class="sig paper">paper {fmt_sig(pub)}</span>'
+                   if pub is not None and np.isfinite(pub) else "")
             tds.append(f'<td class="{cls}"{title}><span class="rms">{fmt_sig(rms)}</span>'
-                       f'<span class="sig">σ {fmt_sig(sig)}</span></td>')
+                       f'<span class="sig">σ {fmt_sig(sig)}</span>{pub}</td>')
         v = str(r["verdict"])
         vcls = v if v in VERDICT_CLASSES else "undetermined"
         tds.append(f'<td class="verdict"><span class="badge v-{vcls}">{esc(v)}</span>'
