@@ -7,6 +7,13 @@ program per chunk length, called in a host loop that prints progress. Per realis
 decimated histories (every ``store_every_s``) of the estimation error, the filter σ and
 NEES leave the program; the chain's per-IMU-step state never does.
 
+Each filter epoch, the engine builds the error model and the scheme's measurements as one
+:class:`tacmc.filters.base.EpochModel` (Φ, Q_d, z, H, R from the channels of
+:mod:`tacmc.matching`) and hands it to the filter's ``step`` (:mod:`tacmc.filters`); it then
+feeds δv and φ back into the slave INS (closed loop) and compares the estimate with truth.
+It knows no filter and no channel by name. Blocks of realisations are advanced up to
+``WORK_BLOCKS`` at a time (speed only).
+
 Estimation error e = x̂ − x with x the true error state: δv and φ of the slave INS against
 truth (after feedback, when closed-loop), μ, θ, θ̇ from the simulation, ε, ∇ the slave's
 true gyro / accelerometer bias (constant + Markov) in body axes.
