@@ -20,6 +20,24 @@ def _host_cpus() -> int:
         return _os.cpu_count() or 1
 
 
+def env_int(name: str, default: int, lo: int, hi: int) -> int:
+    """The integer environment variable ``name`` (``default`` when unset or empty), checked
+    to lie in [lo, hi]; :class:`tacmc.schema.ConfigError` naming it otherwise."""
+    from tacmc.schema import ConfigError
+
+    text = _os.environ.get(name, "").strip()
+    if not text:
+        return default
+    try:
+        v = int(text)
+    except ValueError:
+        v = None
+    if v is None or not lo <= v <= hi:
+        raise ConfigError(f"environment variable {name}={text!r}: must be an integer in "
+                          f"[{lo}, {hi}]")
+    return v
+
+
 def _cache_dir() -> str | None:
     import hashlib
     import platform
@@ -55,7 +73,8 @@ def setup_process(host_devices: int | None = None, cache: bool = True) -> dict:
       machines); ``TACMC_COMPILATION_CACHE=0`` turns it off, any other value is the
       directory.
 
-    Idempotent; returns what it did (also :func:`state`)."""
+    Idempotent; returns what it did (also :func:`state`). A malformed ``TACMC_*`` variable
+    raises :class:`tacmc.schema.ConfigError` naming it."""
     global PROCESS
     if PROCESS is not None:
         return PROCESS
@@ -63,7 +82,8 @@ def setup_process(host_devices: int | None = None, cache: bool = True) -> dict:
 
     base = _os.environ.setdefault("TACMC_XLA_FLAGS_BASE", _os.environ.get("XLA_FLAGS", ""))
     if host_devices is None:
-        host_devices = int(_os.environ.get("TACMC_HOST_DEVICES") or _host_cpus())
+        # more devices than 4 per CPU only pads a run with dropped realisations
+        host_devices = env_int("TACMC_HOST_DEVICES", _host_cpus(), 0, 4 * _host_cpus())
     flags = base
     if host_devices > 1 and "xla_force_host_platform_device_count" not in base:
         flags = f"{base} --xla_force_host_platform_device_count={host_devices}".strip()

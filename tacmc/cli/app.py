@@ -474,6 +474,9 @@ def one_line(exc: BaseException) -> str:
 def _check_output_dir(setting: str, path: str) -> None:
     """The nearest existing ancestor of ``path`` must be a writable directory (a temp file
     is created and removed there: nothing else is written)."""
+    if not str(path).strip():
+        raise ConfigError(f"{setting}={path!r}: empty (the tables would land in the current "
+                          "folder); allowed: a directory path")
     p = Path(path).absolute()
     anc = p
     while not anc.exists() and anc != anc.parent:
@@ -684,10 +687,18 @@ def entry(argv: list | None = None) -> None:
     logging.getLogger("jax").setLevel(logging.WARNING)
     import tacmc
 
-    tacmc.setup_process()  # before JAX starts: the host's devices, the compilation cache
     try:
+        tacmc.setup_process()  # before JAX starts: the host's devices, the compilation cache
+        from tacmc.mc import batch  # noqa: F401  (TACMC_BLOCK checked before anything runs)
+
         preflight(sys.argv[1:] if argv is None else list(argv))
     except ConfigError as e:
         _bad(str(e))
     if argv is None:
-        main()
+        try:
+            main()
+        except KeyboardInterrupt:
+            print("tacmc: interrupted: complete cells are kept (each with its manifest.json); "
+                  "the cell that was running wrote no partial table; run the same command "
+                  "again to finish", file=sys.stderr)
+            sys.exit(130)

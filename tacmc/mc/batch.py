@@ -12,13 +12,14 @@ always sits at lane ``i mod B`` beside the same neighbours: bit-identical in any
 
 from __future__ import annotations
 
-import os
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-BLOCK = int(os.environ.get("TACMC_BLOCK", "16"))  # realisations per vmapped block
+from tacmc.process import env_int
+
+# realisations per vmapped block, the unit of reproducibility
+BLOCK = env_int("TACMC_BLOCK", 16, 1, 1024)
 
 
 def realisation_key(base_key, i):

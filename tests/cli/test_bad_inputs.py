@@ -99,6 +99,7 @@ CASES = [
      "filter.options.weights", "retrain"),
     ("unknown feedback", "filter.feedback=half", "filter.feedback", "['closed', 'open']"),
     ("sweep syntax without -m", "mc.n_realisations=1,2", "mc.n_realisations", "-m"),
+    ("empty run directory", "hydra.run.dir=", "hydra.run.dir", "a directory path"),
     ("unparsable override", "chain.duration_s=[1,", "chain.duration_s", "key=value"),
     ("bad value in a later sweep cell", "-m chain.filter_rate_hz=10,30", "chain.filter_rate_hz",
      "sweep cell #1"),

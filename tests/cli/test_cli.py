@@ -204,3 +204,40 @@ def test_summary_prints_never_for_a_convergence_that_did_not_happen(tmp_path, mo
     assert [rows[f"mu_{a}"][col] for a in "xyz"] == ["never"] * 3
     assert rows["theta_z"][col] == "1"
     assert not any("inf" in cell for r in rows.values() for cell in r)
+
+
+@pytest.mark.parametrize("name,value", [("TACMC_HOST_DEVICES", "abc"),
+                                        ("TACMC_HOST_DEVICES", "100000"),
+                                        ("TACMC_BLOCK", "0"), ("TACMC_BLOCK", "sixteen")])
+def test_a_bad_environment_variable_stops_with_one_line(tmp_path, name, value):
+    env = {**os.environ, name: value}
+    p = subprocess.run([sys.executable, "-m", "tacmc", "mc=smoke",
+                        f"hydra.run.dir={tmp_path / 'run'}"], cwd=tmp_path, env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2, p.stderr[-2000:]
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and f"environment variable {name}={value!r}" in lines[0], lines
+    assert "Traceback" not in p.stderr and not (tmp_path / "run").exists()
+
+
+def test_sigint_says_what_was_kept_and_how_to_resume(tmp_path):
+    """Ctrl-C during a sweep: one line, exit 130, the finished cell kept, no traceback."""
+    import signal
+    import time
+
+    from tacmc import results
+
+    sweep = tmp_path / "sweep"
+    p = subprocess.Popen([sys.executable, "-m", "tacmc", "-m", "chain.duration_s=4,60",
+                          "filter.chunk_s=2", "mc.n_realisations=2", f"hydra.sweep.dir={sweep}"],
+                         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while not results.is_complete(sweep / "0"):
+        assert p.poll() is None and time.monotonic() < deadline
+        time.sleep(0.1)
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err[-2000:]
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err
+    assert "tacmc: interrupted: complete cells are kept" in err
+    assert results.is_complete(sweep / "0") and not results.is_complete(sweep / "1")
