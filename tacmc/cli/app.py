@@ -112,8 +112,9 @@ def _check_mc(mc: McConfig) -> None:
     n = mc.n_realisations
     if not isinstance(n, int) or isinstance(n, bool) or n < 1:
         raise ConfigError(f"mc.n_realisations={n!r}: must be an integer >= 1")
-    if not isinstance(mc.seed, int) or isinstance(mc.seed, bool) or mc.seed < 0:
-        raise ConfigError(f"mc.seed={mc.seed!r}: must be an integer >= 0")
+    if not isinstance(mc.seed, int) or isinstance(mc.seed, bool) or not 0 <= mc.seed < 2**63:
+        # the base key is jax.random.key(seed): a signed 64-bit integer
+        raise ConfigError(f"mc.seed={mc.seed!r}: must be an integer in [0, 2**63 - 1]")
 
 
 def validate_app(app: AppConfig, study: Study) -> None:

@@ -147,7 +147,20 @@ class Options:
 
 
 def validate(study, o: Options, lay) -> None:
-    check(study, o.weights)
+    """The file loads, was trained for this study's filter, and its shapes fit the study:
+    17 features in, n·m gains out, a σ schedule of n states."""
+    from tacmc import matching
+
+    net = check(study, o.weights)
+    m = 3 * len(matching.scheme_channels(study.filter))
+    n_in, n_out = net.weights[0][0].shape[0], net.weights[-1][0].shape[-1]
+    want = {"features in": (n_in, N_FEATURES), "gains out": (n_out, lay.n * m),
+            "σ schedule states": (net.sigma.shape[-1], lay.n)}
+    for what, (have, need) in want.items():
+        if have != need:
+            raise ConfigError(f"filter.options.weights={o.weights!r}: the network's {what} "
+                              f"is {have}, this study needs {need}; allowed: retrain with "
+                              "`python -m tacmc.cli.train_nnkf` for this filter")
 
 
 def build(study, o: Options, lay):

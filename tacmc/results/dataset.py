@@ -371,6 +371,13 @@ def read_dataset(path, table: str = "realisations", columns=None, filter=None):
         raise ValueError(f"table: {table!r} is not one of {sorted(TABLES)}")
     path = Path(path)
     m = read_manifest(path)
+    listed = [f["path"] for f in m.get("files", {}).get(table, [])]
+    missing = [p for p in listed if not (path / p).is_file()]
+    if missing:
+        raise ValueError(f"{path}: incomplete dataset: {len(missing)} of {len(listed)} "
+                         f"{table} part files listed in {DATASET_MANIFEST} are missing (e.g. "
+                         f"{missing[0]}); allowed: gather it again, `python -m tacmc.gather "
+                         "SWEEP_DIR`")
     types = {"bool": pa.bool_(), "int64": pa.int64(), "double": pa.float64(),
              "string": pa.string()}
     part = None
@@ -389,10 +396,10 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     try:
         out = gather(a.sweep_dir, a.out)
-    except UnsafeOutput as e:
+    except (UnsafeOutput, ValueError, FileNotFoundError) as e:  # what the user asked for
         print(f"tacmc.gather: {e}", file=sys.stderr)
         return 2
-    except (ValueError, OSError) as e:
+    except OSError as e:  # the file system failed
         print(f"tacmc.gather: {e}", file=sys.stderr)
         return 1
     m = read_manifest(out)

@@ -103,3 +103,17 @@ def test_recorded_gain_is_the_kfs_and_a_network_run_is_finite(tmp_path):
     np.testing.assert_allclose(r["sigma"][:, -1], np.broadcast_to(sigma[-1], (2, 15)))
     meta = json.loads(str(np.load(path)["meta"]))
     assert meta["n_layers"] == 3
+
+
+def test_weights_of_the_right_identity_but_wrong_shapes_are_refused(tmp_path):
+    """A file trained for this study's filter but with a network of the wrong output size
+    stops at validation (it would otherwise fail deep inside the traced program)."""
+    study = Study(filter=FilterConfig(matching="vel_rate"))
+    path, *_ = _tiny_weights(tmp_path, study, 15 * 3)  # gains for 3 rows, not 6
+    with pytest.raises(ConfigError, match=r"gains out is 45, this study needs 90"):
+        engine.validate_study(Study(filter=FilterConfig(name="nnkf",
+                                                        options={"weights": str(path)})))
+    (tmp_path / "ok").mkdir()
+    good, *_ = _tiny_weights(tmp_path / "ok", study, 15 * 6)
+    engine.validate_study(Study(filter=FilterConfig(name="nnkf",
+                                                    options={"weights": str(good)})))

@@ -401,3 +401,21 @@ def test_slurm_preset_composes_into_an_sbatch_script(tmp_path):
                                  job_name="tacmc", partition="cpu", cpus_per_task=16,
                                  setup=list(lc.setup))
     assert "#SBATCH --cpus-per-task=16" in script and "export TACMC_HOST_DEVICES" in script
+
+
+def test_a_dataset_with_a_missing_part_file_is_named_not_a_traceback(tmp_path, capsys):
+    """A part file gone from a gathered dataset: reading it says which, and the report
+    stops with that one line instead of an IndexError."""
+    sweep = tmp_path / "sweep"
+    for i in range(2):
+        _fake_run(sweep / str(i), {"scenario": "moored", "matching": f"m{i}"})
+    assert gather.main([str(sweep)]) == 0
+    data = sweep / "dataset"
+    part = next(iter(sorted((data / "realisations").rglob("*.parquet"))))
+    part.unlink()
+    with pytest.raises(ValueError, match=r"incomplete dataset: 1 of 2 realisations part files"):
+        gather.read_dataset(data, "realisations")
+    capsys.readouterr()
+    assert report.main([str(data), "--out", str(tmp_path / "rep")]) == 1
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and "incomplete dataset" in err[0], err
