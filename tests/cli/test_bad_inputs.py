@@ -134,8 +134,38 @@ def run_bad(args: str, tmp_path, capsys):
     return e.value.code, err.splitlines(), files
 
 
-def test_at_least_twenty_kinds():
-    assert len(CASES) >= 20
+def _choice_keys(obj, prefix):
+    """(dotted key, object, field) of every text field of a config dataclass tree."""
+    import dataclasses
+
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if dataclasses.is_dataclass(v):
+            yield from _choice_keys(v, f"{prefix}{f.name}.")
+        elif isinstance(v, str):
+            yield f"{prefix}{f.name}", obj, f.name
+
+
+def _every_choice_key():
+    from tacmc.schema import Study
+
+    return [k for k, _, _ in _choice_keys(Study(), "")]
+
+
+@pytest.mark.parametrize("key", _every_choice_key())
+def test_every_text_setting_refuses_a_value_it_does_not_know(key):
+    """Each text (choice) key of the chain and the filter, set to a value no part of tacmc
+    knows, is refused naming that key — whatever key a later schema adds (the table above
+    holds the kinds chosen by hand; this covers every choice key of the schema)."""
+    from tacmc.mc.study import validate_study
+    from tacmc.schema import ConfigError, Study
+
+    study = Study()
+    obj, name = next((o, n) for k, o, n in _choice_keys(study, "") if k == key)
+    setattr(obj, name, "no_such_choice")
+    with pytest.raises(ConfigError) as e:
+        validate_study(study)
+    assert str(e.value).startswith(f"{key}="), str(e.value)
 
 
 @pytest.mark.parametrize("kind,args,key,allowed", CASES, ids=[c[0] for c in CASES])
