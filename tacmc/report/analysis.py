@@ -295,22 +295,9 @@ def diverged_table(realisations_df: pd.DataFrame, by: Sequence[str] | None = Non
 
 
 def _fmt(v, floatfmt: str) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, (bool, np.bool_)):
-        return "true" if v else "false"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        if math.isnan(v):
-            return ""
-        return format(float(v), floatfmt)
-    try:
-        if pd.isna(v):
-            return ""
-    except (TypeError, ValueError):
-        pass
-    return str(v)
+    from tacmc.report.html import fmt_value
+
+    return fmt_value(v, lambda x: format(x, floatfmt))
 
 
 def _escape(s: str) -> str:

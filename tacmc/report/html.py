@@ -70,26 +70,33 @@ def esc(s) -> str:
     return html.escape(str(s), quote=True)
 
 
-def fmt_sig(v, digits: int = 3) -> str:
-    """``v`` with ``digits`` significant digits: ``8.9 -> "8.90"``, ``1234 -> "1230"``,
-    ``0.012345 -> "0.0123"``; scientific outside [1e-3, 1e6); NaN/None as ``""``; ints and
-    strings unchanged."""
+def fmt_value(v, fmt_float) -> str:
+    """A table cell's text: None and NaN/NA as ``""``, booleans as ``true``/``false``,
+    integers as they are, other floats through ``fmt_float(float)``, anything else ``str``."""
     if v is None:
         return ""
     if isinstance(v, (bool, np.bool_)):
         return "true" if v else "false"
     if isinstance(v, (int, np.integer)):
         return str(int(v))
-    if not isinstance(v, (float, np.floating)):
-        try:
-            if pd.isna(v):
-                return ""
-        except (TypeError, ValueError):
-            pass
-        return str(v)
-    x = float(v)
-    if math.isnan(x):
-        return ""
+    if isinstance(v, (float, np.floating)):
+        return "" if math.isnan(v) else fmt_float(float(v))
+    try:
+        if pd.isna(v):
+            return ""
+    except (TypeError, ValueError):
+        pass
+    return str(v)
+
+
+def fmt_sig(v, digits: int = 3) -> str:
+    """``v`` with ``digits`` significant digits: ``8.9 -> "8.90"``, ``1234 -> "1230"``,
+    ``0.012345 -> "0.0123"``; scientific outside [1e-3, 1e6); NaN/None as ``""``; ints and
+    strings unchanged."""
+    return fmt_value(v, lambda x: _sig(x, digits))
+
+
+def _sig(x: float, digits: int) -> str:
     if math.isinf(x):
         return "inf" if x > 0 else "−inf"
     if x == 0:
