@@ -108,6 +108,25 @@ def _memory_bytes() -> int | None:
         return None
 
 
+# the delay lines of one realisation: master data (quaternion, velocity, rates: 16 floats per
+# IMU sample), the slave's own line when the latency is estimated (9), each held about three
+# times in a scan step (the carry in, the carry out, the updated buffer)
+LINE_COPIES = 3
+
+
+def delay_line_floats(ch, slave_line: bool) -> int:
+    """Floats of the delay lines one realisation carries (:func:`tacmc.sensors.delay.capacity_for`
+    of ``chain.errors.max_delay_s``, as :func:`tacmc.chain.build` sizes them), copies
+    included."""
+    from tacmc.sensors import delay
+
+    h = 1.0 / ch.sensors.imu_rate_hz
+    master = delay.capacity_for(ch.errors.max_delay_s, h)
+    slave = delay.capacity_for(ch.errors.max_delay_s + 1.0 / ch.filter_rate_hz, h) \
+        if slave_line else 4
+    return LINE_COPIES * (16 * master + 9 * slave)
+
+
 def _check_mc(mc: McConfig) -> None:
     n = mc.n_realisations
     if not isinstance(n, int) or isinstance(n, bool) or n < 1:
@@ -123,6 +142,7 @@ def validate_app(app: AppConfig, study: Study) -> None:
     _check_mc(app.mc)
     f, ch = app.filter, app.chain
     from tacmc import matching
+    from tacmc.cli import plausibility
 
     if app.progress not in ("auto", "always", "never"):
         raise ConfigError(f"progress={app.progress!r}: must be one of ['always', 'auto', "
@@ -136,11 +156,25 @@ def validate_app(app: AppConfig, study: Study) -> None:
                           "conf/matching/<name>.yaml listing its channels)")
     t_s = round(min(f.chunk_s, ch.duration_s) / f.store_every_s)  # stored times per chunk
     nq = _states(f)
-    # per realisation: the chunk's histories (×2: device and host copies) and the carried
-    # chain + filter state (P, Φ-sized work arrays, the delay line), ~ (20 nq² + 4000) floats
-    per = (t_s * (2 * nq + 2) * 2 + 20 * nq * nq + 4000) * 8
+    # per realisation: the chunk's histories (×2: device and host copies), the carried
+    # chain + filter state (P, Φ-sized work arrays), ~ (20 nq² + 4000) floats, and the delay
+    # lines sized from chain.errors.max_delay_s (:func:`delay_line_floats`)
+    line = delay_line_floats(ch, f.delay_state)
+    per = (t_s * (2 * nq + 2) * 2 + 20 * nq * nq + 4000 + line) * 8
     need = app.mc.n_realisations * per
     have = _memory_bytes()
+    if have and need > MEMORY_FRACTION * have and line * 8 * app.mc.n_realisations > need / 2:
+        # the delay line is most of it: name the key that sized it
+        width = LINE_COPIES * (16 + (9 if f.delay_state else 0)) * 8  # bytes per IMU sample
+        room = MEMORY_FRACTION * have / app.mc.n_realisations - (per - line * 8)
+        most_s = max(room, 0) / width / ch.sensors.imu_rate_hz
+        raise ConfigError(
+            f"chain.errors.max_delay_s={ch.errors.max_delay_s:g}: the delay line it sizes "
+            f"(max_delay_s × chain.sensors.imu_rate_hz samples per realisation) needs about "
+            f"{need / 2**30:.1f} GiB for {app.mc.n_realisations} realisations, more than "
+            f"{MEMORY_FRACTION:.0%} of this machine's {have / 2**30:.1f} GiB; allowed: at "
+            f"most about {most_s:.3g} s here (it need only exceed chain.errors.delay_s + 4σ "
+            "jitter), or fewer mc.n_realisations")
     if have and need > MEMORY_FRACTION * have:
         raise ConfigError(
             f"mc.n_realisations={app.mc.n_realisations}: one chunk of histories "
@@ -149,17 +183,46 @@ def validate_app(app: AppConfig, study: Study) -> None:
             f"machine's {have / 2**30:.1f} GiB; allowed: at most "
             f"{int(MEMORY_FRACTION * have // per)} realisations at filter.chunk_s="
             f"{f.chunk_s:g} (shorten the chunk, or lower mc.n_realisations)")
+    plausibility.check(app)  # values the models are known not to hold for (its warnings:
+    # preflight)
 
 
-def to_study(cfg) -> tuple[AppConfig, Study]:
-    """Plain objects from a Hydra config, validated (ConfigError names the bad key)."""
+def to_study(cfg, validated: dict | None = None) -> tuple[AppConfig, Study]:
+    """Plain objects from a Hydra config, validated (ConfigError names the bad key).
+
+    ``validated`` (optional, a dict kept across the cells of one command): the cells already
+    validated, by their configuration with ``mc.seed`` set aside — the seed is checked for
+    every cell (:func:`_check_mc`) and read by no other check — so a cell that differs from
+    an earlier one by its seed only is not validated again."""
+    if OmegaConf.get_type(cfg) is not AppConfig:
+        raise _not_schema(_config_name())
     check_keys(cfg)
     app = OmegaConf.to_object(cfg)
     _check_mc(app.mc)
     study = Study(app.chain, app.filter)
+    key = None
+    if validated is not None:
+        key = repr(dataclasses.replace(app, mc=dataclasses.replace(app.mc, seed=0)))
+        if key in validated:
+            return app, study
     validate_study(study)
     validate_app(app, study)
+    if key is not None:
+        validated[key] = True
     return app, study
+
+
+def _config_name() -> str:
+    try:
+        return str(HydraConfig.get().job.config_name)
+    except ValueError:  # pragma: no cover - no Hydra job (the preflight checks first)
+        return "config"
+
+
+def _not_schema(name: str) -> ConfigError:
+    return ConfigError(f"--config-name={name}: the primary config is not built on tacmc's "
+                       "schema; allowed: a config whose defaults list starts with "
+                       "tacmc_schema, as conf/config.yaml's does")
 
 
 def _declared_files(obj, prefix: str) -> dict:
@@ -283,11 +346,13 @@ def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None,
     import jax
 
     diverged = [int(i) for i in r["realisation"][r["diverged"]]]
+    gross = gross_inconsistency(sm["nees"])
     prov = results.provenance(app.mc.n_realisations, r["wall_s"], {
         "config_hash": config_hash(app, inputs), "inputs": inputs, "seed": app.mc.seed,
         "first_chunk_s": r["first_chunk_s"], "program_reused": r.get("program_reused"),
         "diverged": len(diverged),
         "diverged_realisations": diverged[:1000],
+        "nees_final_per_dof": gross,
         "jax_env": {"xla_flags": os.environ.get("XLA_FLAGS", ""),
                     "compilation_cache": jax.config.jax_compilation_cache_dir,
                     "host_devices_applied": (process.state() or {}).get("applied"),
@@ -307,8 +372,30 @@ def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None,
         print(f"tacmc: {len(diverged)} of {app.mc.n_realisations} realisations diverged "
               f"(non-finite estimate or covariance) and are left out of the statistics: "
               f"{shown}")
+    if gross is not None and gross > GROSS_NEES:
+        print(f"tacmc: warning: this filter is grossly inconsistent: its mean NEES at the end "
+              f"is {gross:.3g} × its {int(np.ravel(sm['nees']['dof'])[-1])} degrees of "
+              f"freedom (more than {GROSS_NEES:g} ×; about 1 × when its σ is right): its σ "
+              "does not describe its errors and the table above is no alignment result; "
+              "check the inputs (a model taken beyond where it holds?)")
     print(f"tables: {out_dir}")
     return r
+
+
+# a cell whose mean NEES ends above this many times its degrees of freedom is flagged
+GROSS_NEES = 100.0
+
+
+def gross_inconsistency(nees: dict) -> float | None:
+    """The mean NEES at the last stored time over its degrees of freedom (None when no
+    finite NEES was stored): 1 for a filter whose σ describes its errors."""
+    import numpy as np
+
+    mean = np.ravel(np.asarray(nees.get("mean", []), dtype=float))
+    dof = np.ravel(np.asarray(nees.get("dof", 1), dtype=float))
+    if mean.size == 0 or not np.isfinite(mean[-1]) or dof[-1] <= 0:
+        return None
+    return float(mean[-1] / dof[-1])
 
 
 def other_code_note(run_dir: Path) -> str | None:
@@ -343,7 +430,6 @@ def _bad(msg: str):
 @hydra.main(version_base=None, config_path=CONF_DIR, config_name="config")
 def main(cfg) -> None:
     import tacmc
-    from tacmc import results
 
     tacmc.setup_process()  # no-op where the job's callback or the entry point did it
     logging.getLogger("jax").setLevel(logging.WARNING)  # not the TPU-probe chatter
@@ -358,6 +444,27 @@ def main(cfg) -> None:
         k = k.lstrip("+~")
         swept[k] = _swept_value(cfg, k, v)
     out_dir = Path(hc.runtime.output_dir)
+    from tacmc.results.lock import CellBusy, cell_lock
+
+    try:
+        with cell_lock(out_dir):
+            _run_cell(app, study, out_dir, swept)
+    except CellBusy as e:
+        print(f"tacmc: {e}", file=sys.stderr)
+        sys.exit(BUSY_EXIT)
+    except OSError as e:
+        print(f"tacmc: cannot write the results: {e}", file=sys.stderr)
+        sys.exit(3)
+
+
+BUSY_EXIT = 4  # exit status of a run that found its cell folder held by another run
+
+
+def _run_cell(app: AppConfig, study: Study, out_dir: Path, swept: dict) -> None:
+    """Skip the cell in ``out_dir`` when complete for this configuration, else clean and
+    compute it (the caller holds the cell's lock)."""
+    from tacmc import results
+
     inputs = input_digests(app)
     h, seed, n = config_hash(app, inputs), app.mc.seed, app.mc.n_realisations
     if results.complete_for(out_dir, h, seed, n, expected_rows(app)):
@@ -373,11 +480,7 @@ def main(cfg) -> None:
     if (out_dir / results.MANIFEST_FILE).exists():
         print(f"tacmc: {out_dir}: results there are incomplete or of another configuration; "
               "recomputing")
-    try:
-        run(app, study, out_dir, swept)
-    except OSError as e:
-        print(f"tacmc: cannot write the results: {e}", file=sys.stderr)
-        sys.exit(3)
+    run(app, study, out_dir, swept, inputs)
 
 
 # --------------------------------------------------------------------------------------
@@ -496,8 +599,9 @@ def _check_output_dir(setting: str, path: str) -> None:
                           "allowed: a path inside a writable directory")
 
 
-def _task_config(cfg: DictConfig) -> DictConfig:
-    task = copy.deepcopy(cfg)
+def _task_config(cfg: DictConfig, in_place: bool = False) -> DictConfig:
+    """``cfg`` without its Hydra node: a copy, or ``cfg`` itself with the node removed."""
+    task = cfg if in_place else copy.deepcopy(cfg)
     with open_dict(task):
         del task["hydra"]
     return task
@@ -515,7 +619,9 @@ def job_output_dir(cfg: DictConfig, num: int | None = None) -> Path:
             cfg.hydra.job.id = num
     hc = HydraConfig.instance()
     orig = hc.cfg
-    hc.set_config(cfg)  # what ${hydra:...} in a directory reads
+    # what ${hydra:...} in a directory reads (set_config would deep-copy the config first: a
+    # tenth of a second per cell; the resolver only reads it)
+    hc.cfg = cfg
     try:
         if num is None:
             where = str(cfg.hydra.run.dir)
@@ -600,10 +706,52 @@ def planned_cell_dirs(master: DictConfig) -> list | None:
     return [d if d.is_absolute() else sweep / d for d in rel]
 
 
+def _is_group(loader, override) -> bool:
+    """Whether the override selects a config group (Hydra's own test in its defaults list)."""
+    return (not isinstance(override.value(), dict)
+            and loader.repository.group_exists(override.key_or_group))
+
+
+class _Composer:
+    """Every cell of a sweep, composed as :meth:`ConfigLoader.load_sweep_config` composes it,
+    but the defaults list and the merge of the config files done once per distinct choice of
+    config groups: a cell is a copy of its groups' composition with its value overrides
+    applied the way Hydra applies them (after the groups, in command-line order), its
+    ``hydra.overrides.task`` and ``hydra.job.override_dirname`` set as Hydra sets them. A cell
+    that overrides a Hydra key, or whose group choice Hydra would treat otherwise, is composed
+    by Hydra itself."""
+
+    def __init__(self, loader, parser, master: DictConfig) -> None:
+        self.loader, self.parser, self.master = loader, parser, master
+        self.base: dict = {}
+
+    def cell(self, overrides: list) -> DictConfig:
+        from hydra._internal.config_loader_impl import ConfigLoaderImpl, get_overrides_dirname
+
+        parsed = self.parser.parse_overrides(overrides)
+        if any(o.is_hydra_override() or o.is_sweep_override() for o in parsed):
+            return self.loader.load_sweep_config(self.master, list(overrides))
+        groups = [o for o in parsed if _is_group(self.loader, o)]
+        values = [o for o in parsed if not _is_group(self.loader, o)]
+        key = tuple(o.input_line for o in groups)
+        if key not in self.base:
+            self.base[key] = self.loader.load_sweep_config(self.master, list(key))
+        cfg = copy.deepcopy(self.base[key])
+        ConfigLoaderImpl._apply_overrides_to_config(values, cfg)
+        job = cfg.hydra.job
+        with open_dict(cfg.hydra):
+            cfg.hydra.overrides.task = [o.input_line for o in parsed]
+            job.override_dirname = get_overrides_dirname(
+                overrides=parsed, kv_sep=job.config.override_dirname.kv_sep,
+                item_sep=job.config.override_dirname.item_sep,
+                exclude_keys=job.config.override_dirname.exclude_keys)
+        return cfg
+
+
 def sweep_cells(loader, parser, master: DictConfig) -> list:
     """``[(overrides, cfg)]`` of every cell of the multirun ``master`` (its sweeper params
-    and task overrides split as the basic sweeper splits them, in job order); ConfigError
-    naming the cell whose composition fails."""
+    and task overrides split as the basic sweeper splits them, in job order; each composed
+    by :class:`_Composer`); ConfigError naming the cell whose composition fails."""
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
 
     params = [f"{k}={v}" for k, v in (master.hydra.sweeper.get("params") or {}).items()]
@@ -613,38 +761,87 @@ def sweep_cells(loader, parser, master: DictConfig) -> list:
         (batch,) = BasicSweeper.split_arguments(parsed, None)
     except Exception as e:  # noqa: BLE001
         raise ConfigError(one_line(e)) from None
+    composer = _Composer(loader, parser, master)
     cells = []
     for i, ov in enumerate(batch):
         try:
-            cells.append((list(ov), loader.load_sweep_config(master, list(ov))))
+            cells.append((list(ov), composer.cell(list(ov))))
         except Exception as e:  # noqa: BLE001
             raise ConfigError(f"{one_line(e)} (sweep cell #{i}: {' '.join(ov)})") from None
     return cells
 
 
-def preflight(argv: list) -> int:
+def _search_path(args):
+    """The config search path Hydra builds for ``python -m tacmc`` with these arguments: the
+    package's ``conf`` (or ``--config-path``, as Hydra resolves it for :func:`main`), with
+    ``--config-dir`` in front. ConfigError for a folder that is not there."""
+    from hydra._internal.utils import create_automatic_config_search_path
+    from hydra.core.config_search_path import SearchPathQuery
+
+    primary = args.config_path or CONF_DIR
+    if args.config_path and os.path.isabs(args.config_path) and not os.path.isdir(primary):
+        raise ConfigError(f"--config-path={args.config_path}: no such directory; allowed: the "
+                          "folder that holds the primary config")
+    path = create_automatic_config_search_path(None, main.__module__, primary)
+    if args.config_dir is not None:
+        extra = os.path.abspath(args.config_dir)
+        if not os.path.isdir(extra):
+            raise ConfigError(f"--config-dir={args.config_dir}: no such directory; allowed: a "
+                              "folder of config files (conf/-like groups)")
+        path.prepend(provider="command-line", path=f"file://{extra}",
+                     anchor=SearchPathQuery(provider="schema"))
+    return path
+
+
+def _yaml_problem(exc: BaseException) -> str | None:
+    """One line naming the config file and the place where a YAML file does not parse."""
+    import yaml
+
+    e = exc
+    while e is not None and not isinstance(e, yaml.YAMLError):
+        e = e.__cause__ or e.__context__
+    if e is None:
+        return None
+    mark = getattr(e, "problem_mark", None) or getattr(e, "context_mark", None)
+    where = f"{mark.name}, line {mark.line + 1}, column {mark.column + 1}" if mark else "?"
+    what = getattr(e, "problem", None) or _first_line(e)
+    return f"{where}: not a YAML config ({what}); allowed: a YAML mapping of keys"
+
+
+def preflight(argv: list, warn=None) -> int:
     """Compose and validate every cell that ``argv`` (the command line after ``python -m
-    tacmc``) will run, and check the output directories (writable; in a sweep, a folder of
-    its own for every cell: :func:`check_cell_dirs`). Raises ConfigError (one line) on the
-    first problem; returns the number of cells checked, 0 when Hydra handles the command
-    itself (``--help``, ``--cfg``, ``--info``, shell completion, another config dir)."""
-    from hydra import initialize_config_dir
-    from hydra._internal.utils import get_args_parser
+    tacmc``) will run — with the config search path of the command (``--config-dir``,
+    ``--config-path``, ``--config-name``) — and check the output directories (writable; in a
+    sweep, a folder of its own for every cell: :func:`check_cell_dirs`). Raises ConfigError
+    (one line) on the first problem; returns the number of cells checked, 0 when Hydra handles
+    the command itself (``--help``, ``--cfg``, ``--info``, shell completion).
+
+    Values the models barely hold for (:func:`tacmc.cli.plausibility.check`) are passed to
+    ``warn`` (default: printed on stderr), each once with the cells it concerns."""
+    from hydra import version
+    from hydra._internal.hydra import Hydra
+    from hydra._internal.utils import detect_task_name, get_args_parser
     from hydra.core.global_hydra import GlobalHydra
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from hydra.core.utils import setup_globals
     from hydra.types import RunMode
+
+    from tacmc.cli import plausibility
 
     try:
         args = get_args_parser().parse_args(argv)
     except SystemExit:  # argparse's own error: let Hydra print it
         return 0
     if (args.help or args.hydra_help or args.info or args.cfg or args.shell_completion
-            or args.config_path or args.config_dir or args.experimental_rerun):
+            or args.experimental_rerun):
         return 0
     mode = RunMode.MULTIRUN if args.multirun else RunMode.RUN
     GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=CONF_DIR, version_base=None, job_name="tacmc"):
+    try:
+        # as hydra.main sets them up for main(): version base, job name, search path
+        version.setbase(None)
+        Hydra.create_main_hydra2(task_name=detect_task_name(None, main.__module__),
+                                 config_search_path=_search_path(args))
         setup_globals()
         loader = GlobalHydra.instance().config_loader()
         parser = OverridesParser.create(config_loader=loader)
@@ -657,29 +854,56 @@ def preflight(argv: list) -> int:
             master = loader.load_configuration(args.config_name or "config", args.overrides,
                                                mode)
         except Exception as e:  # noqa: BLE001 - Hydra / OmegaConf composition errors
-            raise ConfigError(one_line(e)) from None
+            msg = _yaml_problem(e) or one_line(e)
+            if "must be a DictConfig" in msg:
+                msg = (f"--config-name={args.config_name or 'config'}: the primary config is "
+                       "not a mapping of keys; allowed: a YAML mapping (as conf/config.yaml)")
+            raise ConfigError(msg) from None
+        if OmegaConf.get_type(master) is not AppConfig:
+            raise _not_schema(args.config_name or "config")
         if mode == RunMode.RUN:
             _check_output_dir("hydra.run.dir", str(master.hydra.run.dir))
             cells = [([], master)]
         else:
             _check_output_dir("hydra.sweep.dir", str(master.hydra.sweep.dir))
-            cells = sweep_cells(loader, parser, master)
-        for i, (ov, cfg) in enumerate(cells):
             try:
-                to_study(_task_config(cfg))
+                cells = sweep_cells(loader, parser, master)
+            except ConfigError as e:
+                raise ConfigError(_yaml_problem(e.__context__) or str(e)) from None
+        validated: dict = {}
+        warnings: dict = {}  # message -> the cells it concerns
+        dirs, dir_error = [], None
+        for i, (ov, cfg) in enumerate(cells):
+            if mode == RunMode.MULTIRUN and dir_error is None:
+                try:
+                    dirs.append(job_output_dir(cfg, i))
+                except Exception as e:  # noqa: BLE001 - an interpolation that does not resolve
+                    dir_error = ConfigError(f"hydra.sweep.subdir: {one_line(e)}")
+            try:
+                # each cell's config is its own copy, used no further: no copy of it here
+                app, _ = to_study(_task_config(cfg, in_place=True), validated)
+                for w in plausibility.check(app):
+                    warnings.setdefault(w, []).append(i)
             except ConfigError as e:
                 where = f" (sweep cell #{i}: {' '.join(ov)})" if ov else ""
                 raise ConfigError(f"{e}{where}") from None
             except Exception as e:  # noqa: BLE001 - e.g. a missing mandatory value
                 raise ConfigError(one_line(e)) from None
         if mode == RunMode.MULTIRUN:
-            try:
-                dirs = [job_output_dir(cfg, i) for i, (_, cfg) in enumerate(cells)]
-            except Exception as e:  # noqa: BLE001 - an interpolation that does not resolve
-                raise ConfigError(f"hydra.sweep.subdir: {one_line(e)}") from None
+            if dir_error is not None:
+                raise dir_error
             check_cell_dirs(master, cells, dirs)
             _remember(master, dirs)
-    GlobalHydra.instance().clear()
+    finally:
+        GlobalHydra.instance().clear()
+    for w, where in warnings.items():
+        if mode == RunMode.MULTIRUN and len(cells) > 1:
+            shown = ", ".join(f"#{i}" for i in where[:10]) + (" ..." if len(where) > 10 else "")
+            w = f"{w} (sweep cell{'s' if len(where) > 1 else ''} {shown})"
+        if warn is None:
+            print(f"tacmc: warning: {w}", file=sys.stderr)
+        else:
+            warn(w)
     return len(cells)
 
 

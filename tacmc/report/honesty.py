@@ -23,6 +23,7 @@ RATIO_BAND = (0.8, 1.25)  # honest final RMS/σ
 NEES_T_MIN_S = 20.0  # the NEES is judged from this stored time on
 NEES_FRACTION = 0.9  # ... and must lie inside its band at this share of those times
 SETTLE_WITHIN = 0.1  # settled: within 10 % of the final RMS
+GROSS_NEES = 100.0  # a final mean NEES above this many times its dof: grossly inconsistent
 VERDICTS = ("honest", "overconfident", "conservative", "undetermined")
 
 VERDICT_RULE = (
@@ -30,7 +31,8 @@ VERDICT_RULE = (
     "lies inside its χ² 95 % band at ≥ 90 % of the stored times from 20 s on. "
     "overconfident: some final RMS/σ > 1.25, or the NEES is outside its band at more than "
     "10 % of those times and at least as often above as below it (the filter's σ is too "
-    "small). "
+    "small), or the final mean NEES exceeds 100 times its degrees of freedom (grossly "
+    "inconsistent, at any run length). "
     "conservative: not overconfident, and some final RMS/σ < 0.8 or the NEES is outside "
     "its band mostly below it (σ too large). undetermined: every RMS/σ in [0.8, 1.25] but no "
     "NEES stored from 20 s on, or no RMS/σ at all."
@@ -88,6 +90,16 @@ def nees_shares(ts_cell: pd.DataFrame, t_min: float = NEES_T_MIN_S) -> tuple:
     return float(inside.mean()), float(above.mean()), float(below.mean()), n
 
 
+def final_nees_per_dof(ts_cell: pd.DataFrame) -> float:
+    """The mean NEES at the last stored time over its degrees of freedom (NaN when not
+    stored): about 1 when the filter's σ describes its errors."""
+    if not {"nees_mean", "nees_dof"} <= set(ts_cell.columns) or ts_cell.empty:
+        return math.nan
+    last = ts_cell.loc[ts_cell["t_s"] == ts_cell["t_s"].max()].iloc[0]
+    m, dof = float(last["nees_mean"]), float(last["nees_dof"])
+    return m / dof if math.isfinite(m) and dof > 0 else math.nan
+
+
 def honesty_verdict(
     ts_cell: pd.DataFrame,
     groups: Sequence[str] = VERDICT_GROUPS,
@@ -108,7 +120,9 @@ def honesty_verdict(
       ``fraction`` of those times, else *above* if it was above at least as often as below,
       else *below*;
     * **overconfident** if some RMS/σ > 1.25 or the NEES is above (σ too small: the filter
-      believes it knows more than it does) — this wins over everything else;
+      believes it knows more than it does), or the final mean NEES exceeds ``GROSS_NEES``
+      (100) times its dof, at any run length (the reason then starts "grossly
+      inconsistent") — this wins over everything else;
     * **conservative** otherwise, if some RMS/σ < 0.8 or the NEES is below (σ too large);
     * **honest** if every RMS/σ lies in [0.8, 1.25] and the NEES is inside;
     * **undetermined** if every RMS/σ lies in the band but no NEES was stored from ``t_min``
@@ -128,7 +142,8 @@ def honesty_verdict(
     r = np.array(list(ratios.values()), dtype=float)
     high = bool(r.size and r.max() > hi_r)
     low = bool(r.size and r.min() < lo_r)
-    if high or nees == "above":
+    gross = final_nees_per_dof(ts_cell)
+    if high or nees == "above" or gross > GROSS_NEES:
         verdict = "overconfident"
     elif low or nees == "below":
         verdict = "conservative"
@@ -138,6 +153,8 @@ def honesty_verdict(
         verdict = "undetermined"
 
     parts = []
+    if gross > GROSS_NEES:
+        parts.append(f"grossly inconsistent: final mean NEES {gross:.3g} × its dof")
     if r.size:
         lo_q = min(ratios, key=ratios.get)
         hi_q = max(ratios, key=ratios.get)

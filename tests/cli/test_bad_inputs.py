@@ -117,20 +117,68 @@ CASES = [
      "hydra.sweep.subdir", "holds the sweep folder"),
     ("a sweep cell in the sweep's dataset folder", "-m mc.seed=1,2 hydra.sweep.subdir="
      "dataset/${{hydra.job.num}}", "hydra.sweep.subdir", "dataset folder"),
+    # the delay line sized from max_delay_s is part of the memory check
+    ("a delay line no memory holds", "chain.errors.max_delay_s=1e7",
+     "chain.errors.max_delay_s", "at most about"),
+    # values the models are known not to hold for
+    ("μ of 179°", "chain.errors.mu_arcmin=[0,0,10740]", "chain.errors.mu_arcmin",
+     "small angle"),
+    ("flexure σ of 10⁴′", "chain.errors.flexure_sigma_arcmin=[1e4,1e4,1e4]",
+     "chain.errors.flexure_sigma_arcmin", "up to 1800′"),
+    ("lever arm of 10⁶ m", "chain.errors.lever_arm_m=[1e6,0,0]", "chain.errors.lever_arm_m",
+     "at most 10000 m"),
+    ("linear KF at a right-angle initial attitude error",
+     "filter=kf chain.slave_att_error_deg=[0,0,120]", "chain.slave_att_error_deg",
+     "filter=ukf"),
+    ("a delay line longer than the run", "chain.duration_s=10 filter.chunk_s=10 "
+     "chain.errors.delay_s=0.1 chain.errors.max_delay_s=20", "chain.errors.max_delay_s",
+     "nothing would be estimated"),
+    # --config-dir: the same preflight as the package's own configs
+    ("garbage YAML as the primary config of --config-dir",
+     "--config-dir={confdir} --config-name=garbage", "{confdir}/garbage.yaml, line 2",
+     "not a YAML config"),
+    ("garbage YAML in a group of --config-dir", "--config-dir={confdir} scenario=broken",
+     "{confdir}/scenario/broken.yaml", "not a YAML config"),
+    ("a bad value with --config-dir", "--config-dir={confdir} matching=myvel "
+     "chain.duration_s=abc", "chain.duration_s", "a number"),
+    ("a bad later sweep cell with --config-dir", "--config-dir={confdir} -m "
+     "matching=myvel,vel chain.filter_rate_hz=10,30", "chain.filter_rate_hz", "sweep cell #1"),
+    ("no such --config-dir", "--config-dir={confdir}/nope", "--config-dir", "no such directory"),
+    ("a primary config of --config-dir without the schema",
+     "--config-dir={confdir} --config-name=noschema", "--config-name=noschema",
+     "tacmc_schema"),
+    ("a primary config of --config-dir that is a list",
+     "--config-dir={confdir} --config-name=alist", "--config-name=alist", "YAML mapping"),
 ]
+
+
+def _config_dir(root):
+    """A user's config folder: a matching of its own, and broken files."""
+    conf = root / "myconf"
+    (conf / "matching").mkdir(parents=True)
+    (conf / "scenario").mkdir()
+    (conf / "matching" / "myvel.yaml").write_text(
+        "# @package _global_\nfilter:\n  matching: vel\n  channels: [velocity]\n")
+    (conf / "scenario" / "broken.yaml").write_text('chain:\n  duration_s: "abc\n')
+    (conf / "garbage.yaml").write_text("chain: [unclosed\n  x: : :\n")
+    (conf / "noschema.yaml").write_text("chain:\n  duration_s: 5\n")
+    (conf / "alist.yaml").write_text("- just\n- a list\n")
+    return conf
 
 
 def run_bad(args: str, tmp_path, capsys):
     """Run ``python -m tacmc ARGS`` in-process; return (exit code, stderr lines, files)."""
     blocked = tmp_path / "a_file"
     blocked.write_text("not a directory\n")
-    argv = args.format(blocked=blocked).split()
+    conf = _config_dir(tmp_path)
+    argv = args.format(blocked=blocked, confdir=conf).split()
     if not any(a.startswith("hydra.run.dir") or a.startswith("hydra.sweep.dir") for a in argv):
         argv.append(f"hydra.{'sweep' if '-m' in argv else 'run'}.dir={tmp_path / 'out'}")
     with pytest.raises(SystemExit) as e:
         cli.entry(argv)
     err = capsys.readouterr().err
-    files = sorted(p.name for p in tmp_path.rglob("*") if p != blocked)
+    files = sorted(p.name for p in tmp_path.rglob("*")
+                   if p != blocked and conf not in p.parents and p != conf)
     return e.value.code, err.splitlines(), files
 
 
@@ -177,7 +225,7 @@ def test_bad_input_stops_with_one_line_naming_key_and_allowed(kind, args, key, a
     line = lines[0]
     assert line.startswith("tacmc: bad configuration: "), line
     msg = line.removeprefix("tacmc: bad configuration: ")
-    assert msg.startswith(key), msg
+    assert msg.startswith(key.format(confdir=tmp_path / "myconf")), msg
     assert allowed in msg, msg
     assert files == [], files
 

@@ -241,3 +241,27 @@ def test_sigint_says_what_was_kept_and_how_to_resume(tmp_path):
     assert "Traceback" not in err and "KeyboardInterrupt" not in err
     assert "tacmc: interrupted: complete cells are kept" in err
     assert results.is_complete(sweep / "0") and not results.is_complete(sweep / "1")
+
+
+def test_a_grossly_inconsistent_filter_is_flagged_in_the_summary_and_the_report(tmp_path):
+    """A prior 1000× too small: the run completes, its summary says in one line that the
+    filter is grossly inconsistent (mean NEES ≫ 100× its dof), the provenance records the
+    ratio, and the report's verdict says so even for a run too short to judge its NEES."""
+    import pandas as pd
+
+    from tacmc import report, results
+
+    d = tmp_path / "run"
+    p = _tacmc(*TINY, "filter.p0_sigma_scale=0.001", f"hydra.run.dir={d}", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-2000:]
+    flagged = [ln for ln in p.stdout.splitlines() if "grossly inconsistent" in ln]
+    assert len(flagged) == 1 and flagged[0].startswith("tacmc: warning: this filter is "
+                                                       "grossly inconsistent"), p.stdout
+    prov = results.read_provenance(d / results.REALISATIONS_FILE)
+    assert prov["nees_final_per_dof"] > 100
+    v = report.honesty_verdict(pd.read_parquet(d / results.TIMESERIES_FILE))
+    assert v.verdict == "overconfident" and v.reason.startswith("grossly inconsistent")
+    # the same run with its right prior: no flag
+    ok = _tacmc(*TINY, f"hydra.run.dir={tmp_path / 'right'}", cwd=tmp_path)
+    assert ok.returncode == 0
+    assert not [ln for ln in (ok.stdout + ok.stderr).splitlines() if "warning" in ln]

@@ -1,0 +1,127 @@
+"""Values that pass the schema's checks yet lie outside what the models are good for.
+
+:func:`check` looks at one cell's configuration after validation and
+
+* raises :class:`tacmc.schema.ConfigError` (one line: the key, its value, why the model is
+  invalid there, what to use) where a model is known not to hold — μ or the flexure angle
+  tens of degrees when every filter takes them as small angles, the linear small-angle
+  error model at an initial attitude error of a right angle or more, a lever arm so long that
+  the master's and the slave's navigation frames differ by arcminutes, a delay line longer
+  than the run so that the filter never updates;
+* returns warnings (one line each) for values no ship shows but the models still compute:
+  a lever arm longer than any ship, μ or flexure of degrees, the linear KF at an initial
+  attitude error of more than a few degrees (its results are then expected to be
+  inconsistent), sway beyond capsizing.
+
+The thresholds are physical, not statistical; each message says which rule fired.
+"""
+
+from __future__ import annotations
+
+import math
+
+from tacmc.schema import ConfigError
+
+EARTH_RADIUS_M = 6.378137e6
+ARCMIN_PER_DEG = 60.0
+
+# μ and θ enter every filter's model (and the large-misalignment attitude channel) to first
+# order: beyond this the model does not hold, below it but above WARN_SMALL_DEG it is poor
+REFUSE_SMALL_DEG = 30.0
+WARN_SMALL_DEG = 5.0
+# the linear (misalignment=small) error model of φ: a right angle is meaningless for it
+REFUSE_LINEAR_PHI_DEG = 90.0
+# a lever arm: longer than any ship (warn); nav frames apart by > ~5′ (refuse)
+WARN_ARM_M = 500.0
+REFUSE_ARM_M = 1.0e4
+WARN_SWAY_DEG = 45.0  # pitch / roll / yaw sway amplitude beyond capsizing
+WARN_HEAVE_M = 30.0
+WARN_SPEED_MPS = 30.0  # about 58 kn
+
+
+def _norm(v) -> float:
+    return math.sqrt(sum(float(x) ** 2 for x in v))
+
+
+def _vec(v) -> str:
+    return "[" + ",".join(f"{float(x):g}" for x in v) + "]"
+
+
+def check(app) -> list:
+    """Warnings (one line each) for the cell ``app`` (an :class:`tacmc.schema.AppConfig`);
+    ConfigError where its models are known to be invalid."""
+    ch, f = app.chain, app.filter
+    e = ch.errors
+    warnings = []
+
+    # μ: the fixed part plus 3σ of its spread, as a rotation angle
+    mu_deg = (_norm(e.mu_arcmin) + 3.0 * _norm(e.mu_sigma_arcmin)) / ARCMIN_PER_DEG
+    # flexure θ: a Gauss–Markov angle of σ per axis, 3σ
+    th_deg = 3.0 * _norm(e.flexure_sigma_arcmin) / ARCMIN_PER_DEG
+    for key, value, deg, what in (
+            ("chain.errors.mu_arcmin", _vec(e.mu_arcmin), mu_deg,
+             "the installation misalignment μ (with 3 chain.errors.mu_sigma_arcmin)"),
+            ("chain.errors.flexure_sigma_arcmin", _vec(e.flexure_sigma_arcmin), th_deg,
+             "3σ of the flexure angle θ")):
+        if deg > REFUSE_SMALL_DEG:
+            raise ConfigError(
+                f"{key}={value}: {what} reaches {deg:.3g}°; every filter's model takes it as "
+                f"a small angle (first order), invalid beyond {REFUSE_SMALL_DEG:g}°; "
+                f"allowed: up to {REFUSE_SMALL_DEG * ARCMIN_PER_DEG:g}′ (a real mounting or "
+                "hull flexure is arcminutes)")
+        if deg > WARN_SMALL_DEG:
+            warnings.append(
+                f"{key}={value}: {what} reaches {deg:.3g}°, more than the "
+                f"{WARN_SMALL_DEG:g}° where its first-order model still holds well: expect an "
+                "inconsistent filter")
+
+    # the slave's initial attitude error φ₀ under the linear error model
+    bound = (1.0 if ch.slave_att_error_dist == "uniform" else 3.0) * _norm(ch.slave_att_error_deg)
+    if f.misalignment == "small":
+        if bound >= REFUSE_LINEAR_PHI_DEG:
+            raise ConfigError(
+                f"chain.slave_att_error_deg={_vec(ch.slave_att_error_deg)}: an initial slave "
+                f"attitude error of up to {bound:.3g}° with filter.misalignment='small', whose "
+                f"linear small-angle model of φ is meaningless at {REFUSE_LINEAR_PHI_DEG:g}° or "
+                "more; allowed: filter=ukf or filter=ssukf (filter.misalignment=large), or a "
+                "smaller error")
+        if bound > WARN_SMALL_DEG:
+            warnings.append(
+                f"chain.slave_att_error_deg={_vec(ch.slave_att_error_deg)}: an initial slave "
+                f"attitude error of up to {bound:.3g}° with filter.name={f.name!r} on the "
+                f"linear small-angle model (filter.misalignment='small'), which holds to a few "
+                "degrees: expect an inconsistent filter (filter=ukf or ssukf runs the "
+                "nonlinear model)")
+
+    arm = _norm(e.lever_arm_m) + 3.0 * _norm(e.lever_arm_sigma_m)
+    if arm > REFUSE_ARM_M:
+        raise ConfigError(
+            f"chain.errors.lever_arm_m={_vec(e.lever_arm_m)}: a lever arm of {arm:.3g} m puts "
+            f"the slave's navigation frame {arm / EARTH_RADIUS_M * 180 / math.pi * 60:.3g}′ "
+            "from the master's, which every filter takes as the same frame; allowed: at most "
+            f"{REFUSE_ARM_M:g} m (a ship is at most a few hundred metres)")
+    if arm > WARN_ARM_M:
+        warnings.append(f"chain.errors.lever_arm_m={_vec(e.lever_arm_m)}: a lever arm of "
+                        f"{arm:.3g} m, longer than any ship ({WARN_ARM_M:g} m)")
+
+    latency = f.delay_state or e.delay_s > 0 or e.delay_jitter_s > 0
+    dt = 1.0 / ch.filter_rate_hz
+    if latency and e.max_delay_s + dt >= ch.duration_s:
+        raise ConfigError(
+            f"chain.errors.max_delay_s={e.max_delay_s:g}: with a latency the filter makes no "
+            f"update before max_delay_s + one filter interval, which is not before the end of "
+            f"chain.duration_s={ch.duration_s:g}: nothing would be estimated; allowed: a "
+            "max_delay_s a little above chain.errors.delay_s + 4σ jitter, well below the "
+            "duration")
+
+    m = ch.motion
+    if ch.motion.sway == "sinusoid" and max(abs(float(a)) for a in m.sway_amp_deg) > WARN_SWAY_DEG:
+        warnings.append(f"chain.motion.sway_amp_deg={_vec(m.sway_amp_deg)}: sway beyond "
+                        f"{WARN_SWAY_DEG:g}°, more than a ship survives")
+    if abs(m.heave_amp_m) > WARN_HEAVE_M:
+        warnings.append(f"chain.motion.heave_amp_m={m.heave_amp_m:g}: heave beyond "
+                        f"{WARN_HEAVE_M:g} m")
+    if abs(m.speed_mps) > WARN_SPEED_MPS:
+        warnings.append(f"chain.motion.speed_mps={m.speed_mps:g}: faster than any ship "
+                        f"({WARN_SPEED_MPS:g} m/s)")
+    return warnings
