@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test run bench bench-quick lint browser clean
+.PHONY: install test run bench bench-quick lint browser slurm clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -43,6 +43,22 @@ browser:
 	  if [ "$$(id -u)" = 0 ]; then SUDO=; else SUDO="sudo -n"; fi; \
 	  $$SUDO apt-get update && \
 	  $$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y chromium; \
+	fi
+
+# a one-node SLURM cluster for the test that runs a sweep under a real scheduler
+# (tests/results/test_slurm.py starts and stops the daemons itself, in a temporary folder):
+# Debian's slurmctld, slurmd, slurm-client and munge, installed with apt-get when missing (as
+# root, or with password-less sudo); fails, saying why, when they cannot be installed
+slurm:
+	@if command -v sbatch >/dev/null 2>&1 && { command -v slurmctld || test -x /usr/sbin/slurmctld; } >/dev/null 2>&1; then \
+	  echo "slurm: $$(command -v sbatch)"; \
+	elif ! command -v apt-get >/dev/null 2>&1; then \
+	  echo "slurm: no SLURM and no apt-get here: install slurmctld, slurmd and munge by hand" >&2; exit 1; \
+	else \
+	  if [ "$$(id -u)" = 0 ]; then SUDO=; else SUDO="sudo -n"; fi; \
+	  $$SUDO apt-get update && \
+	  $$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends \
+	    slurmctld slurmd slurm-client munge; \
 	fi
 
 clean:

@@ -907,6 +907,26 @@ def preflight(argv: list, warn=None) -> int:
     return len(cells)
 
 
+def failure_line(exc: BaseException) -> str:
+    """One line for an error that stopped the command after the preflight: a sweep job that
+    ended without a result (cancelled, killed, timed out, failed) names the job, its state
+    and its log, and says how to finish the sweep; anything else names the error."""
+    import re
+
+    text = str(exc)
+    if type(exc).__name__ in ("UncompletedJobError", "FailedJobError"):
+        m = re.search(r"Job (\S+) \(task: \d+\) with path (\S+)", text)
+        state = re.search(r"\(state: ([^)]*)\)", text)
+        job = m.group(1) if m else "?"
+        log = (str(Path(m.group(2)).parent) + "/") if m else "the sweep's .submitit folder"
+        how = f"state {state.group(1)}" if state else _first_line(text)[:200]
+        return (f"tacmc: sweep job {job} ended without a result ({how}; its logs: {log}); "
+                "complete cells are kept (each with its manifest.json), no partial table "
+                "counts: run the same command again to finish the sweep")
+    return (f"tacmc: stopped by {type(exc).__name__}: {_first_line(text)[:300]} (complete "
+            "cells are kept; HYDRA_FULL_ERROR=1 shows the traceback)")
+
+
 def entry(argv: list | None = None) -> None:
     """``python -m tacmc``: preflight, then Hydra."""
     logging.getLogger("jax").setLevel(logging.WARNING)
@@ -920,8 +940,18 @@ def entry(argv: list | None = None) -> None:
     except ConfigError as e:
         _bad(str(e))
     if argv is None:
+        # Hydra prints an error that escapes the app (a failed or cancelled launcher job, a
+        # bug) as a traceback unless HYDRA_FULL_ERROR is set, when it raises it instead: set,
+        # tacmc says it in one line here — unless the user asked for the traceback
+        full = os.environ.get("HYDRA_FULL_ERROR", "").strip() not in ("", "0")
+        os.environ["HYDRA_FULL_ERROR"] = "1"
         try:
             main()
+        except Exception as e:  # noqa: BLE001
+            if full:
+                raise
+            print(failure_line(e), file=sys.stderr)
+            sys.exit(1)
         except KeyboardInterrupt:
             print("tacmc: interrupted: complete cells are kept (each with its manifest.json); "
                   "the cell that was running wrote no partial table; run the same command "

@@ -380,29 +380,6 @@ def test_each_process_derives_its_own_device_count(tmp_path):
     assert int(p.stdout.split()[-1]) == len(os.sched_getaffinity(0))
 
 
-def test_slurm_preset_composes_into_an_sbatch_script(tmp_path):
-    from hydra import compose, initialize_config_dir
-    from hydra.utils import instantiate
-    from submitit.slurm.slurm import _make_sbatch_string
-
-    from tacmc.cli.app import CONF_DIR
-
-    with initialize_config_dir(config_dir=CONF_DIR, version_base=None):
-        cfg = compose("config", ["hydra/launcher=tacmc_slurm", "hydra.launcher.partition=cpu",
-                                 f"hydra.sweep.dir={tmp_path}"], return_hydra_config=True)
-    lc = cfg.hydra.launcher
-    assert lc._target_.endswith("SlurmLauncher")
-    assert lc.cpus_per_task == 16 and lc.partition == "cpu"
-    assert "export TACMC_HOST_DEVICES=$SLURM_CPUS_PER_TASK" in lc.setup
-    launcher = instantiate({k: v for k, v in lc.items() if k not in ("submitit_folder", "name")}
-                           | {"submitit_folder": str(tmp_path), "name": "tacmc"})
-    assert launcher.params["cpus_per_task"] == 16
-    script = _make_sbatch_string(command="python -m submitit.core._submit", folder=tmp_path,
-                                 job_name="tacmc", partition="cpu", cpus_per_task=16,
-                                 setup=list(lc.setup))
-    assert "#SBATCH --cpus-per-task=16" in script and "export TACMC_HOST_DEVICES" in script
-
-
 def test_a_dataset_with_a_missing_part_file_is_named_not_a_traceback(tmp_path, capsys):
     """A part file gone from a gathered dataset: reading it says which, and the report
     stops with that one line instead of an IndexError."""
