@@ -57,6 +57,26 @@ def _cache_dir() -> str | None:
                          f"{platform.node()}-{key[:12]}")
 
 
+def _usable(cache_dir: str | None) -> str | None:
+    """``cache_dir`` if it is (or can be made) a writable folder; else None, said in one
+    line on stderr (JAX would warn about every program it fails to cache)."""
+    import sys
+    import tempfile
+
+    if not cache_dir:
+        return None
+    try:
+        _os.makedirs(cache_dir, exist_ok=True)
+        with tempfile.TemporaryFile(dir=cache_dir):
+            pass
+    except OSError as e:
+        print(f"tacmc: warning: compilation cache {cache_dir}: {e.strerror or e}; running "
+              "without it (set TACMC_COMPILATION_CACHE to a writable folder, or 0)",
+              file=sys.stderr)
+        return None
+    return cache_dir
+
+
 def setup_process(host_devices: int | None = None, cache: bool = True) -> dict:
     """Prepare this process for tacmc's Monte Carlo runs; call before JAX computes anything.
 
@@ -71,7 +91,7 @@ def setup_process(host_devices: int | None = None, cache: bool = True) -> dict:
     * A persistent compilation cache per machine (``~/.cache/tacmc/jax/<host>-<cpu hash>``,
       thresholds 0 so small programs are cached too; a CPU cache is never shared between
       machines); ``TACMC_COMPILATION_CACHE=0`` turns it off, any other value is the
-      directory.
+      directory. A cache folder that cannot be written is left out, said in one line.
 
     Idempotent; returns what it did (also :func:`state`). A malformed ``TACMC_*`` variable
     raises :class:`tacmc.schema.ConfigError` naming it."""
@@ -88,7 +108,7 @@ def setup_process(host_devices: int | None = None, cache: bool = True) -> dict:
     if host_devices > 1 and "xla_force_host_platform_device_count" not in base:
         flags = f"{base} --xla_force_host_platform_device_count={host_devices}".strip()
     _os.environ["XLA_FLAGS"] = flags
-    cache_dir = _cache_dir() if cache else None
+    cache_dir = _usable(_cache_dir()) if cache else None
     if cache_dir:
         _jax.config.update("jax_compilation_cache_dir", cache_dir)
         _jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)

@@ -108,6 +108,10 @@ def _memory_bytes() -> int | None:
         return None
 
 
+# bytes held per stored time and quantity until the timeseries table is written: its
+# statistics, the table's numeric and config-key columns, the Parquet encoding
+TABLE_BYTES = 400
+
 # the delay lines of one realisation: master data (quaternion, velocity, rates: 16 floats per
 # IMU sample), the slave's own line when the latency is estimated (9), each held about three
 # times in a scan step (the carry in, the carry out, the updated buffer)
@@ -175,6 +179,18 @@ def validate_app(app: AppConfig, study: Study) -> None:
             f"{MEMORY_FRACTION:.0%} of this machine's {have / 2**30:.1f} GiB; allowed: at "
             f"most about {most_s:.3g} s here (it need only exceed chain.errors.delay_s + 4σ "
             "jitter), or fewer mc.n_realisations")
+    # the timeseries of the whole run is kept until it is written (statistics of every
+    # stored time, then the table: ~TABLE_BYTES per stored time and quantity)
+    times = int(round(ch.duration_s / f.store_every_s))
+    table = times * nq * TABLE_BYTES
+    if have and table > MEMORY_FRACTION * have:
+        raise ConfigError(
+            f"filter.store_every_s={f.store_every_s:g}: chain.duration_s={ch.duration_s:g} "
+            f"gives {times} stored times × {nq} quantities, a timeseries table of about "
+            f"{table / 2**30:.1f} GiB, more than {MEMORY_FRACTION:.0%} of this machine's "
+            f"{have / 2**30:.1f} GiB; allowed: filter.store_every_s of at least "
+            f"{ch.duration_s * nq * TABLE_BYTES / (MEMORY_FRACTION * have):.3g} s here, or a "
+            "shorter chain.duration_s")
     if have and need > MEMORY_FRACTION * have:
         raise ConfigError(
             f"mc.n_realisations={app.mc.n_realisations}: one chunk of histories "
@@ -551,6 +567,20 @@ def one_line(exc: BaseException) -> str:
         return f"--config-name={option}: no such primary config"
     if isinstance(exc, OverrideParseException):
         return f"cannot parse the override ({_first_line(exc)}); allowed: key=value"
+    import re
+
+    m = re.match(r"In '([^']+)': \w+ raised while composing config:\n(.*?)\n\s*full_key: (\S+)",
+                 str(exc), re.S)
+    if m:  # a config file whose content does not fit the schema
+        where, what, key = m.groups()
+        what = _first_line(what)
+        if what.startswith("Key '") and " not in " in what:
+            parent = key.rpartition(".")[0]
+            t = _schema_at(parent) if parent else AppConfig
+            names = sorted(_schema_fields(t)) if dataclasses.is_dataclass(t) else []
+            return (f"{key}: unknown key (set in the config file {where}.yaml); allowed keys "
+                    f"of {parent or 'the top level'}: {names}")
+        return f"{key}: {what} (set in the config file {where}.yaml)"
     cause = exc.__cause__
     key = getattr(cause, "full_key", None)
     text = _first_line(exc)
@@ -583,10 +613,28 @@ def _check_output_dir(setting: str, path: str) -> None:
                           "folder); allowed: a directory path")
     p = Path(path).absolute()
     anc = p
-    while not anc.exists() and anc != anc.parent:
+
+    def exists(q: Path) -> bool:
+        try:
+            return q.exists()
+        except OSError:  # e.g. a name too long to look up
+            return False
+
+    while not exists(anc) and anc != anc.parent:
         anc = anc.parent
     reason = None
-    if not anc.is_dir():
+    try:
+        name_max = os.pathconf(anc if anc.is_dir() else anc.parent, "PC_NAME_MAX")
+    except (OSError, ValueError):  # pragma: no cover
+        name_max = 255
+    long = next((part for part in p.parts if len(os.fsencode(part)) > name_max), None)
+    dangling = next((q for q in [p, *p.parents] if q.is_symlink() and not exists(q)), None) \
+        if long is None else None
+    if long is not None:
+        reason = f"the name {long[:40]}... is longer than the {name_max} bytes a name may have"
+    elif dangling is not None:
+        reason = f"{dangling} is a symbolic link to {os.readlink(dangling)}, which does not exist"
+    elif not anc.is_dir():
         reason = f"{anc} is not a directory"
     else:
         try:
@@ -870,6 +918,10 @@ def preflight(argv: list, warn=None) -> int:
                 cells = sweep_cells(loader, parser, master)
             except ConfigError as e:
                 raise ConfigError(_yaml_problem(e.__context__) or str(e)) from None
+            if not cells:
+                swept = " ".join(o for o in overrides_of(master) if "range(" in o or "," in o)
+                raise ConfigError(f"-m {swept or ''}: the sweep has no cells (an empty range or "
+                                  "choice); allowed: at least one value for every swept key")
         validated: dict = {}
         warnings: dict = {}  # message -> the cells it concerns
         dirs, dir_error = [], None
@@ -905,6 +957,11 @@ def preflight(argv: list, warn=None) -> int:
         else:
             warn(w)
     return len(cells)
+
+
+class Terminated(BaseException):
+    """A termination signal (name, exit status 128 + its number), raised in the main thread
+    so the cell's atomic writes unwind like on Ctrl-C. A BaseException: Hydra lets it by."""
 
 
 def failure_line(exc: BaseException) -> str:
@@ -945,8 +1002,20 @@ def entry(argv: list | None = None) -> None:
         # tacmc says it in one line here — unless the user asked for the traceback
         full = os.environ.get("HYDRA_FULL_ERROR", "").strip() not in ("", "0")
         os.environ["HYDRA_FULL_ERROR"] = "1"
+        import signal
+
+        def _terminated(signum, frame):  # SIGTERM (kill, scancel, a job's time limit), SIGHUP
+            raise Terminated(signal.Signals(signum).name, 128 + signum)
+
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, _terminated)
         try:
             main()
+        except Terminated as t:
+            print(f"tacmc: stopped by {t.args[0]}: complete cells are kept (each with its "
+                  "manifest.json); the cell that was running wrote no partial table; run the "
+                  "same command again to finish", file=sys.stderr)
+            sys.exit(t.args[1])
         except Exception as e:  # noqa: BLE001
             if full:
                 raise

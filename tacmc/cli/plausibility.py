@@ -58,9 +58,13 @@ def check(app) -> list:
     mu_deg = (_norm(e.mu_arcmin) + 3.0 * _norm(e.mu_sigma_arcmin)) / ARCMIN_PER_DEG
     # flexure θ: a Gauss–Markov angle of σ per axis, 3σ
     th_deg = 3.0 * _norm(e.flexure_sigma_arcmin) / ARCMIN_PER_DEG
+    mu_key, mu_val = ("chain.errors.mu_arcmin", e.mu_arcmin) \
+        if _norm(e.mu_arcmin) >= 3.0 * _norm(e.mu_sigma_arcmin) \
+        else ("chain.errors.mu_sigma_arcmin", e.mu_sigma_arcmin)
     for key, value, deg, what in (
-            ("chain.errors.mu_arcmin", _vec(e.mu_arcmin), mu_deg,
-             "the installation misalignment μ (with 3 chain.errors.mu_sigma_arcmin)"),
+            (mu_key, _vec(mu_val), mu_deg,
+             "the installation misalignment μ (chain.errors.mu_arcmin + 3 "
+             "chain.errors.mu_sigma_arcmin)"),
             ("chain.errors.flexure_sigma_arcmin", _vec(e.flexure_sigma_arcmin), th_deg,
              "3σ of the flexure angle θ")):
         if deg > REFUSE_SMALL_DEG:

@@ -117,9 +117,19 @@ CASES = [
      "hydra.sweep.subdir", "holds the sweep folder"),
     ("a sweep cell in the sweep's dataset folder", "-m mc.seed=1,2 hydra.sweep.subdir="
      "dataset/${{hydra.job.num}}", "hydra.sweep.subdir", "dataset folder"),
+    ("an empty sweep", "-m mc.seed=range(0,0)", "-m mc.seed=range(0,0): the sweep has no cells",
+     "at least one value"),
+    ("μ spread beyond the small-angle models", "chain.errors.mu_sigma_arcmin=[800,0,0]",
+     "chain.errors.mu_sigma_arcmin", "up to 1800′"),
     # the delay line sized from max_delay_s is part of the memory check
     ("a delay line no memory holds", "chain.errors.max_delay_s=1e7",
      "chain.errors.max_delay_s", "at most about"),
+    ("a timeseries table no memory holds", "chain.duration_s=6e8", "filter.store_every_s",
+     "at least"),
+    ("an output folder name longer than the file system allows",
+     "hydra.run.dir={blocked}_x/" + "n" * 300, "hydra.run.dir", "longer than the"),
+    ("an output folder that is a dangling symbolic link", "hydra.run.dir={dangling}",
+     "hydra.run.dir", "which does not exist"),
     # values the models are known not to hold for
     ("μ of 179°", "chain.errors.mu_arcmin=[0,0,10740]", "chain.errors.mu_arcmin",
      "small angle"),
@@ -139,6 +149,9 @@ CASES = [
      "not a YAML config"),
     ("garbage YAML in a group of --config-dir", "--config-dir={confdir} scenario=broken",
      "{confdir}/scenario/broken.yaml", "not a YAML config"),
+    ("an unknown key in a group file of --config-dir", "--config-dir={confdir} scenario=typo",
+     "chain.duratoin_s: unknown key (set in the config file scenario/typo.yaml)",
+     "'duration_s'"),
     ("a bad value with --config-dir", "--config-dir={confdir} matching=myvel "
      "chain.duration_s=abc", "chain.duration_s", "a number"),
     ("a bad later sweep cell with --config-dir", "--config-dir={confdir} -m "
@@ -160,6 +173,7 @@ def _config_dir(root):
     (conf / "matching" / "myvel.yaml").write_text(
         "# @package _global_\nfilter:\n  matching: vel\n  channels: [velocity]\n")
     (conf / "scenario" / "broken.yaml").write_text('chain:\n  duration_s: "abc\n')
+    (conf / "scenario" / "typo.yaml").write_text("# @package _global_\nchain:\n  duratoin_s: 3\n")
     (conf / "garbage.yaml").write_text("chain: [unclosed\n  x: : :\n")
     (conf / "noschema.yaml").write_text("chain:\n  duration_s: 5\n")
     (conf / "alist.yaml").write_text("- just\n- a list\n")
@@ -171,14 +185,16 @@ def run_bad(args: str, tmp_path, capsys):
     blocked = tmp_path / "a_file"
     blocked.write_text("not a directory\n")
     conf = _config_dir(tmp_path)
-    argv = args.format(blocked=blocked, confdir=conf).split()
+    dangling = tmp_path / "link"
+    dangling.symlink_to(tmp_path / "nowhere")
+    argv = args.format(blocked=blocked, confdir=conf, dangling=dangling).split()
     if not any(a.startswith("hydra.run.dir") or a.startswith("hydra.sweep.dir") for a in argv):
         argv.append(f"hydra.{'sweep' if '-m' in argv else 'run'}.dir={tmp_path / 'out'}")
     with pytest.raises(SystemExit) as e:
         cli.entry(argv)
     err = capsys.readouterr().err
     files = sorted(p.name for p in tmp_path.rglob("*")
-                   if p != blocked and conf not in p.parents and p != conf)
+                   if p not in (blocked, conf, dangling) and conf not in p.parents)
     return e.value.code, err.splitlines(), files
 
 

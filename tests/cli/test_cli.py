@@ -265,3 +265,34 @@ def test_a_grossly_inconsistent_filter_is_flagged_in_the_summary_and_the_report(
     ok = _tacmc(*TINY, f"hydra.run.dir={tmp_path / 'right'}", cwd=tmp_path)
     assert ok.returncode == 0
     assert not [ln for ln in (ok.stdout + ok.stderr).splitlines() if "warning" in ln]
+
+
+def test_sigterm_says_what_was_kept_and_how_to_resume(tmp_path):
+    """SIGTERM (kill, a scheduler's cancel or time limit) during a sweep: one line, exit
+    143, the finished cell kept, no traceback; the same command finishes the sweep."""
+    import signal
+    import time
+
+    from tacmc import results
+
+    sweep = tmp_path / "sweep"
+    args = [sys.executable, "-m", "tacmc", "-m", "chain.duration_s=4,60", "filter.chunk_s=2",
+            "mc.n_realisations=2", f"hydra.sweep.dir={sweep}"]
+    p = subprocess.Popen(args, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
+    deadline = time.monotonic() + 300
+    while not results.is_complete(sweep / "0"):
+        assert p.poll() is None and time.monotonic() < deadline
+        time.sleep(0.1)
+    kept = (sweep / "0" / results.MANIFEST_FILE).stat().st_mtime_ns
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 143, err[-2000:]
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert lines[-1].startswith("tacmc: stopped by SIGTERM: complete cells are kept"), lines
+    assert "Traceback" not in err
+    assert results.is_complete(sweep / "0") and not results.is_complete(sweep / "1")
+    again = subprocess.run(args, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert results.is_complete(sweep / "1")
+    assert (sweep / "0" / results.MANIFEST_FILE).stat().st_mtime_ns == kept
