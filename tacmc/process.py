@@ -87,9 +87,7 @@ def setup_process(host_devices: int | None = None, cache: bool = True) -> dict:
       its parent built for the parent's CPUs; ``TACMC_XLA_FLAGS_BASE`` keeps the flags as
       they were before tacmc added to them, so every process derives its own count. XLA
       reads the flags when JAX first computes: if that has happened already, the split
-      cannot apply and a warning says so. With more than one device the intra-op thread
-      pool is off (``--xla_cpu_multi_thread_eigen=false``, unless the base flags set it):
-      devices sharing it deadlock in batched linear algebra.
+      cannot apply and a warning says so.
     * A persistent compilation cache per machine (``~/.cache/tacmc/jax/<host>-<cpu hash>``,
       thresholds 0 so small programs are cached too; a CPU cache is never shared between
       machines); ``TACMC_COMPILATION_CACHE=0`` turns it off, any other value is the
@@ -109,13 +107,6 @@ def setup_process(host_devices: int | None = None, cache: bool = True) -> dict:
     flags = base
     if host_devices > 1 and "xla_force_host_platform_device_count" not in base:
         flags = f"{base} --xla_force_host_platform_device_count={host_devices}".strip()
-    if host_devices > 1 and "xla_cpu_multi_thread_eigen" not in base:
-        # the devices share one intra-op thread pool of a thread per CPU; a batched LAPACK
-        # call (e.g. the LU of jnp.linalg.solve) splits its batch over that pool and waits,
-        # and with every pool thread waiting so the run hangs for ever (seen with
-        # filter.rate_h=increment on two devices). One device per CPU needs no intra-op
-        # threads: off
-        flags = f"{flags} --xla_cpu_multi_thread_eigen=false".strip()
     _os.environ["XLA_FLAGS"] = flags
     cache_dir = _usable(_cache_dir()) if cache else None
     if cache_dir:

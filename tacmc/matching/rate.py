@@ -31,6 +31,7 @@ e⁺_{k−1} = Φ⁻¹(e⁻_k − w_k) (:func:`delayed_state`).
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from tacmc.frames.rotation import attitude_error, exp_so3, quat_to_dcm, right_jacobian, skew
@@ -97,9 +98,28 @@ def delayed_state(r_now, g_now, r_prev, g_prev, phi, qd, r_master, x_prior):
     C = E[e⁻ (A w + n)ᵀ] = Q_d Aᵀ. Returns (z, H, R, C) with z = ν + H x̂⁻, so that a filter's
     z − H x̂⁻ is ν. Exact for the linear model: e⁺_{k−1} and the earlier rows' noise are
     independent of w and n."""
-    a = jnp.linalg.solve(phi.T, g_prev.T).T
+    a = solve_unit_diagonal(phi.T, g_prev.T).T
     h = g_now - a
     return (r_now - r_prev) + h @ x_prior, h, a @ qd @ a.T + jnp.diag(r_master), qd @ a.T
+
+
+def solve_unit_diagonal(a, b):
+    """X with A X = B (A (n, n), B (n, m)) by Gauss–Jordan elimination without pivoting.
+
+    For matrices whose pivots stay near their diagonal (a transition matrix Φ = I + O(F dt)
+    and its transpose: unit diagonal up to the flexure's decay, couplings in triangular
+    blocks). It is plain array arithmetic: the batched LAPACK LU that ``jnp.linalg.solve``
+    calls on CPU splits its batch over XLA's intra-op thread pool and waits, and with two
+    host devices both pool threads ended up waiting so (a run that hung for good)."""
+    n = a.shape[0]
+    m = jnp.concatenate([a, b], axis=1)
+
+    def eliminate(k, m):
+        row = m[k] / m[k, k]
+        m = m - jnp.outer(m[:, k], row)
+        return m.at[k].set(row)
+
+    return jax.lax.fori_loop(0, n, eliminate, m)[:, n:]
 
 
 def _rows(ctx: Context) -> Rows:

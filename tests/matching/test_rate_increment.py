@@ -99,3 +99,32 @@ def test_increment_row_keeps_phi_honest_where_the_nominal_row_does_not():
         ratios[rate_h] = cons.measure(r)["ratio"][3:6]
     assert np.all((ratios["increment"] >= 0.8) & (ratios["increment"] <= 1.25)), ratios
     assert np.any((ratios["nominal"] < 0.8) | (ratios["nominal"] > 1.25)), ratios
+
+
+def test_solve_without_lapack_equals_numpy_on_the_transition_matrix():
+    """The increment row's A = G Φ⁻¹ comes from a pivot-free elimination (no batched LAPACK
+    LU, which deadlocked two host devices): on the transition matrices of 21- and 24-state
+    models at the paper's sway it must equal NumPy's LU solve to round-off."""
+    import numpy as np
+
+    from tacmc.filters import error_model
+    from tacmc.frames.rotation import euler_to_dcm
+    from tacmc.matching.rate import solve_unit_diagonal
+    from tacmc.mc.study import layout_of
+    from tacmc.schema import FilterConfig
+    from tacmc.truth import flexure as fx
+
+    rng = np.random.default_rng(3)
+    flex = fx.discretise(fx.FlexureParams(jnp.full(3, 10 * 2.9e-4), jnp.full(3, 60.0)), 0.1)
+    for fc in (FilterConfig(bias_states=True), FilterConfig(bias_states=True,
+                                                            lever_arm_states=True)):
+        lay = layout_of(fc)
+        for _ in range(5):
+            f_n = jnp.asarray(rng.normal(0, 1.0, 3) + [0, 0, 9.8])
+            w_in = jnp.asarray(rng.normal(0, 1e-4, 3))
+            c_s_n = euler_to_dcm(jnp.asarray(rng.normal(0, 0.2, 3)))
+            phi = error_model.transition(lay, f_n, w_in, c_s_n, flex, 0.1)
+            g = jnp.asarray(rng.normal(size=(3, lay.n)))
+            got = np.asarray(solve_unit_diagonal(phi.T, g.T).T)
+            want = np.linalg.solve(np.asarray(phi).T, np.asarray(g).T).T
+            assert np.max(np.abs(got - want)) <= 1e-12 * np.max(np.abs(want))

@@ -397,20 +397,3 @@ def test_a_dataset_with_a_missing_part_file_is_named_not_a_traceback(tmp_path, c
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert len(err) == 1 and "incomplete dataset" in err[0], err
 
-
-def test_split_host_turns_the_shared_intra_op_pool_off():
-    """Devices that share XLA's intra-op pool deadlock in batched LAPACK calls (every pool
-    thread waits on work queued behind it): with a split host tacmc turns the pool off,
-    unless the user's own flags choose."""
-    script = ("import os, tacmc, jax; tacmc.setup_process(); "
-              "print(jax.device_count(), os.environ['XLA_FLAGS'])")
-    for base, want in (("", "--xla_cpu_multi_thread_eigen=false"),
-                       ("--xla_cpu_multi_thread_eigen=true", "--xla_cpu_multi_thread_eigen=true")):
-        env = {**os.environ, "XLA_FLAGS": base, "TACMC_HOST_DEVICES": "2"}
-        env.pop("TACMC_XLA_FLAGS_BASE", None)
-        p = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
-                           text=True, timeout=120)
-        assert p.returncode == 0, p.stderr[-2000:]
-        n, flags = p.stdout.split(maxsplit=1)
-        assert n == "2" and want in flags.split()
-        assert flags.count("xla_cpu_multi_thread_eigen") == 1
