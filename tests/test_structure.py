@@ -21,8 +21,12 @@ ROOT = Path(__file__).resolve().parents[1] / "tacmc"
 # results' streaming statistics as it arrives
 BOTTOM = ["tacmc", "tacmc.units", "tacmc.schema", "tacmc.registry", "tacmc.process"]
 STAGES = ["tacmc.frames", "tacmc.truth", "tacmc.sensors", "tacmc.nav", "tacmc.chain",
-          "tacmc.matching", "tacmc.filters", "tacmc.results", "tacmc.mc", "tacmc.report",
+          "tacmc.matching", "tacmc.filters", "tacmc.results", "tacmc.mc", "tacmc.analysis",
+          "tacmc.report",
           "tacmc.cli", "tacmc.gather", "tacmc.__main__"]
+# a stage's own command line (``python -m tacmc.analysis``) is an edge like the cli: it
+# composes the configuration through tacmc.cli
+EDGES = ("tacmc.analysis.__main__",)
 
 
 def _modules() -> dict:
@@ -119,7 +123,7 @@ def test_stages_import_only_earlier_stages():
     bad = []
     for mod, deps in graph().items():
         i = _stage(mod)
-        if i is None:
+        if i is None or mod in EDGES:
             continue
         for d in deps:
             j = _stage(d)

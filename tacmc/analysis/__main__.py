@@ -1,0 +1,160 @@
+"""``python -m tacmc.analysis COMMAND [--samples N] [--seed S] [overrides]``.
+
+COMMAND: ``covariance`` | ``budget`` | ``observability`` | ``sensitivity`` | ``all``. The
+overrides are those of ``python -m tacmc`` (composed by Hydra from conf/, validated by the
+same checks; ``-m`` sweeps, ``hydra.run.dir=DIR`` puts the tables beside a Monte Carlo
+run's). ``--samples``: ship-motion phase samples averaged (default 16; 8 for sensitivity);
+``--seed``: their draw (sway frequencies of a spectrum). Writes the Parquet tables of
+:mod:`tacmc.analysis.output` and prints a summary (angles in arcmin).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+
+from tacmc.cli import app as cli
+from tacmc.schema import ConfigError
+from tacmc.units import ARCMIN
+
+COMMANDS = ("covariance", "budget", "observability", "sensitivity", "all")
+USAGE = ("usage: python -m tacmc.analysis {covariance|budget|observability|sensitivity|all} "
+         "[--samples N] [--seed S] [key=value ...]")
+_ARGS: dict = {}
+
+
+def _scale(q: str) -> tuple:
+    return (1.0, "m/s") if q.startswith("dv") else (ARCMIN, "arcmin") if "dot" not in q \
+        else (ARCMIN, "arcmin/s")
+
+
+def _covariance(study, out, cell, extra, samples, seed):
+    from tacmc.analysis import covariance, output
+
+    t0 = time.perf_counter()
+    res = covariance.run(study, samples, seed)
+    wall = time.perf_counter() - t0
+    output.write(out, "covariance", covariance.table(res), cell, wall, extra)
+    print(f"tacmc.analysis: covariance, {res.n_samples} motion samples, {wall:.1f} s "
+          "(with compilation); final predicted RMS and filter σ:")
+    for i, q in enumerate(res.quantities):
+        s, u = _scale(q)
+        print(f"  {q:12s} rms {res.rms[-1, i] / s:9.4g} {u:8s} σ {res.sigma[-1, i] / s:9.4g}"
+              f"  rms/σ {res.rms[-1, i] / res.sigma[-1, i]:.2f}")
+
+
+def _budget(study, out, cell, extra, samples, seed):
+    from tacmc.analysis import budget, output
+
+    t0 = time.perf_counter()
+    df = budget.run(study, samples, seed)
+    wall = time.perf_counter() - t0
+    output.write(out, "budget", df, cell, wall, extra)
+    print(f"tacmc.analysis: budget, {wall:.1f} s; largest shares of the final mean-square "
+          "error:")
+    for q, g in df[~df.source.isin(["total"])].groupby("quantity", sort=False):
+        top = g.sort_values("share", ascending=False).head(3)
+        print(f"  {q:12s} " + ", ".join(f"{r.source} {r.share:.2f}" for r in top.itertuples()))
+
+
+def _observability(study, out, cell, extra, samples, seed):
+    from tacmc.analysis import observability, output
+
+    t0 = time.perf_counter()
+    obs, dirs = observability.run(study, n_samples=samples, seed=seed)
+    wall = time.perf_counter() - t0
+    output.write(out, "observability", obs, cell, wall, extra)
+    output.write(out, "observability_directions", dirs, cell, wall, extra)
+    print(f"tacmc.analysis: observability, {wall:.1f} s; time to halve σ (s; NaN: never):")
+    print(observability.halving_times(obs).to_string(float_format=lambda v: f"{v:.0f}"))
+
+
+def _sensitivity(study, out, cell, extra, samples, seed):
+    from tacmc.analysis import output, sensitivity
+
+    t0 = time.perf_counter()
+    df = sensitivity.run(study, samples, seed)
+    wall = time.perf_counter() - t0
+    output.write(out, "sensitivity", df, cell, wall, extra)
+    print(f"tacmc.analysis: sensitivity, {wall:.1f} s; largest |elasticity| of the final "
+          "predicted RMS:")
+    r = df[(df["of"] == "rms_predicted") & df.quantity.str.match(r"^(mu|theta|phi)_")]
+    for q, g in r.groupby("quantity", sort=False):
+        top = g.reindex(g.elasticity.abs().sort_values(ascending=False).index).head(3)
+        print(f"  {q:12s} " + ", ".join(f"{t.parameter} {t.elasticity:+.2f}"
+                                       for t in top.itertuples()))
+
+
+RUNNERS = {"covariance": _covariance, "budget": _budget, "observability": _observability,
+           "sensitivity": _sensitivity}
+
+
+@hydra.main(version_base=None, config_path=cli.CONF_DIR, config_name="config")
+def job(cfg) -> None:
+    import tacmc
+    from tacmc.analysis import truth_model as tm
+
+    tacmc.setup_process()
+    try:
+        app, study = cli.to_study(cfg)
+        tm.setup(study)  # the truth model's coverage, before any compute
+    except ConfigError as e:
+        print(f"tacmc.analysis: bad configuration: {e}", file=sys.stderr)
+        sys.exit(2)
+    hc = HydraConfig.get()
+    swept = {}
+    for o in hc.overrides.task:
+        k, _, v = o.partition("=")
+        swept[k.lstrip("+~")] = cli._swept_value(cfg, k.lstrip("+~"), v)
+    out = hc.runtime.output_dir
+    cell = cli.cell_of(app, swept)
+    inputs = cli.input_digests(app)
+    cmd = _ARGS["command"]
+    for name in (RUNNERS if cmd == "all" else [cmd]):
+        samples = _ARGS["samples"] or (8 if name == "sensitivity" else 16)
+        extra = {"config_hash": cli.config_hash(app, inputs), "motion_samples": samples,
+                 "motion_seed": _ARGS["seed"], "inputs": inputs}
+        try:
+            RUNNERS[name](study, out, cell, extra, samples, _ARGS["seed"])
+        except OSError as e:
+            print(f"tacmc.analysis: cannot write the tables: {e}", file=sys.stderr)
+            sys.exit(3)
+    print(f"tables: {out}")
+
+
+def _parse(argv: list) -> list:
+    """Take the command and the analysis's own flags off ``argv``; the rest is Hydra's."""
+    if not argv or argv[0] not in COMMANDS:
+        print(USAGE, file=sys.stderr)
+        sys.exit(2)
+    _ARGS.update(command=argv[0], samples=None, seed=0)
+    rest, it = [], iter(argv[1:])
+    for a in it:
+        if a in ("--samples", "--seed"):
+            v = next(it, None)
+            try:
+                n = int(v)
+            except (TypeError, ValueError):
+                print(f"tacmc.analysis: {a} {v!r}: must be an integer", file=sys.stderr)
+                sys.exit(2)
+            if a == "--samples" and n < 1:
+                print(f"tacmc.analysis: --samples {n}: must be >= 1", file=sys.stderr)
+                sys.exit(2)
+            _ARGS[a[2:]] = n
+        else:
+            rest.append(a)
+    # the Monte Carlo sweep callback gathers realisation tables, which the analysis has not
+    return rest + ["~hydra.callbacks.tacmc"]
+
+
+def main(argv=None) -> None:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    sys.argv = [sys.argv[0], *_parse(argv)]
+    job()
+
+
+if __name__ == "__main__":
+    main()

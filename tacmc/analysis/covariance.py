@@ -1,0 +1,184 @@
+"""Covariance analysis: the actual RMS error of every estimated quantity over time, from one
+deterministic propagation of the joint second moment of truth and estimate.
+
+With the truth model of :mod:`tacmc.analysis.truth_model` (x_t,k = F x_t,k−1 + G ξ_k,
+z_k = J x_t,k−1 + L ξ_k) and the filter's own gain K_k — from the filter's own Riccati
+recursion on its own model (:mod:`tacmc.filters.kalman`: predict, gain, Joseph update, the
+latency hold-off of the engine) — the estimate obeys x̂_k = (I − K H) Φ x̂_{k−1} + K z_k, so
+y = [x_t; x̂] is linear:
+
+    y_k = A_k y_{k−1} + B_k ξ_k,   A = [[F, 0], [K J, (I − K H) Φ]],   B = [[G], [K L]]
+    M_k = E[y yᵀ] = A M_{k−1} Aᵀ + B Bᵀ
+
+and the estimation error e = x̂ − E x_t (E picks the truth of each filter state) has
+second moment W M Wᵀ, W = [−E, I]; its diagonal is the predicted mean-square error (rad²,
+(m/s)², …), the Monte Carlo's RMS² over realisations. The mean error is W M[:, 1] (the
+column of the constant state). Closed-loop feedback does not change e in a linear model, so
+none is applied. The ship motion's random phases are averaged over the samples of
+:func:`tacmc.analysis.truth_model.motion_samples`: mean-square errors average, the filter σ
+is averaged as the Monte Carlo averages it (RMS over samples).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+
+from tacmc.analysis import truth_model as tm
+from tacmc.filters import kalman, tuning
+
+
+class History(NamedTuple):
+    """Per stored time (leading axis), per filter quantity (SI units squared)."""
+
+    mse: jax.Array  # (T_s, n_q) E[e²]
+    mean: jax.Array  # (T_s, n_q) E[e]
+    sigma2: jax.Array  # (T_s, n_q) the filter's P diagonal
+
+
+def filter_p0(su: tm.Setup, k0: tm.Kin):
+    """The filter's P₀ at the slave's initial attitude, as the engine sets it."""
+    return tuning.initial_covariance(su.flay, su.tun, k0.c_s_n) * su.p0_scale2
+
+
+class Step(NamedTuple):
+    """One epoch of the joint system (the pieces, for checks and budgets)."""
+
+    a: jax.Array  # (n_t + n_f, n_t + n_f) A_k
+    b: jax.Array  # (n_t + n_f, n_ξ) B_k
+    p: jax.Array  # (n_f, n_f) the filter's P after the epoch
+    truth: tm.TruthEpoch  # with the deterministic inputs summed into J's constant column and
+    #                       the noises scaled by their sources' weights
+    model: tm.FilterEpoch
+    gain: jax.Array  # (n_f, m) K_k (0 while the engine holds updates off)
+
+
+def joint_step(su: tm.Setup, mot, prm: tm.Params, weights, p, kk) -> Step:
+    """Epoch kk (t = kk T) of one motion sample from the filter's P after epoch kk − 1."""
+    nt, nf = su.n_t, su.flay.n
+    one = su.idx["one"].start
+    w = jnp.asarray(weights)
+    nw = tm.noise_weights(su, weights)
+    t = kk * su.dt
+    kin = tm.kinematics(su, mot, prm, t)
+    fe = tm.filter_epoch(su, kin, prm)
+    te = tm.truth_epoch(su, mot, prm, kin)
+    prior = kalman.predict(kalman.init(jnp.zeros(nf), p), fe.phi, fe.qd)
+    gain = kalman.gain(prior.p, fe.h, fe.r, fe.cross)[0]
+    p_new = kalman.update_factor(prior, jnp.zeros(fe.h.shape[0]), fe.h, fe.r, fe.cross)[0].p
+    if su.latency:  # no update while the master's first windows reach before t = 0
+        on = t > su.skip_until
+        gain = jnp.where(on, gain, 0.0)
+        p_new = jnp.where(on, p_new, prior.p)
+    d = sum(w[tm.SOURCES.index(s)] * v for s, v in te.d.items())
+    te = te._replace(j=te.j.at[:, one].add(d), l_=te.l_ * nw, g=te.g * nw)
+    a = jnp.zeros((nt + nf, nt + nf))
+    a = a.at[:nt, :nt].set(te.f)
+    a = a.at[nt:, :nt].set(gain @ te.j)
+    a = a.at[nt:, nt:].set((jnp.eye(nf) - gain @ fe.h) @ fe.phi)
+    b = jnp.concatenate([te.g, gain @ te.l_], axis=0)
+    return Step(a, b, p_new, te, fe, gain)
+
+
+def initial(su: tm.Setup, mot, prm: tm.Params, weights):
+    """(M₀ of the joint state (x̂₀ = 0), the filter's P₀) of one motion sample."""
+    nt, nf = su.n_t, su.flay.n
+    k0 = tm.kinematics(su, mot, prm, jnp.zeros(()))
+    m0 = jnp.zeros((nt + nf, nt + nf)).at[:nt, :nt].set(tm.initial_moment(su, k0, prm, weights))
+    return m0, filter_p0(su, k0)
+
+
+def propagate(su: tm.Setup, mot, prm: tm.Params, weights) -> History:
+    """The joint second moment of one motion sample, stored every ``store_every`` epochs.
+
+    ``weights`` (len(SOURCES),): each error source's scale (1: all of them; one-hot: that
+    source alone, :mod:`tacmc.analysis.budget`)."""
+    nf = su.flay.n
+    one = su.idx["one"].start
+    e_mat = jnp.asarray(su.truth_of)
+    w_mat = jnp.concatenate([-e_mat, jnp.eye(nf)], axis=1)
+
+    def epoch(carry, kk):
+        m, p = carry
+        st = joint_step(su, mot, prm, weights, p, kk)
+        m = st.a @ m @ st.a.T + st.b @ st.b.T
+        return (0.5 * (m + m.T), st.p), None
+
+    @jax.checkpoint
+    def block(carry, b):
+        ks = b * su.store_every + 1 + jnp.arange(su.store_every)
+        carry, _ = jax.lax.scan(epoch, carry, ks)
+        m, p = carry
+        s = w_mat @ m @ w_mat.T
+        return carry, History(jnp.diag(s), w_mat @ m[:, one], jnp.diag(p))
+
+    n_store = su.n_epochs // su.store_every
+    _, hist = jax.lax.scan(block, initial(su, mot, prm, weights), jnp.arange(n_store))
+    return hist
+
+
+def analyse(su: tm.Setup, prm: tm.Params, mot, weights=None) -> History:
+    """:func:`propagate` for every motion sample (leading axis of ``mot``): History with a
+    leading sample axis."""
+    if weights is None:
+        weights = jnp.ones(len(tm.SOURCES))
+    return jax.vmap(lambda mo: propagate(su, mo, prm, weights))(mot)
+
+
+def compiled(su: tm.Setup):
+    """``analyse`` compiled for this setup: (params, motion samples, weights) -> History."""
+    return jax.jit(lambda prm, mot, w: analyse(su, prm, mot, w))
+
+
+class Result(NamedTuple):
+    t_s: np.ndarray  # (T_s,)
+    quantities: list
+    rms: np.ndarray  # (T_s, n_q) predicted RMS over samples (√ of the mean of E[e²])
+    sigma: np.ndarray  # (T_s, n_q) filter σ, RMS over samples
+    mean: np.ndarray  # (T_s, n_q) predicted mean error, averaged over samples
+    rms_se: np.ndarray  # (T_s, n_q) standard error of ``rms`` from the spread over samples
+    n_samples: int
+    wall_s: float
+
+
+def summarise(su: tm.Setup, hist: History, wall_s: float = float("nan")) -> Result:
+    """Average a sampled History over its samples."""
+    mse = np.asarray(hist.mse)
+    n = mse.shape[0]
+    ms = mse.mean(axis=0)
+    rms = np.sqrt(ms)
+    # δ-method: se(√m) = se(m) / (2√m)
+    se = mse.std(axis=0, ddof=1) / np.sqrt(n) / (2 * np.maximum(rms, 1e-300)) if n > 1 \
+        else np.full_like(rms, np.nan)
+    t_s = (np.arange(mse.shape[1]) + 1) * su.store_every * su.dt
+    return Result(t_s, su.quantities, rms, np.sqrt(np.asarray(hist.sigma2).mean(axis=0)),
+                  np.asarray(hist.mean).mean(axis=0), se, n, wall_s)
+
+
+def run(study, n_samples: int = 16, seed: int = 0) -> Result:
+    """The covariance analysis of a study: setup, motion samples, propagation, average."""
+    su = tm.setup(study)
+    mot = tm.motion_samples(study, n_samples, seed)
+    prm = tm.params_of(study)
+    t0 = time.perf_counter()
+    hist = jax.block_until_ready(compiled(su)(prm, mot, jnp.ones(len(tm.SOURCES))))
+    return summarise(su, hist, time.perf_counter() - t0)
+
+
+def table(res: Result) -> pd.DataFrame:
+    """covariance.parquet: one row per stored time × quantity (SI units): t_s, quantity,
+    rms_predicted, sigma_filter, mean_predicted, rms_sample_se."""
+    nt, nq = res.rms.shape
+    return pd.DataFrame({
+        "t_s": np.repeat(res.t_s, nq),
+        "quantity": np.tile(np.asarray(res.quantities, dtype=object), nt),
+        "rms_predicted": res.rms.reshape(-1),
+        "sigma_filter": res.sigma.reshape(-1),
+        "mean_predicted": res.mean.reshape(-1),
+        "rms_sample_se": res.rms_se.reshape(-1),
+    })

@@ -1,0 +1,140 @@
+"""Sensitivity: derivatives of each final predicted RMS and filter σ with respect to the
+configuration's numbers, by automatic differentiation through the covariance analysis, and a
+design optimisation that uses them.
+
+The analysis (:func:`tacmc.analysis.covariance.analyse`) is a differentiable function of
+:class:`tacmc.analysis.truth_model.Params` (SI units): the ship's sway amplitudes and
+periods, the lever arm, μ, the flexure's σ and τ, the latency, the master's aiding noise and
+the sensors' noise and bias levels. What moves with them: the motion and geometry seen by
+truth *and* filter (Φ, H), and the truth's error levels. What is held: the filter's tuning
+(P₀, Q, R are those of the configured values), so a derivative answers "what if the ship /
+the installation / the sensor were different and the filter were tuned as it is". The
+filter rate is not a continuous parameter (the number of epochs changes) and is left out.
+
+Per parameter p and quantity q: derivative ∂q/∂p (q in rad or m/s, p in SI) and elasticity
+∂ln q/∂ln p = (p/q) ∂q/∂p (0 where p = 0). A parameter named ``key[i]`` is one axis of a
+configuration key; one named by a sensor field moves all three axes of the preset's value
+together. Computed in forward mode (one tangent per parameter, ``jax.jvp`` vectorised);
+:func:`smallest_sway_scale` uses ``jax.grad``.
+"""
+
+from __future__ import annotations
+
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+
+from tacmc.analysis import covariance
+from tacmc.analysis import truth_model as tm
+
+# (parameter name, Params field, axis or None = all axes together)
+PARAMETERS = (
+    *[(f"chain.motion.sway_amp_deg[{i}]", "sway_amp", i) for i in range(3)],
+    *[(f"chain.motion.sway_period_s[{i}]", "sway_period", i) for i in range(3)],
+    *[(f"chain.errors.lever_arm_m[{i}]", "lever_arm", i) for i in range(3)],
+    *[(f"chain.errors.mu_arcmin[{i}]", "mu", i) for i in range(3)],
+    ("chain.errors.flexure_sigma_arcmin", "flexure_sigma", None),
+    ("chain.errors.flexure_tau_s", "flexure_tau", None),
+    ("chain.errors.delay_s", "delay", None),
+    ("chain.master.aiding_vel_noise_mps", "aiding_noise", None),
+    ("slave gyro_bias", "gyro_bias", None),
+    ("slave accel_bias", "accel_bias", None),
+    ("slave gyro_arw", "gyro_arw", None),
+    ("slave accel_vrw", "accel_vrw", None),
+    ("master gyro_arw", "master_gyro_arw", None),
+    ("master gyro bias (1σ)", "master_gyro_bias", None),
+)
+
+
+def _tangent(prm: tm.Params, field: str, axis) -> tm.Params:
+    t = jax.tree.map(jnp.zeros_like, prm)
+    v = getattr(prm, field)
+    d = jnp.ones_like(v) if axis is None else jnp.zeros_like(v).at[axis].set(1.0)
+    return t._replace(**{field: d})
+
+
+def _value(prm: tm.Params, field: str, axis) -> float:
+    v = np.asarray(getattr(prm, field))
+    return float(v if v.ndim == 0 else (v[axis] if axis is not None else v.mean()))
+
+
+def final_function(su: tm.Setup, mot, t_index: int = -1):
+    """prm ↦ (predicted RMS (n_q,), filter σ (n_q,)) at stored time ``t_index``, averaged
+    over the motion samples ``mot`` as in :func:`tacmc.analysis.covariance.summarise`."""
+    w = jnp.ones(len(tm.SOURCES))
+
+    def f(prm):
+        h = covariance.analyse(su, prm, mot, w)
+        return (jnp.sqrt(h.mse[:, t_index].mean(axis=0)),
+                jnp.sqrt(h.sigma2[:, t_index].mean(axis=0)))
+
+    return f
+
+
+def run(study, n_samples: int = 8, seed: int = 0, parameters=PARAMETERS) -> pd.DataFrame:
+    """sensitivity.parquet: one row per quantity × parameter × output (``of``:
+    rms_predicted | sigma_filter), columns quantity, parameter, of, value (q, SI),
+    parameter_value (SI), derivative, elasticity."""
+    su = tm.setup(study)
+    mot = tm.motion_samples(study, n_samples, seed)
+    prm = tm.params_of(study)
+    sinus = study.chain.motion.sway == "sinusoid"
+    params = [p for p in parameters if sinus or not p[1].startswith("sway")]
+    f = final_function(su, mot)
+    tangents = jax.tree.map(lambda *xs: jnp.stack(xs),
+                            *[_tangent(prm, fld, ax) for _, fld, ax in params])
+    t0 = time.perf_counter()
+    (rms, sig), (d_rms, d_sig) = jax.jit(jax.vmap(lambda t: jax.jvp(f, (prm,), (t,)),
+                                                  out_axes=(None, 0)))(tangents)
+    wall = time.perf_counter() - t0
+    rows = []
+    for j, (name, fld, ax) in enumerate(params):
+        pv = _value(prm, fld, ax)
+        for of, val, der in (("rms_predicted", rms, d_rms), ("sigma_filter", sig, d_sig)):
+            for i, q in enumerate(su.quantities):
+                v, d = float(val[i]), float(der[j, i])
+                rows.append({"quantity": q, "parameter": name, "of": of, "value": v,
+                             "parameter_value": pv, "derivative": d,
+                             "elasticity": pv / v * d if v > 0 else np.nan})
+    df = pd.DataFrame(rows)
+    df.attrs["wall_s"] = wall
+    return df
+
+
+def smallest_sway_scale(study, quantities, target: float, t_s: float, n_samples: int = 8,
+                        seed: int = 0, s0: float = 1.0, iterations: int = 8):
+    """The smallest common scale s of the three sway amplitudes for which the predicted RMS
+    of every quantity in ``quantities`` at time ``t_s`` (s) is at most ``target`` (rad):
+    per quantity the root of rms_q(s) = target by Newton's method with the derivative from
+    ``jax.grad``, then the largest of those roots (each rms_q falling with s). Returns
+    (s*, {quantity: (root, rms at s*)}, wall s)."""
+    su = tm.setup(study)
+    mot = tm.motion_samples(study, n_samples, seed)
+    prm0 = tm.params_of(study)
+    times = (np.arange(su.n_epochs // su.store_every) + 1) * su.store_every * su.dt
+    ti = int(np.argmin(np.abs(times - t_s)))
+    f = final_function(su, mot, ti)
+    qi = [su.quantities.index(q) for q in quantities]
+
+    def rms_at(s):
+        return f(prm0._replace(sway_amp=prm0.sway_amp * s))[0]
+
+    t0 = time.perf_counter()
+    val_grad = jax.jit(jax.value_and_grad(lambda s, i: rms_at(s)[i]), static_argnums=1)
+    roots = {}
+    for q, i in zip(quantities, qi, strict=True):
+        s = jnp.asarray(s0)
+        for _ in range(iterations):
+            v, g = val_grad(s, i)
+            step = (v - target) / g
+            s = jnp.clip(s - step, 0.05 * s, 20.0 * s)
+            if abs(float(step)) < 1e-6 * float(s):
+                break
+        roots[q] = float(s)
+    s_star = max(roots.values())
+    at = np.asarray(jax.jit(rms_at)(jnp.asarray(s_star)))
+    wall = time.perf_counter() - t0
+    return s_star, {q: (roots[q], float(at[i])) for q, i in zip(quantities, qi, strict=True)}, wall
