@@ -14,8 +14,10 @@ filter rate is not a continuous parameter (the number of epochs changes) and is 
 Per parameter p and quantity q: derivative ∂q/∂p (q in rad or m/s, p in SI) and elasticity
 ∂ln q/∂ln p = (p/q) ∂q/∂p (0 where p = 0). A parameter named ``key[i]`` is one axis of a
 configuration key; one named by a sensor field moves all three axes of the preset's value
-together. Computed in forward mode (one tangent per parameter, ``jax.jvp`` vectorised);
-:func:`smallest_sway_scale` uses ``jax.grad``.
+together. Computed in forward mode (one tangent per parameter, ``jax.jvp`` vectorised over
+them): the ship motion's sin/cos (:func:`tacmc.frames.sincos.sincos`) run in a one-trip
+``while`` loop on CPU, which JAX differentiates forward but not in reverse, so ``jax.grad``
+would refuse; forward mode gives the same derivatives, at one tangent per parameter.
 """
 
 from __future__ import annotations
@@ -109,7 +111,7 @@ def smallest_sway_scale(study, quantities, target: float, t_s: float, n_samples:
     """The smallest common scale s of the three sway amplitudes for which the predicted RMS
     of every quantity in ``quantities`` at time ``t_s`` (s) is at most ``target`` (rad):
     per quantity the root of rms_q(s) = target by Newton's method with the derivative from
-    ``jax.grad``, then the largest of those roots (each rms_q falling with s). Returns
+    forward-mode autodiff (``jax.jvp``), then the largest of those roots (each rms_q falling with s). Returns
     (s*, {quantity: (root, rms at s*)}, wall s)."""
     su = tm.setup(study)
     mot = tm.motion_samples(study, n_samples, seed)
@@ -123,13 +125,13 @@ def smallest_sway_scale(study, quantities, target: float, t_s: float, n_samples:
         return f(prm0._replace(sway_amp=prm0.sway_amp * s))[0]
 
     t0 = time.perf_counter()
-    val_grad = jax.jit(jax.value_and_grad(lambda s, i: rms_at(s)[i]), static_argnums=1)
+    val_der = jax.jit(lambda s: jax.jvp(rms_at, (s,), (jnp.ones_like(s),)))
     roots = {}
     for q, i in zip(quantities, qi, strict=True):
-        s = jnp.asarray(s0)
+        s = jnp.asarray(float(s0))
         for _ in range(iterations):
-            v, g = val_grad(s, i)
-            step = (v - target) / g
+            v, g = val_der(s)
+            step = (v[i] - target) / g[i]
             s = jnp.clip(s - step, 0.05 * s, 20.0 * s)
             if abs(float(step)) < 1e-6 * float(s):
                 break

@@ -61,7 +61,7 @@ from jax import Array
 from tacmc import chain, matching
 from tacmc.filters import error_model, tuning
 from tacmc.frames import earth
-from tacmc.frames.rotation import dcm_to_quat, skew
+from tacmc.frames.rotation import attitude_error, dcm_to_quat, exp_so3, quat_to_dcm, skew
 from tacmc.matching import attitude, rate, velocity
 from tacmc.mc.study import layout_of, validate_study
 from tacmc.schema import ConfigError, Study
@@ -510,7 +510,13 @@ def truth_epoch(su: Setup, mot, prm: Params, k: Kin) -> TruthEpoch:
             dmat = dmat.at[rs, nz["aid"]].set(-prm.aiding_noise * jnp.eye(3))
         elif name == "rate":
             _, h = rate.measure(lay, k.out0, dt, su.c_s0_m, False)
-            kk = h[:, ix["mu"]]  # [ω̄×]
+            # μ and θ columns: the Jacobians of the exact row exp(−[θ×]) exp(−[μ×]) ω̄ − ω̄
+            # at the fixed μ (the nominal-mounting H is 1 % off there, |μ||ω||θ| ≈ the
+            # gyro noise per epoch)
+            w_s0 = c_m_s0 @ k.out0.master_dtheta / dt
+            h_mu, kk = jax.jacfwd(lambda a, b: exp_so3(-b) @ exp_so3(-a) @ w_s0 - w_s0,
+                                  argnums=(0, 1))(prm.mu, jnp.zeros(3))
+            h = h.at[:, ix["mu"]].set(h_mu)
             h = h.at[:, th].set(0.5 * kk + jnp.eye(3) / dt).at[:, thd].set(0.0)
             h_now = h_now.at[rs, :lay.n].set(h)
             h_prev = h_prev.at[rs, th].set(0.5 * kk - jnp.eye(3) / dt)
@@ -521,6 +527,12 @@ def truth_epoch(su: Setup, mot, prm: Params, k: Kin) -> TruthEpoch:
             dmat = dmat.at[rs, nz["g_m"]].set(-c_m_s0 * (prm.master_gyro_arw / sq))
         else:
             _, h = attitude.measure(lay, k.out0, su.c_s0_m)
+            # μ and θ columns: the Jacobians of the exact φ-angle of D exp([μ×]) exp([θ×])
+            # against D at the fixed μ (½ μ × θ: a few arcseconds, against 1″ of noise)
+            dm = quat_to_dcm(k.out0.master_q) @ su.c_s0_m
+            h_mu, h_th = jax.jacfwd(lambda a, b: attitude_error(dm @ exp_so3(a) @ exp_so3(b), dm),
+                                    argnums=(0, 1))(prm.mu, jnp.zeros(3))
+            h = h.at[:, ix["mu"]].set(h_mu).at[:, th].set(h_th)
             h_now = h_now.at[rs, :lay.n].set(h)
             h_now = h_now.at[rs, ix["phi_m"]].set(-jnp.eye(3))
         row += 3
