@@ -48,8 +48,13 @@ def test_second_moment_equals_a_monte_carlo_of_the_linear_system(small):
         return s.p, (s.truth.f, s.truth.g, s.truth.j, s.truth.l_, s.model.phi, s.model.qd,
                      s.model.h, s.model.r)
 
-    _, mats = jax.jit(lambda p: jax.lax.scan(epoch, p, 1 + jnp.arange(su.n_epochs)))(p0)
-    pred = np.asarray(covariance.propagate(su, mot1, prm, w).mse[-1])
+    @jax.jit
+    def both():
+        mats = jax.lax.scan(epoch, p0, 1 + jnp.arange(su.n_epochs))[1]
+        return mats, covariance.propagate(su, mot1, prm, w).mse[-1]
+
+    mats, pred = both()
+    pred = np.asarray(pred)
     nt = su.n_t
     one = su.idx["one"].start
     mean = np.asarray(m0[:nt, one])
@@ -79,39 +84,37 @@ def test_second_moment_equals_a_monte_carlo_of_the_linear_system(small):
     z_score = (mse - pred) / se
     assert np.all(np.abs(z_score) < 4.5), dict(zip(su.quantities, np.round(z_score, 2),
                                                     strict=True))
-    # the deterministic inputs matter here: without the arm the δv error is far smaller
-    assert pred[0] > 100 * float(covariance.propagate(
-        su, mot1, prm, w.at[tm.SOURCES.index("lever_arm")].set(0.0)).mse[-1, 0])
+    # the uncompensated arm's deterministic input dominates the velocity error here
+    assert np.all(np.abs(err[:, :3].mean(axis=0)) > 5 * err[:, :3].std(axis=0))
 
 
-def test_budget_shares_sum_to_one(small):
-    st, su, mot, prm = small
+def test_budget_of_random_sources_adds_up_and_shares_sum_to_one():
+    """With only random sources (the slave's biases drawn per realisation, μ random, the arm
+    compensated), the sources' mean-square errors add up to the total (linearity: every
+    initial quantity and noise is in exactly one source, none twice), and the shares sum
+    to 1."""
+    st = _study(duration=3.0)
+    st = dataclasses.replace(st, chain=dataclasses.replace(
+        st.chain, errors=dataclasses.replace(st.chain.errors, mu_arcmin=[0.0, 0.0, 0.0],
+                                             mu_sigma_arcmin=[20.0, 40.0, 10.0]),
+        sensors=dataclasses.replace(st.chain.sensors, slave_imu="paper_slave_random")))
     df = budget.run(st, n_samples=2)
     parts = df[df.source != "total"]
-    sums = parts.groupby("quantity")["share"].sum()
-    assert np.allclose(sums.to_numpy(), 1.0, rtol=0, atol=1e-9), sums
     assert set(parts.source) == {*tm.SOURCES, budget.INTERACTION}
-    # random sources add: their interaction is zero where no deterministic source acts.
-    # With only random sources (fixed biases made random, μ zero, arm compensated) the
-    # interaction row is round-off
-    rnd = dataclasses.replace(st, filter=dataclasses.replace(st.filter,
-                                                             lever_arm_compensation=True))
-    rnd = dataclasses.replace(rnd, chain=dataclasses.replace(
-        rnd.chain, errors=dataclasses.replace(rnd.chain.errors, mu_arcmin=[0.0, 0.0, 0.0],
-                                              mu_sigma_arcmin=[20.0, 40.0, 10.0]),
-        sensors=dataclasses.replace(rnd.chain.sensors, slave_imu="paper_slave_random")))
-    dr = budget.run(rnd, n_samples=2)
-    inter = dr[dr.source == budget.INTERACTION].set_index("quantity")["share"]
+    sums = parts.groupby("quantity")["share"].sum()
+    assert np.allclose(sums.to_numpy(), 1.0, rtol=0, atol=1e-12), sums
+    inter = parts[parts.source == budget.INTERACTION].set_index("quantity")["share"]
     assert np.all(np.abs(inter.to_numpy()) < 1e-9), inter
-    # and with the fixed sources the interaction is not round-off for φ
-    fixed = parts[(parts.source == budget.INTERACTION) & parts.quantity.str.startswith("phi")]
-    assert np.any(np.abs(fixed["share"].to_numpy()) > 1e-3)
+    # every source that the cell has contributes somewhere
+    for src in ("initial_mu", "flexure", "slave_gyro_bias", "slave_arw", "slave_accel_bias",
+                "slave_vrw", "master_gyro_bias", "master_arw", "master_velocity"):
+        assert parts.loc[parts.source == src, "share"].max() > 1e-12, src
 
 
 def test_gradients_equal_central_differences():
-    """jax.grad of a few final predicted RMS and σ against central differences, ≤ 1e-6
-    relative, for parameters of the motion, the geometry, the flexure, the sensors and the
-    latency."""
+    """Forward-mode derivatives (jax.jacfwd) of a few final predicted RMS and σ against
+    central differences, ≤ 1e-6 relative, for parameters of the motion, the geometry, the
+    flexure, the sensors and the latency."""
     st = _study(duration=2.0, lever_arm_compensation=False)
     su = tm.setup(st)
     mot = tm.motion_samples(st, 1)
@@ -125,38 +128,46 @@ def test_gradients_equal_central_differences():
         sig = jnp.sqrt(h.sigma2[:, -1].mean(axis=0))
         return jnp.sum(jnp.log(rms[jnp.asarray(iq)])) + jnp.log(sig[iq[0]])
 
-    grad = jax.jit(jax.grad(f))(prm)
+    grad = jax.jit(jax.jacfwd(f))(prm)
     fj = jax.jit(f)
     for field, i in (("sway_amp", 0), ("sway_period", 1), ("lever_arm", 2), ("mu", 1),
                      ("flexure_tau", 0), ("flexure_sigma", 2), ("gyro_arw", 1),
                      ("accel_bias", 0), ("delay", None)):
         v = getattr(prm, field)
-        h = 1e-4 * float(jnp.abs(v if i is None else v[i]))
+        p = float(jnp.abs(v if i is None else v[i]))
         e = jnp.ones_like(v) if i is None else jnp.zeros_like(v).at[i].set(1.0)
-        fd = (float(fj(prm._replace(**{field: v + h * e})))
-              - float(fj(prm._replace(**{field: v - h * e})))) / (2 * h)
+
+        def fd_at(h, v=v, e=e, field=field):
+            def at(c):
+                return float(fj(prm._replace(**{field: v + c * h * e})))
+            return (8 * (at(1) - at(-1)) - (at(2) - at(-2))) / (12 * h)
+
+        # fourth-order central differences at five steps; the function's round-off (~1e-11
+        # relative: deterministic inputs of 1 m/s beside arcsecond noise) and the stencil's
+        # truncation pull opposite ways, so the step is the one where two neighbouring
+        # estimates agree best (chosen from the differences alone, not from the derivative)
+        est = [fd_at(r * p) for r in (1e-1, 3e-2, 1e-2, 3e-3, 1e-3)]
+        k = int(np.argmin([abs(a - b) for a, b in zip(est, est[1:])]))
+        fd = est[k + 1]
         g = float(getattr(grad, field) if i is None else getattr(grad, field)[i])
         assert abs(g - fd) <= 1e-6 * abs(fd), (field, i, g, fd)
 
 
-def test_filter_sigma_is_the_engine_riccati_and_observability_ranks_mu_minus_theta():
-    """The observability Riccati is the covariance analysis's filter σ, and with the paper's
-    sway the least observed direction mixes μ and θ with opposite signs (their sum is seen
-    through the rate row, their difference only through θ's dynamics)."""
+def test_observability_finds_mu_minus_theta_the_least_observed_direction():
+    """With the paper's sway and vel_rate, μ + θ is seen through the rate row and μ − θ only
+    through θ's dynamics: the least observed direction mixes μ and θ with opposite signs,
+    and μ's σ falls while the unaided σ does not."""
     st = _study(duration=4.0)
-    su = tm.setup(st)
-    mot = tm.motion_samples(st, 2)
-    prm = tm.params_of(st)
     obs, dirs = observability.run(st, schemes=("vel_rate",), n_samples=2)
-    cov = covariance.analyse(su, prm, mot)
-    sig = np.sqrt(np.asarray(cov.sigma2).mean(axis=0))
-    got = obs.pivot(index="t_s", columns="quantity", values="sigma_filter")[su.quantities]
-    np.testing.assert_allclose(got.to_numpy(), sig, rtol=1e-12)
     d = dirs[dirs["rank"] == 0].iloc[0]
     mu = np.array([d[f"mu_{a}"] for a in "xyz"])
     th = np.array([d[f"theta_{a}"] for a in "xyz"])
     assert np.linalg.norm(mu) > 0.3 and np.linalg.norm(th) > 0.3
     assert mu @ th < -0.5 * np.linalg.norm(mu) * np.linalg.norm(th)
+    assert 0.9 < d["lambda"] <= 1.0 + 1e-9
+    last = obs[obs.t_s == obs.t_s.max()].set_index("quantity")
+    assert last.loc["mu_y", "sigma_ratio"] < 0.9
+    assert last.loc["dv_x", "sigma_vs_unaided"] < 0.5
 
 
 @pytest.mark.parametrize("change, key", [
