@@ -928,6 +928,12 @@ def write_report(
         for p in pngs:
             rel = os.path.relpath(p, out_dir).replace(os.sep, "/")
             lines += [f"![{p.stem}]({rel})", ""]
+    # the analysis tables (tacmc.analysis) of runs that have them, beside their results
+    from tacmc.report import beside
+
+    beside_md, beside_html = beside.section(
+        col.runs, ts, out_dir, lambda k: col.labels[k] or _run_label(Path(k), root))
+    lines += beside_md
     text = "\n".join(lines).rstrip() + "\n"
     path = out_dir / REPORT_FILE
     with R._atomic_file(path) as f:
@@ -979,6 +985,7 @@ def write_report(
                     "band of the signed error</summary>")
         body += [H.figure(p.read_bytes(), p.stem) for p in pngs]
         body.append("</details>")
+    body += beside_html
     page = H.document("tacmc Monte Carlo report", body)
     with R._atomic_file(out_dir / HTML_FILE) as f:
         f.write(page.encode("utf-8"))
