@@ -111,8 +111,8 @@ def smallest_sway_scale(study, quantities, target: float, t_s: float, n_samples:
     """The smallest common scale s of the three sway amplitudes for which the predicted RMS
     of every quantity in ``quantities`` at time ``t_s`` (s) is at most ``target`` (rad):
     per quantity the root of rms_q(s) = target by Newton's method with the derivative from
-    forward-mode autodiff (``jax.jvp``), then the largest of those roots (each rms_q falling with s). Returns
-    (s*, {quantity: (root, rms at s*)}, wall s)."""
+    forward-mode autodiff (``jax.jvp``), then the largest of those roots (each rms_q
+    falling with s). Returns (s*, {quantity: (root, rms at s*)}, wall s)."""
     su = tm.setup(study)
     mot = tm.motion_samples(study, n_samples, seed)
     prm0 = tm.params_of(study)
@@ -139,4 +139,5 @@ def smallest_sway_scale(study, quantities, target: float, t_s: float, n_samples:
     s_star = max(roots.values())
     at = np.asarray(jax.jit(rms_at)(jnp.asarray(s_star)))
     wall = time.perf_counter() - t0
-    return s_star, {q: (roots[q], float(at[i])) for q, i in zip(quantities, qi, strict=True)}, wall
+    found = {q: (roots[q], float(at[i])) for q, i in zip(quantities, qi, strict=True)}
+    return s_star, found, wall

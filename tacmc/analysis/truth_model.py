@@ -514,7 +514,7 @@ def truth_epoch(su: Setup, mot, prm: Params, k: Kin) -> TruthEpoch:
             # at the fixed μ (the nominal-mounting H is 1 % off there, |μ||ω||θ| ≈ the
             # gyro noise per epoch)
             w_s0 = c_m_s0 @ k.out0.master_dtheta / dt
-            h_mu, kk = jax.jacfwd(lambda a, b: exp_so3(-b) @ exp_so3(-a) @ w_s0 - w_s0,
+            h_mu, kk = jax.jacfwd(lambda a, b, w=w_s0: exp_so3(-b) @ exp_so3(-a) @ w - w,
                                   argnums=(0, 1))(prm.mu, jnp.zeros(3))
             h = h.at[:, ix["mu"]].set(h_mu)
             h = h.at[:, th].set(0.5 * kk + jnp.eye(3) / dt).at[:, thd].set(0.0)
@@ -530,8 +530,9 @@ def truth_epoch(su: Setup, mot, prm: Params, k: Kin) -> TruthEpoch:
             # μ and θ columns: the Jacobians of the exact φ-angle of D exp([μ×]) exp([θ×])
             # against D at the fixed μ (½ μ × θ: a few arcseconds, against 1″ of noise)
             dm = quat_to_dcm(k.out0.master_q) @ su.c_s0_m
-            h_mu, h_th = jax.jacfwd(lambda a, b: attitude_error(dm @ exp_so3(a) @ exp_so3(b), dm),
-                                    argnums=(0, 1))(prm.mu, jnp.zeros(3))
+            h_mu, h_th = jax.jacfwd(
+                lambda a, b, d=dm: attitude_error(d @ exp_so3(a) @ exp_so3(b), d),
+                argnums=(0, 1))(prm.mu, jnp.zeros(3))
             h = h.at[:, ix["mu"]].set(h_mu).at[:, th].set(h_th)
             h_now = h_now.at[rs, :lay.n].set(h)
             h_now = h_now.at[rs, ix["phi_m"]].set(-jnp.eye(3))

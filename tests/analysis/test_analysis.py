@@ -147,7 +147,7 @@ def test_gradients_equal_central_differences():
         # truncation pull opposite ways, so the step is the one where two neighbouring
         # estimates agree best (chosen from the differences alone, not from the derivative)
         est = [fd_at(r * p) for r in (1e-1, 3e-2, 1e-2, 3e-3, 1e-3)]
-        k = int(np.argmin([abs(a - b) for a, b in zip(est, est[1:])]))
+        k = int(np.argmin([abs(a - b) for a, b in zip(est, est[1:], strict=False)]))
         fd = est[k + 1]
         g = float(getattr(grad, field) if i is None else getattr(grad, field)[i])
         assert abs(g - fd) <= 1e-6 * abs(fd), (field, i, g, fd)
