@@ -350,7 +350,9 @@ def _blank_output():
 
 def kinematics(su: Setup, mot, prm: Params, t) -> Kin:
     """The true kinematics of epoch t (s) of one motion sample, and the outputs a filter
-    reads from ideal sensors (slave INS on truth, master data Δ = ``prm.delay`` late)."""
+    reads from ideal sensors (slave INS on truth, master data Δ = ``prm.delay`` late), with
+    the sway amplitudes and periods of ``prm``."""
+    mot = with_params(mot, prm, su.study.chain.motion.sway == "sinusoid")
     llh = mot.llh0
     dt = su.dt
     r = prm.lever_arm

@@ -115,7 +115,7 @@ def test_gradients_equal_central_differences():
     """Forward-mode derivatives (jax.jacfwd) of a few final predicted RMS and σ against
     central differences, ≤ 1e-6 relative, for parameters of the motion, the geometry, the
     flexure, the sensors and the latency."""
-    st = _study(duration=2.0, lever_arm_compensation=False)
+    st = _study(duration=2.0)
     su = tm.setup(st)
     mot = tm.motion_samples(st, 1)
     prm = tm.params_of(st)._replace(delay=jnp.asarray(0.01))
@@ -150,6 +150,7 @@ def test_gradients_equal_central_differences():
         k = int(np.argmin([abs(a - b) for a, b in zip(est, est[1:], strict=False)]))
         fd = est[k + 1]
         g = float(getattr(grad, field) if i is None else getattr(grad, field)[i])
+        assert abs(fd * p) > 1e-4, (field, i, fd)  # every parameter here moves the function
         assert abs(g - fd) <= 1e-6 * abs(fd), (field, i, g, fd)
 
 
