@@ -1,6 +1,5 @@
 """Sensitivity: derivatives of each final predicted RMS and filter σ with respect to the
-configuration's numbers, by automatic differentiation through the covariance analysis, and a
-design optimisation that uses them.
+configuration's numbers, by automatic differentiation through the covariance analysis.
 
 The analysis (:func:`tacmc.analysis.covariance.analyse`) is a differentiable function of
 :class:`tacmc.analysis.truth_model.Params` (SI units): the ship's sway amplitudes and
@@ -18,6 +17,10 @@ together. Computed in forward mode (one tangent per parameter, ``jax.jvp`` vecto
 them): the ship motion's sin/cos (:func:`tacmc.frames.sincos.sincos`) run in a one-trip
 ``while`` loop on CPU, which JAX differentiates forward but not in reverse, so ``jax.grad``
 would refuse; forward mode gives the same derivatives, at one tangent per parameter.
+
+The phase samples average the motion's random phases; a parameter that shifts the phase at
+the final time (a sway period: 2π t/P changes by 2π t ΔP/P²) moves every quantity that
+oscillates with the sway, so its derivative converges with the number of samples only.
 """
 
 from __future__ import annotations
@@ -105,39 +108,3 @@ def run(study, n_samples: int = 8, seed: int = 0, parameters=PARAMETERS) -> pd.D
     df.attrs["wall_s"] = wall
     return df
 
-
-def smallest_sway_scale(study, quantities, target: float, t_s: float, n_samples: int = 8,
-                        seed: int = 0, s0: float = 1.0, iterations: int = 8):
-    """The smallest common scale s of the three sway amplitudes for which the predicted RMS
-    of every quantity in ``quantities`` at time ``t_s`` (s) is at most ``target`` (rad):
-    per quantity the root of rms_q(s) = target by Newton's method with the derivative from
-    forward-mode autodiff (``jax.jvp``), then the largest of those roots (each rms_q
-    falling with s). Returns (s*, {quantity: (root, rms at s*)}, wall s)."""
-    su = tm.setup(study)
-    mot = tm.motion_samples(study, n_samples, seed)
-    prm0 = tm.params_of(study)
-    times = (np.arange(su.n_epochs // su.store_every) + 1) * su.store_every * su.dt
-    ti = int(np.argmin(np.abs(times - t_s)))
-    f = final_function(su, mot, ti)
-    qi = [su.quantities.index(q) for q in quantities]
-
-    def rms_at(s):
-        return f(prm0._replace(sway_amp=prm0.sway_amp * s))[0]
-
-    t0 = time.perf_counter()
-    val_der = jax.jit(lambda s: jax.jvp(rms_at, (s,), (jnp.ones_like(s),)))
-    roots = {}
-    for q, i in zip(quantities, qi, strict=True):
-        s = jnp.asarray(float(s0))
-        for _ in range(iterations):
-            v, g = val_der(s)
-            step = (v[i] - target) / g[i]
-            s = jnp.clip(s - step, 0.05 * s, 20.0 * s)
-            if abs(float(step)) < 1e-6 * float(s):
-                break
-        roots[q] = float(s)
-    s_star = max(roots.values())
-    at = np.asarray(jax.jit(rms_at)(jnp.asarray(s_star)))
-    wall = time.perf_counter() - t0
-    found = {q: (roots[q], float(at[i])) for q, i in zip(quantities, qi, strict=True)}
-    return s_star, found, wall

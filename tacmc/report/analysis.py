@@ -932,7 +932,8 @@ def write_report(
     from tacmc.report import beside
 
     beside_md, beside_html = beside.section(
-        col.runs, ts, out_dir, lambda k: col.labels[k] or _run_label(Path(k), root))
+        col.runs, ts, out_dir, lambda k: col.labels[k] or _run_label(Path(k), root),
+        to_markdown)
     lines += beside_md
     text = "\n".join(lines).rstrip() + "\n"
     path = out_dir / REPORT_FILE

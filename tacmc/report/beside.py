@@ -22,12 +22,6 @@ def _scale(q: str) -> float:
     return 1.0 if q.startswith("dv") else ARCMIN
 
 
-def _fmt(df: pd.DataFrame) -> str:
-    from tacmc.report.analysis import to_markdown
-
-    return to_markdown(df, floatfmt=".3g")
-
-
 def tables(run: Path, ts: pd.DataFrame) -> dict:
     """The section's tables of one run (empty where it has no covariance analysis)."""
     cov = output.read(run, "covariance")
@@ -93,9 +87,13 @@ def budget_chart(b: pd.DataFrame, path: Path) -> Path:
     return path
 
 
-def section(runs, ts: pd.DataFrame, out_dir: Path, label) -> tuple:
-    """(Markdown lines, HTML fragments) of the section, empty when no run has an analysis."""
+def section(runs, ts: pd.DataFrame, out_dir: Path, label, to_markdown) -> tuple:
+    """(Markdown lines, HTML fragments) of the section, empty when no run has an analysis;
+    ``label(run)`` names a run, ``to_markdown(df, floatfmt=…)`` writes a Markdown table."""
     from tacmc.report import html as H
+
+    def _fmt(df):
+        return to_markdown(df, floatfmt=".3g")
 
     md, body = [], []
     for run in runs:
