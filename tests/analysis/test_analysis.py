@@ -1,0 +1,183 @@
+"""The covariance analysis against a Monte Carlo of the same linear system, the budget's
+shares, the gradients against central finite differences, and the analysis's refusals."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from tacmc.analysis import budget, covariance, observability
+from tacmc.analysis import truth_model as tm
+from tacmc.filters import kalman
+from tacmc.schema import ChainConfig, ConfigError, FilterConfig, Study
+
+
+def _study(duration=4.0, **filt) -> Study:
+    cfg = ChainConfig(duration_s=duration)
+    f = FilterConfig(channels=["velocity", "rate"], store_every_s=1.0, chunk_s=duration,
+                     **filt)
+    return Study(cfg, f)
+
+
+@pytest.fixture(scope="module")
+def small():
+    """The paper's §7 cell (fixed slave biases, fixed μ, flexure with its lever arm, shared
+    gyro noise in φ and the rate row) with the rigid arm left uncompensated, 4 s, two
+    motion samples."""
+    st = _study(lever_arm_compensation=False)
+    su = tm.setup(st)
+    return st, su, tm.motion_samples(st, 2), tm.params_of(st)
+
+
+def test_second_moment_equals_a_monte_carlo_of_the_linear_system(small):
+    """Simulate the truth model (x_t ← F x_t + G ξ, z = J x_t + L ξ + d) and run the Kalman
+    filter of tacmc.filters.kalman on the simulated z, per realisation: the mean square of
+    x̂ − E x_t at the end equals the analysis's within the Monte Carlo's standard error
+    (exact for a linear system)."""
+    st, su, mot, prm = small
+    mot1 = jax.tree.map(lambda x: x[0], mot)
+    w = jnp.ones(len(tm.SOURCES))
+    m0, p0 = covariance.initial(su, mot1, prm, w)
+
+    def epoch(p, kk):
+        s = covariance.joint_step(su, mot1, prm, w, p, kk)
+        return s.p, (s.truth.f, s.truth.g, s.truth.j, s.truth.l_, s.model.phi, s.model.qd,
+                     s.model.h, s.model.r)
+
+    @jax.jit
+    def both():
+        mats = jax.lax.scan(epoch, p0, 1 + jnp.arange(su.n_epochs))[1]
+        return mats, covariance.propagate(su, mot1, prm, w).mse[-1]
+
+    mats, pred = both()
+    pred = np.asarray(pred)
+    nt = su.n_t
+    one = su.idx["one"].start
+    mean = np.asarray(m0[:nt, one])
+    cov = np.asarray(m0[:nt, :nt]) - np.outer(mean, mean)
+    n = 4000
+    rng = np.random.default_rng(1)
+    lam, vec = np.linalg.eigh(0.5 * (cov + cov.T))
+    lo = vec * np.sqrt(np.maximum(lam, 0.0))  # cov is singular (φ₀ = Ĉ(μ + θ₀), fixed biases)
+    xt = mean + rng.standard_normal((n, nt)) @ lo.T
+    xt[:, one] = 1.0
+
+    @jax.jit
+    def kf_step(state, phi, qd, h, r, z):
+        prior = jax.vmap(lambda s: kalman.predict(s, phi, qd))(state)
+        return jax.vmap(lambda s, zz: kalman.update(s, zz, h, r)[0])(prior, z)
+
+    state = jax.vmap(lambda _: kalman.init(jnp.zeros(su.flay.n), p0))(jnp.arange(n))
+    for k in range(su.n_epochs):
+        f, g, j, l_, phi, qd, h, r = (np.asarray(m[k]) for m in mats)
+        xi = rng.standard_normal((n, g.shape[1]))
+        z = xt @ j.T + xi @ l_.T
+        xt = xt @ f.T + xi @ g.T
+        state = kf_step(state, phi, qd, h, r, jnp.asarray(z))
+    err = np.asarray(state.x) - xt @ su.truth_of.T
+    mse = (err**2).mean(axis=0)
+    se = (err**2).std(axis=0) / np.sqrt(n)
+    z_score = (mse - pred) / se
+    assert np.all(np.abs(z_score) < 4.5), dict(zip(su.quantities, np.round(z_score, 2),
+                                                    strict=True))
+    # the uncompensated arm's deterministic input dominates the velocity error here
+    assert np.all(np.abs(err[:, :3].mean(axis=0)) > 5 * err[:, :3].std(axis=0))
+
+
+def test_budget_of_random_sources_adds_up_and_shares_sum_to_one():
+    """With only random sources (the slave's biases drawn per realisation, μ random, the arm
+    compensated), the sources' mean-square errors add up to the total (linearity: every
+    initial quantity and noise is in exactly one source, none twice), and the shares sum
+    to 1."""
+    st = _study(duration=3.0)
+    st = dataclasses.replace(st, chain=dataclasses.replace(
+        st.chain, errors=dataclasses.replace(st.chain.errors, mu_arcmin=[0.0, 0.0, 0.0],
+                                             mu_sigma_arcmin=[20.0, 40.0, 10.0]),
+        sensors=dataclasses.replace(st.chain.sensors, slave_imu="paper_slave_random")))
+    df = budget.run(st, n_samples=2)
+    parts = df[df.source != "total"]
+    assert set(parts.source) == {*tm.SOURCES, budget.INTERACTION}
+    sums = parts.groupby("quantity")["share"].sum()
+    assert np.allclose(sums.to_numpy(), 1.0, rtol=0, atol=1e-12), sums
+    inter = parts[parts.source == budget.INTERACTION].set_index("quantity")["share"]
+    assert np.all(np.abs(inter.to_numpy()) < 1e-9), inter
+    # every source that the cell has contributes somewhere
+    for src in ("initial_mu", "flexure", "slave_gyro_bias", "slave_arw", "slave_accel_bias",
+                "slave_vrw", "master_gyro_bias", "master_arw", "master_velocity"):
+        assert parts.loc[parts.source == src, "share"].max() > 1e-12, src
+
+
+def test_gradients_equal_central_differences():
+    """Forward-mode derivatives (jax.jacfwd) of a few final predicted RMS and σ against
+    central differences, ≤ 1e-6 relative, for parameters of the motion, the geometry, the
+    flexure, the sensors and the latency."""
+    st = _study(duration=2.0)
+    su = tm.setup(st)
+    mot = tm.motion_samples(st, 1)
+    prm = tm.params_of(st)._replace(delay=jnp.asarray(0.01))
+    iq = [su.quantities.index(q) for q in ("mu_x", "phi_y", "theta_z", "dv_x")]
+    w = jnp.ones(len(tm.SOURCES))
+
+    def f(prm):
+        h = covariance.analyse(su, prm, mot, w)
+        rms = jnp.sqrt(h.mse[:, -1].mean(axis=0))
+        sig = jnp.sqrt(h.sigma2[:, -1].mean(axis=0))
+        return jnp.sum(jnp.log(rms[jnp.asarray(iq)])) + jnp.log(sig[iq[0]])
+
+    grad = jax.jit(jax.jacfwd(f))(prm)
+    fj = jax.jit(f)
+    for field, i in (("sway_amp", 0), ("sway_period", 1), ("lever_arm", 2), ("mu", 1),
+                     ("flexure_tau", 0), ("flexure_sigma", 2), ("gyro_arw", 1),
+                     ("accel_bias", 0), ("delay", None)):
+        v = getattr(prm, field)
+        p = float(jnp.abs(v if i is None else v[i]))
+        e = jnp.ones_like(v) if i is None else jnp.zeros_like(v).at[i].set(1.0)
+
+        def fd_at(h, v=v, e=e, field=field):
+            def at(c):
+                return float(fj(prm._replace(**{field: v + c * h * e})))
+            return (8 * (at(1) - at(-1)) - (at(2) - at(-2))) / (12 * h)
+
+        # fourth-order central differences at five steps; the function's round-off (~1e-11
+        # relative: deterministic inputs of 1 m/s beside arcsecond noise) and the stencil's
+        # truncation pull opposite ways, so the step is the one where two neighbouring
+        # estimates agree best (chosen from the differences alone, not from the derivative)
+        est = [fd_at(r * p) for r in (1e-1, 3e-2, 1e-2, 3e-3, 1e-3)]
+        k = int(np.argmin([abs(a - b) for a, b in zip(est, est[1:], strict=False)]))
+        fd = est[k + 1]
+        g = float(getattr(grad, field) if i is None else getattr(grad, field)[i])
+        assert abs(fd * p) > 1e-4, (field, i, fd)  # every parameter here moves the function
+        assert abs(g - fd) <= 1e-6 * abs(fd), (field, i, g, fd)
+
+
+def test_observability_finds_mu_minus_theta_the_least_observed_direction():
+    """With the paper's sway and vel_rate, μ + θ is seen through the rate row and μ − θ only
+    through θ's dynamics: the least observed direction mixes μ and θ with opposite signs,
+    and μ's σ falls while the unaided σ does not."""
+    st = _study(duration=4.0)
+    obs, dirs = observability.run(st, schemes=("vel_rate",), n_samples=2)
+    d = dirs[dirs["rank"] == 0].iloc[0]
+    mu = np.array([d[f"mu_{a}"] for a in "xyz"])
+    th = np.array([d[f"theta_{a}"] for a in "xyz"])
+    assert np.linalg.norm(mu) > 0.3 and np.linalg.norm(th) > 0.3
+    assert mu @ th < -0.5 * np.linalg.norm(mu) * np.linalg.norm(th)
+    assert 0.9 < d["lambda"] <= 1.0 + 1e-9
+    last = obs[obs.t_s == obs.t_s.max()].set_index("quantity")
+    assert last.loc["mu_y", "sigma_ratio"] < 0.9
+    assert last.loc["dv_x", "sigma_vs_unaided"] < 0.5
+
+
+@pytest.mark.parametrize("change, key", [
+    ({"name": "ukf", "misalignment": "large"}, "filter.name"),
+    ({"rate_h": "increment"}, "filter.rate_h"),
+    ({"channels": ["velocity", "specific_force"], "matching": "vel_sf"}, "filter.matching"),
+])
+def test_what_the_truth_model_does_not_cover_is_refused_naming_the_key(change, key):
+    st = _study()
+    st = dataclasses.replace(st, filter=dataclasses.replace(st.filter, **change))
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        tm.setup(st)
