@@ -3,6 +3,7 @@
     python experiments/consistency.py [--n 64] [--duration 300] [--mu 5] [--flexure 5]
         [--matching vel] [--shared-noise none|flexure|all] [--rate-h nominal|increment]
         [--master master_navigation] [--default]
+    python experiments/consistency.py --cli [OVERRIDE ...] [--n 128] [--duration 300]
 
 21-state KF (bias states), physical tuning, the master grade given (default the navigation-
 grade master), the paper's slave grade with its
@@ -11,8 +12,9 @@ flexure σ = --flexure arcmin, rigid lever arm (no flexure-induced arm). Prints 
 of stored times at which the mean NEES lies inside its 95 % χ² interval and, per state,
 the final RMS error over the RMS filter σ. ``--default``: the default study instead (the
 paper's §7 case: fixed slave biases, 15 states, flexure-induced lever arm in the truth),
-with only --matching, --shared-noise and --rate-h applied. The NEES share counts the stored
-times after the first 20 s.
+with only --matching, --shared-noise and --rate-h applied. ``--cli OVERRIDE ...``: the study
+of ``python -m tacmc OVERRIDE ...`` (its defaults, then the overrides; only --n, --duration
+and --seed apply on top). The NEES share counts the stored times after the first 20 s.
 """
 
 from __future__ import annotations
@@ -40,7 +42,17 @@ def main(argv=None):
     ap.add_argument("--rate-h", default="nominal")
     ap.add_argument("--master", default="master_navigation")
     ap.add_argument("--default", action="store_true", help="the default study (§7 case)")
+    ap.add_argument("--cli", nargs="*", metavar="OVERRIDE",
+                    help="the study of `python -m tacmc OVERRIDE ...`")
     a = ap.parse_args(argv)
+    if a.cli is not None:
+        from tacmc.api import compose
+
+        _, s = compose(list(a.cli) + [f"chain.duration_s={a.duration}",
+                                      f"filter.chunk_s={min(60.0, a.duration)}"])
+        report(engine.run(s, a.n, a.seed, progress=False), a, s,
+               "python -m tacmc " + " ".join(a.cli))
+        return
     s = engine.Study()
     c = s.chain
     c.duration_s = a.duration
@@ -54,10 +66,14 @@ def main(argv=None):
     s.filter.matching, s.filter.shared_noise = a.matching, a.shared_noise
     s.filter.rate_h = a.rate_h
     s.filter.chunk_s = min(60.0, a.duration)
-    r = engine.run(s, a.n, a.seed, progress=False)
+    report(engine.run(s, a.n, a.seed, progress=False), a, s,
+           f"{'default study, ' if a.default else ''}{a.matching}, rate_h {a.rate_h}, shared "
+           f"noise {a.shared_noise}, master {c.sensors.master_imu}")
+
+
+def report(r, a, s, label: str) -> None:
     m = measure(r)
-    print(f"{'default study, ' if a.default else ''}{a.matching}, rate_h {a.rate_h}, shared "
-          f"noise {a.shared_noise}, master {c.sensors.master_imu}: {a.n} realisations × "
+    print(f"{label}: {a.n} realisations × "
           f"{a.duration:g} s: mean NEES inside its 95 % interval at {m['inside']:.0%} of "
           f"stored times after 20 s; final {m['nees'][-1]:.2f} [{m['lo'][-1]:.2f}, "
           f"{m['hi'][-1]:.2f}] for {r['dof']} dof; {m['diverged']} diverged")

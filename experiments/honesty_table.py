@@ -1,0 +1,84 @@
+"""Is the filter honest? The verdict of every filter × matching cell of the paper's case.
+
+    python experiments/honesty_table.py [--n 256] [--out experiments_out/honesty] [--skip-run]
+
+Runs the paper's §7 case (moored, 600 s, physical tuning, the default model) through the
+CLI for kf, fmkf, ukf, ssukf × vel, vel_rate, vel_att, vel_rate_att, vel_sf, rate_sf, and
+nnkf × vel_rate (the only scheme with shipped weights), then writes
+``docs/results/honesty.md``: per cell the verdict of :func:`tacmc.report.honesty_verdict`
+(the rule printed under the table), the final RMS/σ range of each of the μ, θ, φ groups,
+the share of stored times from 20 s on at which the mean NEES lies inside / above its
+χ² 95 % band, and the final mean NEES over its degrees of freedom.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from pathlib import Path
+
+from tacmc import report
+from tacmc.report import honesty
+
+SCHEMES = "vel,vel_rate,vel_att,vel_rate_att,vel_sf,rate_sf"
+
+
+def sweep(out: Path, n: int, extra: list) -> None:
+    cmd = [sys.executable, "-m", "tacmc", "-m", f"mc.n_realisations={n}",
+           f"hydra.sweep.dir={out}", *extra]
+    print(" ".join(cmd), flush=True)
+    subprocess.run(cmd, check=True)
+
+
+def _range(ratios: dict, group: str) -> str:
+    v = [r for q, r in ratios.items() if q.rsplit("_", 1)[0] == group]
+    return f"{min(v):.2f}–{max(v):.2f}" if v else "–"
+
+
+def table(paths) -> str:
+    """The Markdown table of every cell found under ``paths``."""
+    _, ts = report.load(paths)
+    rows = ["| filter | matching | verdict | μ RMS/σ | θ RMS/σ | φ RMS/σ | NEES inside | "
+            "above | final NEES/dof |", "|---|---|---|---|---|---|---:|---:|---:|"]
+    cells = []
+    for (f, m), g in ts.groupby(["filter", "matching"], sort=False):
+        v = honesty.honesty_verdict(g)
+        cells.append((f, m, v, honesty.final_nees_per_dof(g)))
+    order = {k: i for i, k in enumerate(("kf", "fmkf", "ukf", "ssukf", "nnkf"))}
+    schemes = SCHEMES.split(",")
+    cells.sort(key=lambda c: (order.get(c[0], 9), schemes.index(c[1])
+                              if c[1] in schemes else 9))
+    for f, m, v, nd in cells:
+        rows.append(f"| {f} | {m} | {v.verdict} | {_range(v.ratios, 'mu')} | "
+                    f"{_range(v.ratios, 'theta')} | {_range(v.ratios, 'phi')} | "
+                    f"{100 * v.nees_inside:.0f} % | {100 * v.nees_above:.0f} % | {nd:.2f} |")
+    return "\n".join(rows)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=256)
+    ap.add_argument("--out", default="experiments_out/honesty")
+    ap.add_argument("--doc", default="docs/results/honesty.md")
+    ap.add_argument("--skip-run", action="store_true", help="only rebuild the table")
+    a = ap.parse_args(argv)
+    out = Path(a.out)
+    if not a.skip_run:
+        sweep(out / "family", a.n, ["filter=kf,fmkf,ukf,ssukf", f"matching={SCHEMES}"])
+        sweep(out / "nnkf", a.n, ["filter=nnkf", "matching=vel_rate"])
+    md = ["# Is the filter honest? Every filter × matching cell of the paper's case", "",
+          f"{a.n} realisations per cell, the paper's §7 case (moored, 600 s, physical "
+          "tuning, the default filter model: 15 states, rigid lever arm, nominal rate row). "
+          "RMS/σ: final ensemble RMS error over the RMS of the filter's own σ, the range over "
+          "the group's three axes. NEES inside / above: share of the stored times from 20 s "
+          "on at which the mean NEES lies inside / above its χ² 95 % band. Made by "
+          f"`python experiments/honesty_table.py --n {a.n}`.", "",
+          table([out]), "", "Rule: " + honesty.VERDICT_RULE, ""]
+    Path(a.doc).write_text("\n".join(md))
+    print(a.doc)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
