@@ -991,7 +991,9 @@ def entry(argv: list | None = None) -> None:
 
     try:
         tacmc.setup_process()  # before JAX starts: the host's devices, the compilation cache
-        from tacmc.mc import batch  # noqa: F401  (TACMC_BLOCK checked before anything runs)
+        from tacmc.mc import batch, watchdog  # noqa: F401  (TACMC_BLOCK, TACMC_STALL_S checked first)
+
+        watchdog.stall_seconds()
 
         preflight(sys.argv[1:] if argv is None else list(argv))
     except ConfigError as e:

@@ -44,7 +44,7 @@ from tacmc.frames.rotation import (
     skew,
 )
 from tacmc.matching.rate import delayed_state
-from tacmc.mc import batch, programs
+from tacmc.mc import batch, programs, watchdog
 from tacmc.mc.study import layout_of, validate_study
 from tacmc.schema import Study
 from tacmc.truth import flexure, mounting
@@ -419,11 +419,12 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool | str =
     for k in range(n_chunks):
         t0 = time.perf_counter()
         j0 = jnp.asarray(k * chunk_epochs, dtype=jnp.int64)
-        res = [chunk_prog(k_, c, put(j0, d))
-               for k_, c, d in zip(chunk_consts, carries, devices, strict=True)]
-        carries = [r_[0] for r_ in res]
-        h = jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]),
-                         *[r_[1] for r_ in res])
+        with watchdog.guard(f"chunk {k + 1}/{n_chunks}"):  # ends a run the runtime froze
+            res = [chunk_prog(k_, c, put(j0, d))
+                   for k_, c, d in zip(chunk_consts, carries, devices, strict=True)]
+            carries = [r_[0] for r_ in res]
+            h = jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]),
+                             *[r_[1] for r_ in res])
         if histories:
             hist.append(h)
         else:
