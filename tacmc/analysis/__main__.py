@@ -1,6 +1,8 @@
 """``python -m tacmc.analysis COMMAND [--samples N] [--seed S] [overrides]``.
 
-COMMAND: ``covariance`` | ``budget`` | ``observability`` | ``sensitivity`` | ``all``. The
+COMMAND: ``covariance`` | ``budget`` | ``observability`` | ``sensitivity`` | ``all`` |
+``optimise`` (the filter tuning factors minimising the final predicted RMS of the filter
+group ``--target`` (default mu), not part of ``all``). The
 overrides are those of ``python -m tacmc`` (composed by Hydra from conf/, validated by the
 same checks; ``-m`` sweeps, ``hydra.run.dir=DIR`` puts the tables beside a Monte Carlo
 run's). ``--samples``: ship-motion phase samples averaged (default 16; 8 for sensitivity);
@@ -20,9 +22,10 @@ from tacmc.cli import app as cli
 from tacmc.schema import ConfigError
 from tacmc.units import ARCMIN
 
-COMMANDS = ("covariance", "budget", "observability", "sensitivity", "all")
-USAGE = ("usage: python -m tacmc.analysis {covariance|budget|observability|sensitivity|all} "
-         "[--samples N] [--seed S] [key=value ...]")
+COMMANDS = ("covariance", "budget", "observability", "sensitivity", "all", "optimise")
+USAGE = ("usage: python -m tacmc.analysis "
+         "{covariance|budget|observability|sensitivity|all|optimise} "
+         "[--samples N] [--seed S] [--target GROUP] [key=value ...]")
 _ARGS: dict = {}
 
 
@@ -88,8 +91,23 @@ def _sensitivity(study, out, cell, extra, samples, seed):
                                        for t in top.itertuples()))
 
 
+def _optimise(study, out, cell, extra, samples, seed):
+    from tacmc.analysis import optimise, output
+
+    t0 = time.perf_counter()
+    df = optimise.run(study, _ARGS["target"], samples, seed)
+    wall = time.perf_counter() - t0
+    a = df.attrs
+    output.write(out, "optimisation", df, cell, wall, {**extra, "target": a["group"]})
+    s, u = _scale(a["group"] + "_x")
+    print(f"tacmc.analysis: optimise, {wall:.1f} s, {len(df)} evaluations ({a['message']}); "
+          f"predicted final RMS of |{a['group']}|: {a['default'] / s:.4g} {u} (as configured) "
+          f"-> {a['optimum'] / s:.4g} {u}; factors:")
+    print("  " + " ".join(f"--scale {k}={v:.4g}" for k, v in a["scales"].items()))
+
+
 RUNNERS = {"covariance": _covariance, "budget": _budget, "observability": _observability,
-           "sensitivity": _sensitivity}
+           "sensitivity": _sensitivity, "optimise": _optimise}
 
 
 @hydra.main(version_base=None, config_path=cli.CONF_DIR, config_name="config")
@@ -113,8 +131,8 @@ def job(cfg) -> None:
     cell = cli.cell_of(app, swept)
     inputs = cli.input_digests(app)
     cmd = _ARGS["command"]
-    for name in (RUNNERS if cmd == "all" else [cmd]):
-        samples = _ARGS["samples"] or (8 if name == "sensitivity" else 16)
+    for name in ([r for r in RUNNERS if r != "optimise"] if cmd == "all" else [cmd]):
+        samples = _ARGS["samples"] or (8 if name in ("sensitivity", "optimise") else 16)
         extra = {"config_hash": cli.config_hash(app, inputs), "motion_samples": samples,
                  "motion_seed": _ARGS["seed"], "inputs": inputs}
         try:
@@ -130,10 +148,16 @@ def _parse(argv: list) -> list:
     if not argv or argv[0] not in COMMANDS:
         print(USAGE, file=sys.stderr)
         sys.exit(2)
-    _ARGS.update(command=argv[0], samples=None, seed=0)
+    _ARGS.update(command=argv[0], samples=None, seed=0, target="mu")
     rest, it = [], iter(argv[1:])
     for a in it:
-        if a in ("--samples", "--seed"):
+        if a == "--target":
+            _ARGS["target"] = next(it, None) or ""
+            if _ARGS["target"] not in ("dv", "phi", "mu", "theta", "theta_dot"):
+                print(f"tacmc.analysis: --target {_ARGS['target']!r}: one of dv, phi, mu, "
+                      "theta, theta_dot", file=sys.stderr)
+                sys.exit(2)
+        elif a in ("--samples", "--seed"):
             v = next(it, None)
             try:
                 n = int(v)

@@ -41,9 +41,10 @@ class History(NamedTuple):
     sigma2: jax.Array  # (T_s, n_q) the filter's P diagonal
 
 
-def filter_p0(su: tm.Setup, k0: tm.Kin):
-    """The filter's P₀ at the slave's initial attitude, as the engine sets it."""
-    return tuning.initial_covariance(su.flay, su.tun, k0.c_s_n) * su.p0_scale2
+def filter_p0(su: tm.Setup, k0: tm.Kin, prm: tm.Params):
+    """The filter's P₀ at the slave's initial attitude, as the engine sets it (with the
+    tuning factors of ``prm``)."""
+    return tuning.initial_covariance(su.flay, tm.filter_tuning(su, prm), k0.c_s_n) * su.p0_scale2
 
 
 class Step(NamedTuple):
@@ -90,7 +91,7 @@ def initial(su: tm.Setup, mot, prm: tm.Params, weights):
     nt, nf = su.n_t, su.flay.n
     k0 = tm.kinematics(su, mot, prm, jnp.zeros(()))
     m0 = jnp.zeros((nt + nf, nt + nf)).at[:nt, :nt].set(tm.initial_moment(su, k0, prm, weights))
-    return m0, filter_p0(su, k0)
+    return m0, filter_p0(su, k0, prm)
 
 
 def propagate(su: tm.Setup, mot, prm: tm.Params, weights) -> History:

@@ -45,7 +45,7 @@ def riccati(su: tm.Setup, mot, prm: tm.Params) -> Riccati:
     """The filter's P and the unaided Σ of one motion sample, stored every store_every."""
     nf = su.flay.n
     k0 = tm.kinematics(su, mot, prm, jnp.zeros(()))
-    p0 = covariance.filter_p0(su, k0)
+    p0 = covariance.filter_p0(su, k0, prm)
 
     def epoch(carry, kk):
         p, s = carry
@@ -91,7 +91,7 @@ def run(study, schemes=SCHEMES, n_samples: int = 16, seed: int = 0, n_directions
         sig = np.sqrt((np.asarray(r.sigma) ** 2).mean(axis=0))
         sig_s = np.sqrt((np.asarray(r.sigma_prior) ** 2).mean(axis=0))
         p0 = np.asarray(jax.vmap(lambda mo, su=su: covariance.filter_p0(
-            su, tm.kinematics(su, mo, prm, jnp.zeros(()))))(mot))
+            su, tm.kinematics(su, mo, prm, jnp.zeros(())), prm))(mot))
         sig0 = np.sqrt((np.diagonal(p0, axis1=1, axis2=2)).mean(axis=0))
         t_s = (np.arange(sig.shape[0]) + 1) * su.store_every * su.dt
         nq = len(su.quantities)

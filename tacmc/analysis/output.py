@@ -3,10 +3,10 @@ tables, with the same provenance and atomic writes (:mod:`tacmc.results.storage`
 
 Files (SI units: rad, rad/s, m/s, s): ``covariance.parquet``, ``budget.parquet``,
 ``observability.parquet`` (+ ``observability_directions.parquet``),
-``sensitivity.parquet``. Every row carries the cell's configuration columns
-(:func:`tacmc.cli.app.cell_of`), so that a table of a sweep concatenates like the Monte Carlo
-ones; the provenance (schema metadata) records the analysis, its motion samples and the
-cell's config hash.
+``sensitivity.parquet``, ``optimisation.parquet``. Every row carries the cell's
+configuration columns (:func:`tacmc.cli.app.cell_of`), so that a table of a sweep
+concatenates like the Monte Carlo ones; the provenance (schema metadata) records the
+analysis, its motion samples and the cell's config hash.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from tacmc import results
 FILES = {"covariance": "covariance.parquet", "budget": "budget.parquet",
          "observability": "observability.parquet",
          "observability_directions": "observability_directions.parquet",
-         "sensitivity": "sensitivity.parquet"}
+         "sensitivity": "sensitivity.parquet", "optimisation": "optimisation.parquet"}
 
 
 def write(run_dir, name: str, df: pd.DataFrame, cell: dict, wall_s: float, extra: dict) -> Path:

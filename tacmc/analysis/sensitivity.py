@@ -7,7 +7,9 @@ periods, the lever arm, μ, the flexure's σ and τ, the latency, the master's a
 the sensors' noise and bias levels. What moves with them: the motion and geometry seen by
 truth *and* filter (Φ, H), and the truth's error levels. What is held: the filter's tuning
 (P₀, Q, R are those of the configured values), so a derivative answers "what if the ship /
-the installation / the sensor were different and the filter were tuned as it is". The
+the installation / the sensor were different and the filter were tuned as it is"; the
+rows ``filter tuning <factor>`` are the other way round: the filter's tuning scaled
+(:data:`tacmc.analysis.truth_model.TUNING_SCALES`), the truth as it is. The
 filter rate is not a continuous parameter (the number of epochs changes) and is left out.
 
 Per parameter p and quantity q: derivative ∂q/∂p (q in rad or m/s, p in SI) and elasticity
@@ -51,6 +53,8 @@ PARAMETERS = (
     ("slave accel_vrw", "accel_vrw", None),
     ("master gyro_arw", "master_gyro_arw", None),
     ("master gyro bias (1σ)", "master_gyro_bias", None),
+    # the filter's tuning factors (truth_model.TUNING_SCALES; 1 = as configured)
+    *[(f"filter tuning {n}", "tuning_scale", i) for i, n in enumerate(tm.TUNING_SCALES)],
 )
 
 

@@ -103,6 +103,39 @@ class Params(NamedTuple):
     aiding_noise: Array  # () m/s, the master's velocity aiding noise 1σ
     delay: Array  # () s, master-data latency
     delay_jitter: Array  # () s, 1σ
+    # (len(TUNING_SCALES),) factors on the filter's tuning (1: as configured), see
+    # scaled_tuning: the filter's model only, the truth is not touched
+    tuning_scale: Array
+
+
+# Factors on the filter's tuning (tacmc.filters.tuning.Tuning), in this order: process noise
+# densities of δv (accelerometer, (m/s)²/s) and φ (gyro, rad²/s); the filter flexure model's
+# assumed σ (rad) and correlation time τ (s) — its Φ, its Q and its P₀ of θ, θ̇ follow them;
+# measurement noise variances R of the velocity ((m/s)²), rate ((rad/s)², the increment
+# form's too) and attitude (rad²) rows. Variances are scaled by the factor, σ and τ by it.
+TUNING_SCALES = ("q_accel", "q_gyro", "flexure_sigma", "flexure_tau", "r_velocity", "r_rate",
+                 "r_attitude")
+
+
+def scaled_tuning(tun: tuning.Tuning, lay: error_model.Layout, scale,
+                  p0_from_flexure: bool = True) -> tuning.Tuning:
+    """The tuning ``tun`` (of layout ``lay``) with the factors ``scale`` (TUNING_SCALES
+    order) applied. With ``p0_from_flexure`` (the ``physical`` preset, which derives them
+    so) the P₀ of θ and θ̇ (σ², (βσ)², β = BETA_TAU/τ) move with the flexure σ and τ; the
+    ``paper`` preset's fixed (1°)², (10″/s)² do not. The rate row's R is not re-derived from
+    the flexure (its factor is its own)."""
+    s = jnp.asarray(scale)
+    fl = tun.q.flexure
+    q = error_model.NoiseDensities(tun.q.accel * s[0], tun.q.gyro * s[1],
+                                   flexure.FlexureParams(fl.sigma * s[2], fl.tau * s[3]))
+    r = dict(tun.r)
+    for key, i in (("velocity", 4), ("rate", 5), ("rate_increment", 5), ("attitude", 6)):
+        r[key] = r[key] * s[i]
+    p0 = jnp.asarray(tun.p0_diag)
+    if p0_from_flexure:
+        p0 = p0.at[lay.sl("theta")].multiply(s[2] ** 2)
+        p0 = p0.at[lay.sl("theta_dot")].multiply((s[2] / s[3]) ** 2)
+    return tun._replace(q=q, r=r, p0_diag=p0)
 
 
 # the Params fields that are configuration keys (tacmc.analysis.sensitivity): field ->
@@ -145,7 +178,8 @@ def params_of(study: Study) -> Params:
         v(s.gyro_bias_instability), v(np.where(np.asarray(s.gyro_bi_tau) > 0, s.gyro_bi_tau, 1.0)),
         v(s.accel_bias_instability),
         v(np.where(np.asarray(s.accel_bi_tau) > 0, s.accel_bi_tau, 1.0)), v(mg), v(m.gyro_arw),
-        v(cfg.master.aiding_vel_noise_mps), v(ec.delay_s), v(ec.delay_jitter_s))
+        v(cfg.master.aiding_vel_noise_mps), v(ec.delay_s), v(ec.delay_jitter_s),
+        jnp.ones(len(TUNING_SCALES)))
 
 
 class Setup(NamedTuple):
@@ -162,8 +196,7 @@ class Setup(NamedTuple):
     dt: float  # filter interval (s)
     n_epochs: int
     store_every: int  # epochs per stored time
-    tun: tuning.Tuning  # the filter's tuning (fixed: not a function of Params)
-    flex_disc_f: flexure.FlexureDiscrete  # the filter's flexure model over dt
+    tun: tuning.Tuning  # the filter's configured tuning (Params.tuning_scale scales it)
     c_s0_m: Array  # nominal mounting C_{s0}^m
     compensate: bool
     integrated: bool  # the filter's velocity row carries the flexure lever arm
@@ -266,12 +299,19 @@ def setup(study: Study) -> Setup:
     return Setup(
         study, flay, tlay, idx, n, noise, m, chans, dt,
         int(round(cfg.duration_s * cfg.filter_rate_hz)), int(round(fc.store_every_s / dt)),
-        tun, flexure.discretise(tun.q.flexure, dt),
+        tun,
         mounting.nominal(jnp.asarray(cfg.errors.nominal_mounting_deg, dtype=float) * DEG),
         fc.lever_arm_compensation, fc.model == "integrated", cfg.errors.flexure_lever_arm,
         fc.rate_h == "paper" and "rate" in chans, fc.shared_noise != "none", latency,
         cfg.errors.max_delay_s + dt + 1e-9, not s.random_bias, gyro_gm, accel_gm, truth_of,
         error_model.quantity_names(flay), float(fc.p0_sigma_scale) ** 2)
+
+
+def filter_tuning(su: Setup, prm: Params) -> tuning.Tuning:
+    """The filter's tuning: the configured preset with the factors ``prm.tuning_scale``."""
+    name = su.study.filter.tuning  # physical, or physical_scaled (tacmc.analysis.tuned)
+    return scaled_tuning(su.tun, su.flay, prm.tuning_scale,
+                         name == "physical" or name.startswith("physical_"))
 
 
 # --------------------------------------------------------------------------------------
@@ -402,9 +442,11 @@ class FilterEpoch(NamedTuple):
 def filter_epoch(su: Setup, k: Kin, prm: Params) -> FilterEpoch:
     """Φ, Q_d, H, R (and C) of the filter at this epoch, from the error model, the tuning
     and the scheme's channels, on the kinematics the filter sees (master data Δ late)."""
-    lay, tun, dt = su.flay, su.tun, su.dt
-    phi = error_model.transition(lay, k.f_n, k.w_in, k.c_s_n, su.flex_disc_f, dt)
-    qd = error_model.process_noise(lay, tun.q, k.c_s_n, su.flex_disc_f, dt)
+    lay, dt = su.flay, su.dt
+    tun = filter_tuning(su, prm)
+    flex_f = flexure.discretise(tun.q.flexure, dt)
+    phi = error_model.transition(lay, k.f_n, k.w_in, k.c_s_n, flex_f, dt)
+    qd = error_model.process_noise(lay, tun.q, k.c_s_n, flex_f, dt)
     ctx = matching.Context(lay=lay, out=k.outd, dt=dt, c_s0_m=su.c_s0_m, r0=prm.lever_arm,
                            master_rate=k.rated, master_rate_prev=k.rated_prev,
                            accel_n=k.accel_n, c_s_n=k.c_s_n, f_n=k.f_n,

@@ -10,9 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tacmc.analysis import budget, covariance, observability
+from tacmc.analysis import budget, covariance, observability, optimise, tuned
 from tacmc.analysis import truth_model as tm
-from tacmc.filters import kalman
+from tacmc.filters import kalman, tuning
 from tacmc.schema import ChainConfig, ConfigError, FilterConfig, Study
 
 
@@ -114,7 +114,8 @@ def test_budget_of_random_sources_adds_up_and_shares_sum_to_one():
 def test_gradients_equal_central_differences():
     """Forward-mode derivatives (jax.jacfwd) of a few final predicted RMS and σ against
     central differences, ≤ 1e-6 relative, for parameters of the motion, the geometry, the
-    flexure, the sensors and the latency."""
+    flexure, the sensors, the latency and the filter's tuning factors (flexure σ, τ, R of
+    the rate row)."""
     st = _study(duration=2.0)
     su = tm.setup(st)
     mot = tm.motion_samples(st, 1)
@@ -132,7 +133,8 @@ def test_gradients_equal_central_differences():
     fj = jax.jit(f)
     for field, i in (("sway_amp", 0), ("sway_period", 1), ("lever_arm", 2), ("mu", 1),
                      ("flexure_tau", 0), ("flexure_sigma", 2), ("gyro_arw", 1),
-                     ("accel_bias", 0), ("delay", None)):
+                     ("accel_bias", 0), ("delay", None), ("tuning_scale", 2),
+                     ("tuning_scale", 3), ("tuning_scale", 5)):
         v = getattr(prm, field)
         p = float(jnp.abs(v if i is None else v[i]))
         e = jnp.ones_like(v) if i is None else jnp.zeros_like(v).at[i].set(1.0)
@@ -181,3 +183,65 @@ def test_what_the_truth_model_does_not_cover_is_refused_naming_the_key(change, k
     st = dataclasses.replace(st, filter=dataclasses.replace(st.filter, **change))
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         tm.setup(st)
+
+
+def test_tuning_factors_change_the_filter_only_and_the_monte_carlo_preset_is_the_same():
+    """Params.tuning_scale moves Φ, Q, R, P₀ of the filter and nothing of the truth; the
+    preset that ``python -m tacmc.analysis.tuned`` registers for the Monte Carlo engine is
+    the tuning the analysis uses."""
+    st = _study(duration=2.0)
+    su = tm.setup(st)
+    mot = jax.tree.map(lambda x: x[0], tm.motion_samples(st, 1))
+    prm = tm.params_of(st)
+    scale = jnp.asarray([3.0, 0.5, 2.0, 0.25, 4.0, 0.1, 7.0])
+    prm_s = prm._replace(tuning_scale=scale)
+    k = tm.kinematics(su, mot, prm, jnp.asarray(1.0))
+    t0, t1 = tm.truth_epoch(su, mot, prm, k), tm.truth_epoch(su, mot, prm_s, k)
+    for a, b in zip(t0[:4], t1[:4], strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    f0, f1 = tm.filter_epoch(su, k, prm), tm.filter_epoch(su, k, prm_s)
+    for name in ("phi", "qd", "r"):
+        assert not np.allclose(getattr(f0, name), getattr(f1, name)), name
+    np.testing.assert_allclose(np.diag(f1.r), np.diag(f0.r) * np.asarray([4.0] * 3 + [0.1] * 3))
+    name = tuned.register("physical", np.asarray(scale))
+    try:
+        mc_tun = tuning.PRESETS[name](su.flay, st.chain, su.dt, st.filter)
+    finally:
+        del tuning.PRESETS[name]
+    # the engine, as the analysis's setup, drops the shared densities with shared_noise=none
+    mc_tun = mc_tun._replace(shared_gyro=jnp.zeros(3), shared_accel=jnp.zeros(3))
+    an_tun = tm.filter_tuning(su, prm_s)
+    for a, b in zip(jax.tree.leaves(mc_tun), jax.tree.leaves(an_tun), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-15)
+    th = su.flay.sl("theta")
+    np.testing.assert_allclose(np.asarray(an_tun.p0_diag[th]),
+                               np.asarray(su.tun.p0_diag[th]) * 4.0, rtol=1e-15)
+
+
+def test_optimise_lowers_the_predicted_rms_it_reports():
+    """L-BFGS-B on the tuning factors: the optimum's J is below the configured tuning's,
+    and both equal the covariance analysis run with those factors."""
+    st = _study(duration=3.0)
+    df = optimise.run(st, "phi", n_samples=1, free=["q_gyro", "r_rate"], max_iter=4)
+    a = df.attrs
+    assert a["optimum"] < 0.99 * a["default"]
+    su = tm.setup(st)
+    mot = tm.motion_samples(st, 1)
+    prm = tm.params_of(st)
+    sl = su.flay.sl("phi")
+    for s, want in ((np.ones(7), a["default"]), (None, a["optimum"])):
+        if s is None:
+            s = np.ones(7)
+            for n, v in a["scales"].items():
+                s[tm.TUNING_SCALES.index(n)] = v
+        h = covariance.analyse(su, prm._replace(tuning_scale=jnp.asarray(s)), mot)
+        got = float(np.sqrt(np.asarray(h.mse[:, -1, sl]).mean(axis=0).sum()))
+        assert got == pytest.approx(want, rel=1e-10)
+
+
+def test_tuned_refuses_an_unknown_factor():
+    with pytest.raises(SystemExit) as e:
+        tuned.parse(["--scale", "q_nothing=2"])
+    assert e.value.code == 2
+    assert tuned.parse(["--scale", "r_rate=0.5", "chain.duration_s=10"]) == (
+        [1.0, 1.0, 1.0, 1.0, 1.0, 0.5, 1.0], ["chain.duration_s=10"])
