@@ -50,12 +50,12 @@ def parse(argv: list) -> tuple[list, list]:
 def register(base: str, scale) -> str:
     """Register the preset ``<base>_scaled`` in :data:`tacmc.filters.tuning.PRESETS`; its
     name."""
-    import jax.numpy as jnp
+    import numpy as np
 
     from tacmc.filters import tuning
 
     fn = tuning.PRESETS[base]
-    s = jnp.asarray(scale, dtype=float)
+    s = np.asarray(scale, dtype=float)  # NumPy: JAX must not start before the app sets it up
 
     def scaled(lay, cfg, dt, filt=None):
         return tm.scaled_tuning(fn(lay, cfg, dt, filt), lay, s, base == "physical")
