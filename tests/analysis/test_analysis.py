@@ -4,6 +4,9 @@ shares, the gradients against central finite differences, and the analysis's ref
 from __future__ import annotations
 
 import dataclasses
+import subprocess
+import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -222,13 +225,14 @@ def test_optimise_lowers_the_predicted_rms_it_reports():
     """L-BFGS-B on the tuning factors: the optimum's J is below the configured tuning's,
     and both equal the covariance analysis run with those factors."""
     st = _study(duration=3.0)
-    df = optimise.run(st, "phi", n_samples=1, free=["q_gyro", "r_rate"], max_iter=4)
+    df = optimise.run(st, "dv", n_samples=1, free=["q_accel", "r_velocity"], max_iter=4)
     a = df.attrs
-    assert a["optimum"] < 0.99 * a["default"]
+    assert a["optimum"] < 0.95 * a["default"]
+    assert df["objective"].iloc[-1] == a["optimum"] and df["optimum"].iloc[-1]
     su = tm.setup(st)
     mot = tm.motion_samples(st, 1)
     prm = tm.params_of(st)
-    sl = su.flay.sl("phi")
+    sl = su.flay.sl("dv")
     for s, want in ((np.ones(7), a["default"]), (None, a["optimum"])):
         if s is None:
             s = np.ones(7)
@@ -245,3 +249,55 @@ def test_tuned_refuses_an_unknown_factor():
     assert e.value.code == 2
     assert tuned.parse(["--scale", "r_rate=0.5", "chain.duration_s=10"]) == (
         [1.0, 1.0, 1.0, 1.0, 1.0, 0.5, 1.0], ["chain.duration_s=10"])
+
+
+def test_a_sweep_writes_one_table_per_cell_with_its_columns(tmp_path):
+    """``python -m tacmc.analysis covariance -m …``: one covariance.parquet per cell of the
+    sweep, each carrying its cell's swept value."""
+    import pandas as pd
+
+    root = Path(__file__).resolve().parents[2]
+    p = subprocess.run(
+        [sys.executable, "-m", "tacmc.analysis", "covariance", "--samples", "1", "-m",
+         "chain.duration_s=2", "filter.chunk_s=2", "matching=vel,vel_rate",
+         f"hydra.sweep.dir={tmp_path}"], cwd=root, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    tables = sorted(tmp_path.glob("*/covariance.parquet"))
+    assert len(tables) == 2, (list(tmp_path.rglob("*")), p.stdout[-2000:])
+    got = {}
+    for t in tables:
+        df = pd.read_parquet(t)
+        assert set(df["t_s"]) == {1.0, 2.0}
+        got[df["matching"].iloc[0]] = df
+    assert set(got) == {"vel", "vel_rate"}
+    # velocity matching alone leaves μ less observed than with the rate row
+    last = {k: d[(d.t_s == 2.0) & (d.quantity == "mu_z")]["sigma_filter"].iloc[0]
+            for k, d in got.items()}
+    assert last["vel_rate"] < last["vel"]
+
+
+def test_report_section_plots_observability_of_a_run_without_covariance(tmp_path):
+    """A run directory with observability.parquet only: the report's analysis section has
+    the time-to-halve table and the σ(t)/σ(0) plot (one panel per scheme)."""
+    import pandas as pd
+
+    from tacmc.report import beside
+
+    t = np.arange(1.0, 11.0)
+    rows = []
+    for scheme, rate in (("vel", 0.01), ("vel_rate", 0.2)):
+        for q in ("phi_z", "mu_z"):
+            rows.append(pd.DataFrame({"scheme": scheme, "t_s": t, "quantity": q,
+                                      "sigma_filter": np.exp(-rate * t),
+                                      "sigma_ratio": np.exp(-rate * t),
+                                      "sigma_vs_unaided": np.exp(-rate * t)}))
+    pd.concat(rows, ignore_index=True).to_parquet(tmp_path / "observability.parquet")
+    got = beside.tables(tmp_path, pd.DataFrame())
+    assert "covariance" not in got
+    h = got["halving"].set_index("quantity")
+    assert h.loc["mu_z", "vel_rate"] == 4.0 and np.isnan(h.loc["mu_z", "vel"])
+    md, html = beside.section([tmp_path], pd.DataFrame(), tmp_path / "report", str,
+                              lambda df, floatfmt: df.to_string())
+    pngs = list((tmp_path / "report").glob("observability_*.png"))
+    assert len(pngs) == 1 and pngs[0].stat().st_size > 1000
+    assert any("observability" in line for line in md)
