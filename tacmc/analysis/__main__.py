@@ -2,7 +2,9 @@
 
 COMMAND: ``covariance`` | ``budget`` | ``observability`` | ``sensitivity`` | ``all`` |
 ``optimise`` (the filter tuning factors minimising the final predicted RMS of the filter
-group ``--target`` (default mu), not part of ``all``). The
+group ``--target`` (default mu), not part of ``all``) | ``tuned`` (``python -m tacmc``, or
+with ``--analysis COMMAND`` that analysis, of the filter with ``--scale NAME=FACTOR``
+tuning factors: :mod:`tacmc.analysis.tuned`). The
 overrides are those of ``python -m tacmc`` (composed by Hydra from conf/, validated by the
 same checks; ``-m`` sweeps, ``hydra.run.dir=DIR`` puts the tables beside a Monte Carlo
 run's). ``--samples``: ship-motion phase samples averaged (default 16; 8 for sensitivity);
@@ -24,7 +26,7 @@ from tacmc.units import ARCMIN
 
 COMMANDS = ("covariance", "budget", "observability", "sensitivity", "all", "optimise")
 USAGE = ("usage: python -m tacmc.analysis "
-         "{covariance|budget|observability|sensitivity|all|optimise} "
+         "{covariance|budget|observability|sensitivity|all|optimise|tuned} "
          "[--samples N] [--seed S] [--target GROUP] [key=value ...]")
 _ARGS: dict = {}
 
@@ -176,6 +178,15 @@ def _parse(argv: list) -> list:
 
 def main(argv=None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "tuned":  # the Monte Carlo (or an analysis) of a tuned filter
+        from tacmc.analysis import tuned
+
+        args, analysis = tuned.prepare(argv[1:])
+        if analysis is None:
+            sys.argv = [sys.argv[0], *args]
+            cli.entry()
+            return
+        argv = [analysis, *args]
     sys.argv = [sys.argv[0], *_parse(argv)]
     job()
 

@@ -6,10 +6,11 @@ the paired change of the Monte Carlo RMS.
 Per directory and axis of the filter group GROUP (default phi): the Monte Carlo RMS at time
 T (default: the final time; ``timeseries.parquet``), the predicted RMS at T, their ratio;
 and the magnitude |e| = √(Σ_axes e²): Monte Carlo √(mean over realisations of Σ e²) and
-predicted √(Σ E[e²]). Where the directories' Monte Carlo cells share their seeds
-(the same ``mc.seed``: realisation i draws the same noises and errors in both), the change of the mean-square magnitude against the first directory is paired
-realisation by realisation; its standard error (of the ratio of RMS, δ-method) is printed
-beside it. Angles in arcmin, δv in m/s. Reads only; writes nothing.
+predicted √(Σ E[e²]). Where the directories' Monte Carlo cells share their seed (the same
+``mc.seed``: realisation i draws the same noises and errors in both), the change of the
+mean-square magnitude against the first directory is paired realisation by realisation;
+its standard error (of the ratio of RMS, δ-method) is printed beside it. Angles in arcmin,
+δv in m/s. Reads only; writes nothing.
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ configured. J is minimised over u = ln s (the factors stay positive) within
 :mod:`tacmc.analysis.sensitivity`).
 
 The optimum is checked by a Monte Carlo of the tuned filter: ``python -m
-tacmc.analysis.tuned`` runs ``python -m tacmc`` with the factors applied
+tacmc.analysis tuned`` runs ``python -m tacmc`` with the factors applied
 (docs/analysis.md).
 """
 

@@ -1,6 +1,7 @@
-"""``python -m tacmc.analysis.tuned [--scale NAME=FACTOR ...] [--analysis COMMAND [FLAGS]]
-[overrides of python -m tacmc]``: the Monte Carlo of a filter whose tuning carries the
-factors of :data:`tacmc.analysis.truth_model.TUNING_SCALES` (the check of an optimum of
+"""``python -m tacmc.analysis tuned [--scale NAME=FACTOR ...] [--analysis COMMAND [FLAGS]]
+[overrides of python -m tacmc]`` (the command line is :mod:`tacmc.analysis.__main__`'s):
+the Monte Carlo of a filter whose tuning carries the factors of
+:data:`tacmc.analysis.truth_model.TUNING_SCALES` (the check of an optimum of
 :mod:`tacmc.analysis.optimise`), or, with ``--analysis``, ``python -m tacmc.analysis
 COMMAND`` of that filter (the analysis reads its tuning from the same preset).
 
@@ -22,7 +23,7 @@ from pathlib import Path
 
 from tacmc.analysis import truth_model as tm
 
-USAGE = ("usage: python -m tacmc.analysis.tuned [--scale NAME=FACTOR ...] [key=value ...]; "
+USAGE = ("usage: python -m tacmc.analysis tuned [--scale NAME=FACTOR ...] [key=value ...]; "
          f"NAME one of {list(tm.TUNING_SCALES)}, FACTOR > 0")
 
 
@@ -41,7 +42,7 @@ def parse(argv: list) -> tuple[list, list]:
         except ValueError:
             x = float("nan")
         if name not in tm.TUNING_SCALES or not x > 0 or x == float("inf"):
-            print(f"tacmc.analysis.tuned: --scale {name}={v}: {USAGE}", file=sys.stderr)
+            print(f"tacmc.analysis tuned: --scale {name}={v}: {USAGE}", file=sys.stderr)
             sys.exit(2)
         scale[tm.TUNING_SCALES.index(name)] = x
     return scale, rest
@@ -65,14 +66,16 @@ def register(base: str, scale) -> str:
     return name
 
 
-def main(argv=None) -> None:
-    argv = list(sys.argv[1:] if argv is None else argv)
+def prepare(argv: list) -> tuple[list, str | None]:
+    """Parse ``argv`` (after ``tuned``), register the scaled preset, write
+    ``tuning_scale.json`` where ``hydra.run.dir`` is given: (the overrides with
+    ``filter.tuning=<base>_scaled``, the ``--analysis`` command or None)."""
     scale, rest = parse(argv)
     base, kept, run_dir, analysis = "physical", [], None, None
     if "--analysis" in rest:
         i = rest.index("--analysis")
         if i + 1 >= len(rest):
-            print(f"tacmc.analysis.tuned: --analysis needs a command; {USAGE}", file=sys.stderr)
+            print(f"tacmc.analysis tuned: --analysis needs a command; {USAGE}", file=sys.stderr)
             sys.exit(2)
         analysis = rest[i + 1]
         rest = rest[:i] + rest[i + 2:]
@@ -87,27 +90,14 @@ def main(argv=None) -> None:
     from tacmc.filters import tuning
 
     if base not in tuning.PRESETS:
-        print(f"tacmc.analysis.tuned: tuning={base!r}: one of {sorted(tuning.PRESETS)}",
+        print(f"tacmc.analysis tuned: tuning={base!r}: one of {sorted(tuning.PRESETS)}",
               file=sys.stderr)
         sys.exit(2)
     name = register(base, scale)
     factors = dict(zip(tm.TUNING_SCALES, scale, strict=True))
-    print(f"tacmc.analysis.tuned: filter.tuning={name}, factors {factors}")
+    print(f"tacmc.analysis tuned: filter.tuning={name}, factors {factors}")
     if run_dir is not None:
         Path(run_dir).mkdir(parents=True, exist_ok=True)
         Path(run_dir, "tuning_scale.json").write_text(json.dumps(
             {"base": base, "factors": factors}, indent=1) + "\n")
-    args = [*kept, f"filter.tuning={name}"]
-    if analysis is not None:
-        from tacmc.analysis import __main__ as an
-
-        an.main([analysis, *args])
-        return
-    from tacmc.cli import app
-
-    sys.argv = [sys.argv[0], *args]
-    app.entry()
-
-
-if __name__ == "__main__":
-    main()
+    return [*kept, f"filter.tuning={name}"], analysis

@@ -190,7 +190,7 @@ def test_what_the_truth_model_does_not_cover_is_refused_naming_the_key(change, k
 
 def test_tuning_factors_change_the_filter_only_and_the_monte_carlo_preset_is_the_same():
     """Params.tuning_scale moves Φ, Q, R, P₀ of the filter and nothing of the truth; the
-    preset that ``python -m tacmc.analysis.tuned`` registers for the Monte Carlo engine is
+    preset that ``python -m tacmc.analysis tuned`` registers for the Monte Carlo engine is
     the tuning the analysis uses."""
     st = _study(duration=2.0)
     su = tm.setup(st)
