@@ -39,6 +39,12 @@ WARN_HEAVE_M = 30.0
 WARN_SPEED_MPS = 30.0  # about 58 kn
 
 
+def _scheme_channels(f) -> list:
+    from tacmc import matching
+
+    return list(matching.scheme_channels(f))
+
+
 def _norm(v) -> float:
     return math.sqrt(sum(float(x) ** 2 for x in v))
 
@@ -117,6 +123,17 @@ def check(app) -> list:
             f"chain.duration_s={ch.duration_s:g}: nothing would be estimated; allowed: a "
             "max_delay_s a little above chain.errors.delay_s + 4σ jitter, well below the "
             "duration")
+
+    # the specific-force row measures ∇ directly, and the lever-arm accelerations it leaves
+    # out vary with the flexure's correlation time while R takes them as white noise: with
+    # bias states the filter then takes ∇ as known 25–75× better than it is (NEES ~10⁴ in the
+    # paper's case, docs/filter.md)
+    if f.bias_states and "specific_force" in _scheme_channels(f):
+        warnings.append(
+            f"filter.matching={f.matching!r} with filter.bias_states=true: the specific-force "
+            "row with accelerometer-bias states is grossly inconsistent in the paper's case "
+            "(mean NEES ~10⁴, ∇ RMS/σ 25–75; docs/filter.md): do not trust its σ; velocity "
+            "or velocity + rate matching estimate the biases consistently")
 
     m = ch.motion
     if ch.motion.sway == "sinusoid" and max(abs(float(a)) for a in m.sway_amp_deg) > WARN_SWAY_DEG:

@@ -95,3 +95,16 @@ def test_warnings_are_printed_on_stderr_by_the_command(tmp_path, capsys):
     err = capsys.readouterr().err.splitlines()
     assert err == ["tacmc: warning: chain.errors.lever_arm_m=[0,700,0]: a lever arm of 700 m, "
                    "longer than any ship (500 m)"]
+
+
+def test_specific_force_with_bias_states_is_flagged(tmp_path):
+    said = []
+    app.preflight(["model=rigid_bias", "matching=vel_sf", f"hydra.run.dir={tmp_path / 'r'}"],
+                  warn=said.append)
+    assert len(said) == 1 and "grossly inconsistent" in said[0], said
+    assert said[0].startswith("filter.matching='vel_sf' with filter.bias_states=true")
+    said.clear()
+    app.preflight(["model=rigid_bias", "matching=vel_rate", f"hydra.run.dir={tmp_path / 'r'}"],
+                  warn=said.append)
+    assert said == []
+
