@@ -39,7 +39,7 @@ def _sweep_cmd(sweep):
     return [sys.executable, "-m", "tacmc", "-m", "hydra/launcher=tacmc_slurm",
             f"hydra.launcher.partition={slurm_cluster.PARTITION}",
             "hydra.launcher.cpus_per_task=1", "hydra.launcher.mem_gb=1",
-            "hydra.launcher.timeout_min=10", "chain.duration_s=4,240", "filter.chunk_s=2",
+            "hydra.launcher.timeout_min=10", "chain.duration_s=4,1200", "filter.chunk_s=2",
             "filter.store_every_s=1", "mc.n_realisations=3", "progress=always",
             f"hydra.sweep.dir={sweep}"]
 
@@ -81,7 +81,9 @@ def test_a_sweep_under_slurm_survives_a_cancelled_job_and_finishes_on_resubmissi
         try:
             deadline = time.monotonic() + 300
             log1 = None
-            while True:  # cell 0 complete and cell 1 a few chunks into its 120
+            # cell 0 complete and cell 1 a few chunks into its 600: tens of seconds left to
+            # cancel it in, even on a loaded machine (with 120 it could finish first)
+            while True:
                 assert p.poll() is None, (tmp_path / "first.err").read_text()[-3000:]
                 assert time.monotonic() < deadline, cluster.jobs()
                 log1 = _job_logs(sweep).get(1)
@@ -125,7 +127,7 @@ def test_a_sweep_under_slurm_survives_a_cancelled_job_and_finishes_on_resubmissi
     assert _final_state(cluster, jobs_now[0]) == "COMPLETED"
     assert f"{sweep / '0'}: complete" in logs[0].with_name(logs[0].name.replace(
         "log.err", "log.out")).read_text()  # the re-submitted cell 0 was skipped
-    for d, dur in ((sweep / "0", 4), (sweep / "1", 240)):
+    for d, dur in ((sweep / "0", 4), (sweep / "1", 1200)):
         assert results.is_complete(d)
         real = pd.read_parquet(d / results.REALISATIONS_FILE)
         ts = pd.read_parquet(d / results.TIMESERIES_FILE)
