@@ -376,6 +376,7 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool | str =
     # generation and with it the last bits of the results.
     devices = jax.local_devices()
     ndev = len(devices)
+    on_cpu = devices[0].platform == "cpu"
     ids_np = batch.blocks_for(idx)
     # at least two blocks per device: XLA inlines a loop of trip count 1, and the
     # different fusion changes the last bits (measured)
@@ -419,7 +420,8 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool | str =
     for k in range(n_chunks):
         t0 = time.perf_counter()
         j0 = jnp.asarray(k * chunk_epochs, dtype=jnp.int64)
-        with watchdog.guard(f"chunk {k + 1}/{n_chunks}"):  # ends a run the runtime froze
+        # ends a run the CPU runtime froze (a GPU computes while the host waits idle: no watch)
+        with watchdog.guard(f"chunk {k + 1}/{n_chunks}", stall_s=None if on_cpu else 0):
             res = [chunk_prog(k_, c, put(j0, d))
                    for k_, c, d in zip(chunk_consts, carries, devices, strict=True)]
             carries = [r_[0] for r_ in res]

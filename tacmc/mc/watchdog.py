@@ -11,8 +11,9 @@ happened and ends the process with exit status :data:`STALL_EXIT`
 a cell's tables are written only once it is complete, and the next run of the same command
 recomputes the cell that was running and skips the complete ones.
 
-Any computation uses CPU: even on a machine loaded many times over, a run gets far more than
-``MIN_CPU_S`` in five minutes, so only a run that has truly stopped is ended.
+Any computation on the CPU uses CPU: even on a machine loaded many times over, a run gets
+far more than ``MIN_CPU_S`` in five minutes, so only a run that has truly stopped is ended.
+On a GPU the host waits idle while the device computes: the engine watches CPU runs only.
 """
 
 from __future__ import annotations
