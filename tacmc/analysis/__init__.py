@@ -11,8 +11,8 @@ Enters: a validated study (:class:`tacmc.schema.Study`, the same configuration a
 * :mod:`observability` — per state and matching scheme, σ(t)/σ(0) and the directions the
   measurements leave unobserved;
 * :mod:`sensitivity` — derivatives and elasticities of each final RMS and filter σ with
-  respect to the configuration's numbers and the filter's tuning factors, by forward-mode
-  automatic differentiation through the analysis;
+  respect to the configuration's numbers and the filter's tuning factors, by reverse-mode
+  (``jax.jacrev``) or forward-mode automatic differentiation through the analysis;
 * :mod:`optimise` — the tuning factors that minimise a final predicted RMS (L-BFGS-B with
   those derivatives); :mod:`tuned` runs the Monte Carlo of the tuned filter and
   :mod:`compare` sets the predicted RMS beside the Monte Carlo's.

@@ -1,4 +1,4 @@
-"""``python -m tacmc.analysis COMMAND [--samples N] [--seed S] [overrides]``.
+"""``python -m tacmc.analysis COMMAND [--samples N] [--seed S] [--mode M] [overrides]``.
 
 COMMAND: ``covariance`` | ``budget`` | ``observability`` | ``sensitivity`` | ``all`` |
 ``optimise`` (the filter tuning factors minimising the final predicted RMS of the filter
@@ -8,7 +8,8 @@ tuning factors: :mod:`tacmc.analysis.tuned`). The
 overrides are those of ``python -m tacmc`` (composed by Hydra from conf/, validated by the
 same checks; ``-m`` sweeps, ``hydra.run.dir=DIR`` puts the tables beside a Monte Carlo
 run's). ``--samples``: ship-motion phase samples averaged (default 16; 8 for sensitivity);
-``--seed``: their draw (sway frequencies of a spectrum). Writes the Parquet tables of
+``--seed``: their draw (sway frequencies of a spectrum); ``--mode reverse|forward``: how
+``sensitivity`` differentiates (default reverse, ``jax.jacrev``). Writes the Parquet tables of
 :mod:`tacmc.analysis.output` and prints a summary (angles in arcmin).
 """
 
@@ -27,7 +28,8 @@ from tacmc.units import ARCMIN
 COMMANDS = ("covariance", "budget", "observability", "sensitivity", "all", "optimise")
 USAGE = ("usage: python -m tacmc.analysis "
          "{covariance|budget|observability|sensitivity|all|optimise|tuned} "
-         "[--samples N] [--seed S] [--target GROUP] [key=value ...]")
+         "[--samples N] [--seed S] [--target GROUP] [--mode reverse|forward] "
+         "[key=value ...]")
 _ARGS: dict = {}
 
 
@@ -81,11 +83,11 @@ def _sensitivity(study, out, cell, extra, samples, seed):
     from tacmc.analysis import output, sensitivity
 
     t0 = time.perf_counter()
-    df = sensitivity.run(study, samples, seed)
+    df = sensitivity.run(study, samples, seed, mode=_ARGS["mode"])
     wall = time.perf_counter() - t0
     output.write(out, "sensitivity", df, cell, wall, extra)
-    print(f"tacmc.analysis: sensitivity, {wall:.1f} s; largest |elasticity| of the final "
-          "predicted RMS:")
+    print(f"tacmc.analysis: sensitivity ({_ARGS['mode']} mode), {wall:.1f} s; largest "
+          "|elasticity| of the final predicted RMS:")
     r = df[(df["of"] == "rms_predicted") & df.quantity.str.match(r"^(mu|theta|phi)_")]
     for q, g in r.groupby("quantity", sort=False):
         top = g.reindex(g.elasticity.abs().sort_values(ascending=False).index).head(3)
@@ -150,7 +152,7 @@ def _parse(argv: list) -> list:
     if not argv or argv[0] not in COMMANDS:
         print(USAGE, file=sys.stderr)
         sys.exit(2)
-    _ARGS.update(command=argv[0], samples=None, seed=0, target="mu")
+    _ARGS.update(command=argv[0], samples=None, seed=0, target="mu", mode="reverse")
     rest, it = [], iter(argv[1:])
     for a in it:
         if a == "--target":
@@ -158,6 +160,12 @@ def _parse(argv: list) -> list:
             if _ARGS["target"] not in ("dv", "phi", "mu", "theta", "theta_dot"):
                 print(f"tacmc.analysis: --target {_ARGS['target']!r}: one of dv, phi, mu, "
                       "theta, theta_dot", file=sys.stderr)
+                sys.exit(2)
+        elif a == "--mode":
+            _ARGS["mode"] = next(it, None) or ""
+            if _ARGS["mode"] not in ("reverse", "forward"):
+                print(f"tacmc.analysis: --mode {_ARGS['mode']!r}: one of reverse, forward",
+                      file=sys.stderr)
                 sys.exit(2)
         elif a in ("--samples", "--seed"):
             v = next(it, None)

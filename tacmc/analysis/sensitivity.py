@@ -15,10 +15,12 @@ filter rate is not a continuous parameter (the number of epochs changes) and is 
 Per parameter p and quantity q: derivative ∂q/∂p (q in rad or m/s, p in SI) and elasticity
 ∂ln q/∂ln p = (p/q) ∂q/∂p (0 where p = 0). A parameter named ``key[i]`` is one axis of a
 configuration key; one named by a sensor field moves all three axes of the preset's value
-together. Computed in forward mode (one tangent per parameter, ``jax.jvp`` vectorised over
-them): the ship motion's sin/cos (:func:`tacmc.frames.sincos.sincos`) run in a one-trip
-``while`` loop on CPU, which JAX differentiates forward but not in reverse, so ``jax.grad``
-would refuse; forward mode gives the same derivatives, at one tangent per parameter.
+together. Computed in reverse mode by default (``jax.jacrev``: one ``jax.grad`` pass per
+output quantity through the whole analysis, the scan's epochs recomputed per stored block
+by ``jax.checkpoint`` so memory does not grow with the run's length), or in forward mode
+(``mode="forward"``: ``jax.jvp``, one tangent per parameter); the two agree to round-off
+(≤ 1e-10 relative, tests/analysis). The ship motion's sin/cos carry their own derivative
+rule (:func:`tacmc.frames.sincos.sincos`), so neither mode differentiates its loop.
 
 The phase samples average the motion's random phases; a parameter that shifts the phase at
 the final time (a sway period: 2π t/P changes by 2π t ΔP/P²) moves every quantity that
@@ -83,21 +85,54 @@ def final_function(su: tm.Setup, mot, t_index: int = -1):
     return f
 
 
-def run(study, n_samples: int = 8, seed: int = 0, parameters=PARAMETERS) -> pd.DataFrame:
+def _reverse(f, prm: tm.Params, params):
+    """(rms, σ, d_rms (n_p, n_q), d_σ (n_p, n_q)) by ``jax.jacrev`` of the stacked outputs."""
+    def g(p):
+        return jnp.concatenate(f(p))
+
+    val, jac = jax.jit(lambda p: (g(p), jax.jacrev(g)(p)))(prm)
+    cols = []
+    for _, fld, ax in params:
+        j = getattr(jac, fld)  # (2 n_q, *field shape)
+        if j.ndim == 1:
+            cols.append(j)
+        elif ax is None:  # every axis moved together: the sum of the partials
+            cols.append(j.reshape(j.shape[0], -1).sum(axis=1))
+        else:
+            cols.append(j[:, ax])
+    d = jnp.stack(cols)
+    n_q = val.shape[0] // 2
+    return val[:n_q], val[n_q:], d[:, :n_q], d[:, n_q:]
+
+
+def _forward(f, prm: tm.Params, params):
+    """The same by ``jax.jvp``, one tangent per parameter."""
+    tangents = jax.tree.map(lambda *xs: jnp.stack(xs),
+                            *[_tangent(prm, fld, ax) for _, fld, ax in params])
+    (rms, sig), (d_rms, d_sig) = jax.jit(jax.vmap(lambda t: jax.jvp(f, (prm,), (t,)),
+                                                  out_axes=(None, 0)))(tangents)
+    return rms, sig, d_rms, d_sig
+
+
+MODES = {"reverse": _reverse, "forward": _forward}
+
+
+def run(study, n_samples: int = 8, seed: int = 0, parameters=PARAMETERS,
+        mode: str = "reverse") -> pd.DataFrame:
     """sensitivity.parquet: one row per quantity × parameter × output (``of``:
     rms_predicted | sigma_filter), columns quantity, parameter, of, value (q, SI),
-    parameter_value (SI), derivative, elasticity."""
+    parameter_value (SI), derivative, elasticity. ``mode``: ``reverse`` (``jax.jacrev``)
+    or ``forward`` (``jax.jvp``)."""
+    if mode not in MODES:
+        raise ValueError(f"sensitivity mode {mode!r}: allowed {sorted(MODES)}")
     su = tm.setup(study)
     mot = tm.motion_samples(study, n_samples, seed)
     prm = tm.params_of(study)
     sinus = study.chain.motion.sway == "sinusoid"
     params = [p for p in parameters if sinus or not p[1].startswith("sway")]
     f = final_function(su, mot)
-    tangents = jax.tree.map(lambda *xs: jnp.stack(xs),
-                            *[_tangent(prm, fld, ax) for _, fld, ax in params])
     t0 = time.perf_counter()
-    (rms, sig), (d_rms, d_sig) = jax.jit(jax.vmap(lambda t: jax.jvp(f, (prm,), (t,)),
-                                                  out_axes=(None, 0)))(tangents)
+    rms, sig, d_rms, d_sig = jax.block_until_ready(MODES[mode](f, prm, params))
     wall = time.perf_counter() - t0
     rows = []
     for j, (name, fld, ax) in enumerate(params):
@@ -110,5 +145,5 @@ def run(study, n_samples: int = 8, seed: int = 0, parameters=PARAMETERS) -> pd.D
                              "elasticity": pv / v * d if v > 0 else np.nan})
     df = pd.DataFrame(rows)
     df.attrs["wall_s"] = wall
+    df.attrs["mode"] = mode
     return df
-

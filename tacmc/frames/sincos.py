@@ -9,6 +9,10 @@ whose trip count XLA cannot see at compile time: a loop's results are materialis
 each consumer reads the stored values. Elsewhere (GPU: a ``while`` costs a device-to-host
 read of its predicate per trip) it is plain ``jnp.sin`` / ``jnp.cos``. The values are those
 of ``jnp.sin`` / ``jnp.cos`` either way.
+
+Its derivative is given as a rule (``jax.custom_jvp``: d sin = cos dx, d cos = −sin dx,
+with the pair itself from :func:`sincos`), so JAX never differentiates the loop: forward
+mode, reverse mode (``jax.grad``, ``jax.vjp``) and their compositions all work.
 """
 
 from __future__ import annotations
@@ -33,6 +37,14 @@ def _sincos_plain(x):
     return jnp.sin(x), jnp.cos(x)
 
 
+@jax.custom_jvp
 def sincos(x):
     """(sin x, cos x) of an array x (rad), each evaluated once per element."""
     return jax.lax.platform_dependent(x, cpu=_sincos_loop, default=_sincos_plain)
+
+
+@sincos.defjvp
+def _sincos_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    s, c = sincos(x)
+    return (s, c), (c * dx, -s * dx)

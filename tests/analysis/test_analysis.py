@@ -115,7 +115,7 @@ def test_budget_of_random_sources_adds_up_and_shares_sum_to_one():
 
 
 def test_gradients_equal_central_differences():
-    """Forward-mode derivatives (jax.jacfwd) of a few final predicted RMS and σ against
+    """Reverse-mode derivatives (jax.grad) of a few final predicted RMS and σ against
     central differences, ≤ 1e-6 relative, for parameters of the motion, the geometry, the
     flexure, the sensors, the latency and the filter's tuning factors (flexure σ, τ, R of
     the rate row)."""
@@ -132,7 +132,7 @@ def test_gradients_equal_central_differences():
         sig = jnp.sqrt(h.sigma2[:, -1].mean(axis=0))
         return jnp.sum(jnp.log(rms[jnp.asarray(iq)])) + jnp.log(sig[iq[0]])
 
-    grad = jax.jit(jax.jacfwd(f))(prm)
+    grad = jax.jit(jax.grad(f))(prm)
     fj = jax.jit(f)
     for field, i in (("sway_amp", 0), ("sway_period", 1), ("lever_arm", 2), ("mu", 1),
                      ("flexure_tau", 0), ("flexure_sigma", 2), ("gyro_arw", 1),
@@ -157,6 +157,27 @@ def test_gradients_equal_central_differences():
         g = float(getattr(grad, field) if i is None else getattr(grad, field)[i])
         assert abs(fd * p) > 1e-4, (field, i, fd)  # every parameter here moves the function
         assert abs(g - fd) <= 1e-6 * abs(fd), (field, i, g, fd)
+
+
+def test_sensitivity_reverse_and_forward_modes_agree():
+    """The table's derivatives by jax.jacrev and by jax.jvp, for parameters moved one axis
+    and all axes at once, agree to round-off; and each moves some output."""
+    from tacmc.analysis import sensitivity
+
+    st = _study(duration=1.0)
+    params = [p for p in sensitivity.PARAMETERS
+              if p[0] in ("chain.motion.sway_amp_deg[0]", "chain.errors.lever_arm_m[2]",
+                          "chain.errors.flexure_sigma_arcmin", "slave gyro_bias",
+                          "filter tuning " + tm.TUNING_SCALES[2])]
+    assert len(params) == 5
+    rev = sensitivity.run(st, 1, parameters=params, mode="reverse")
+    fwd = sensitivity.run(st, 1, parameters=params, mode="forward")
+    np.testing.assert_allclose(rev.value, fwd.value, rtol=1e-10, atol=0)  # two programs
+    scale = rev.groupby("parameter").derivative.transform(lambda d: d.abs().max())
+    assert (scale > 0).all()
+    np.testing.assert_array_less(np.abs(rev.derivative - fwd.derivative), 1e-10 * scale)
+    with pytest.raises(ValueError, match="mode"):
+        sensitivity.run(st, 1, parameters=params, mode="backward")
 
 
 def test_observability_finds_mu_minus_theta_the_least_observed_direction():
