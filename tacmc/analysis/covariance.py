@@ -31,6 +31,7 @@ import pandas as pd
 
 from tacmc.analysis import truth_model as tm
 from tacmc.filters import kalman, tuning
+from tacmc.frames.rotation import exp_so3, quat_mul, rotvec_to_quat, skew
 
 
 class History(NamedTuple):
@@ -42,9 +43,10 @@ class History(NamedTuple):
 
 
 def filter_p0(su: tm.Setup, k0: tm.Kin, prm: tm.Params):
-    """The filter's P₀ at the slave's initial attitude, as the engine sets it (with the
-    tuning factors of ``prm``)."""
-    return tuning.initial_covariance(su.flay, tm.filter_tuning(su, prm), k0.c_s_n) * su.p0_scale2
+    """The filter's P₀ at the slave INS's initial attitude, as the engine sets it (with the
+    tuning factors of ``prm``): master attitude × nominal mounting, where the truth has μ."""
+    return tuning.initial_covariance(su.flay, tm.filter_tuning(su, prm),
+                                     k0.c_m_n @ su.c_s0_m) * su.p0_scale2
 
 
 class Step(NamedTuple):
@@ -55,20 +57,98 @@ class Step(NamedTuple):
     p: jax.Array  # (n_f, n_f) the filter's P after the epoch
     truth: tm.TruthEpoch  # with the deterministic inputs summed into J's constant column and
     #                       the noises scaled by their sources' weights
-    model: tm.FilterEpoch
+    model: tm.FilterEpoch  # the filter's model as the engine builds it (its Riccati's)
     gain: jax.Array  # (n_f, m) K_k (0 while the engine holds updates off)
 
 
-def joint_step(su: tm.Setup, mot, prm: tm.Params, weights, p, kk) -> Step:
-    """Epoch kk (t = kk T) of one motion sample from the filter's P after epoch kk − 1."""
+def feedback_map(su: tm.Setup) -> np.ndarray:
+    """S (n_t × n_f): the parts of the estimate the engine feeds back into the slave INS
+    (δv; φ unless the paper's rate row keeps it open-loop), in the truth's rows. After the
+    reset at epoch k the slave INS's errors are x_t − S x̂ (the analysis's x̂ is the
+    estimate without feedback, which equals the engine's accumulated corrections)."""
+    fc = su.study.filter
+    s = np.zeros((su.n_t, su.flay.n))
+    if fc.feedback == "closed":
+        groups = ["dv"] if su.paper_h else ["dv", "phi"]
+        for g in groups:
+            s[su.idx[g], su.flay.sl(g)] = np.eye(3)
+    return s
+
+
+def _log_quat(q):
+    """Rotation vector of a unit quaternion (scalar first), smooth at the identity (its
+    derivative too: forward-mode AD runs through it)."""
+    w, v = q[0], q[1:]
+    s2 = v @ v
+    small = s2 < 1e-16
+    s = jnp.sqrt(jnp.where(small, 1.0, s2))
+    w = jnp.where(w < 0, -w, w)  # the shorter rotation
+    v = jnp.where(q[0] < 0, -v, v)
+    scale = jnp.where(small, 2.0 / w * (1.0 - s2 / (3.0 * w * w)), 2.0 * jnp.arctan2(s, w) / s)
+    return scale * v
+
+
+def reset_residual(a, b):
+    """The slave INS's attitude error after the engine's φ reset, less its linear part.
+
+    The engine turns the INS by the estimate a = φ̂, q ← q(a) ⊗ q, so an error b before
+    the reset (Ĉ = exp(−[b×]) C) becomes −log(exp([a×]) exp(−[b×])) = b − a + ½ a × b + …;
+    this returns that less (b − a). With the arm left uncompensated the first update turns
+    the slave by several degrees (a 1 m/s velocity residual against a mm/s prior is put into
+    the tilt through f^n T), and ½ a × b of that against the 40′ mounting is arcminutes."""
+    q = quat_mul(rotvec_to_quat(a), rotvec_to_quat(-b))
+    return -_log_quat(q) - (b - a)
+
+
+def velocity_residual(phi, f_n, dt):
+    """The slave INS's velocity error over dt from an attitude error φ (f^n in ENU, the
+    interval's mean specific force), less its linear part [f^n×]φ dt:
+    (exp(−[φ×]) − I + [φ×]) f^n dt ≈ ½ φ × (φ × f^n) dt."""
+    return (exp_so3(-phi) - jnp.eye(3) + skew(phi)) @ f_n * dt
+
+
+def joint_step(su: tm.Setup, mot, prm: tm.Params, weights, p, kk, mean=None) -> Step:
+    """Epoch kk (t = kk T) of one motion sample from the filter's P after epoch kk − 1.
+
+    ``mean`` (n_t + n_f,): E[y_{k−1}] of this motion sample. With it the step is the
+    engine's closed loop linearised about the mean trajectory (the slave INS's errors after
+    the feedback are large where the arm is left uncompensated): the filter's Φ and Q are
+    built, as the engine builds them, from the slave INS's own specific force
+    (f^n + its velocity error's change over T) and attitude (exp(−[φ×]) C_s^n); the second
+    order of the slave's velocity error in φ (:func:`velocity_residual`) and of the φ reset
+    (:func:`reset_residual`) enter the truth, linearised about the mean. ``None``: the plain
+    linear system about the true kinematics (the linear-algebra check)."""
     nt, nf = su.n_t, su.flay.n
-    one = su.idx["one"].start
+    ny = nt + nf
+    ix = su.idx
+    one = ix["one"].start
     w = jnp.asarray(weights)
     nw = tm.noise_weights(su, weights)
     t = kk * su.dt
     kin = tm.kinematics(su, mot, prm, t)
-    fe = tm.filter_epoch(su, kin, prm)
+    fe_true = tm.filter_epoch(su, kin, prm)
     te = tm.truth_epoch(su, mot, prm, kin)
+    d = sum(w[tm.SOURCES.index(s)] * v for s, v in te.d.items())
+    te = te._replace(j=te.j.at[:, one].add(d), l_=te.l_ * nw, g=te.g * nw)
+    closed = su.study.filter.feedback == "closed"
+    if mean is None:
+        fe = fe_true
+        t_r = jnp.zeros((nt, ny))
+    else:
+        sm = jnp.asarray(feedback_map(su))
+        c_map = jnp.concatenate([jnp.eye(nt), -sm], axis=1)  # y_{k−1} -> the INS's errors
+        c_mean = c_map @ mean
+        dv, ph = ix["dv"], ix["phi"]
+        phi_c = c_mean[ph]
+        r_bar = velocity_residual(phi_c, kin.f_n, su.dt)
+        r_jac = jax.jacfwd(velocity_residual)(phi_c, kin.f_n, su.dt)
+        # the velocity residual on the truth's δv at k, an affine map of y_{k−1}
+        t_r = jnp.zeros((nt, ny)).at[dv].set(r_jac @ c_map[ph])
+        t_r = t_r.at[dv, one].add(r_bar - r_jac @ phi_c)
+        pre = te.f @ c_mean + t_r @ mean  # the INS's errors at k, before the update
+        kin_ins = kin._replace(f_n=kin.f_n + (pre[dv] - c_mean[dv]) / su.dt,
+                               c_s_n=exp_so3(-pre[ph]) @ kin.c_s_n)
+        fe = tm.filter_epoch(su, kin_ins, prm)
     prior = kalman.predict(kalman.init(jnp.zeros(nf), p), fe.phi, fe.qd)
     gain = kalman.gain(prior.p, fe.h, fe.r, fe.cross)[0]
     p_new = kalman.update_factor(prior, jnp.zeros(fe.h.shape[0]), fe.h, fe.r, fe.cross)[0].p
@@ -76,13 +156,32 @@ def joint_step(su: tm.Setup, mot, prm: tm.Params, weights, p, kk) -> Step:
         on = t > su.skip_until
         gain = jnp.where(on, gain, 0.0)
         p_new = jnp.where(on, p_new, prior.p)
-    d = sum(w[tm.SOURCES.index(s)] * v for s, v in te.d.items())
-    te = te._replace(j=te.j.at[:, one].add(d), l_=te.l_ * nw, g=te.g * nw)
-    a = jnp.zeros((nt + nf, nt + nf))
+    # closed loop: the engine's estimate of the fed-back states is zero at every prior, so
+    # its Φ acts on the truth's side only: the estimate without feedback propagates with the
+    # true kinematics' Φ (which the INS errors follow); open loop: the engine's own Φ
+    phi_est = fe_true.phi if closed else fe.phi
+    a = jnp.zeros((ny, ny))
     a = a.at[:nt, :nt].set(te.f)
     a = a.at[nt:, :nt].set(gain @ te.j)
-    a = a.at[nt:, nt:].set((jnp.eye(nf) - gain @ fe.h) @ fe.phi)
+    a = a.at[nt:, nt:].set((jnp.eye(nf) - gain @ fe.h) @ phi_est)
+    a = a.at[:nt].add(t_r).at[nt:].add(gain @ te.h_now @ t_r)
     b = jnp.concatenate([te.g, gain @ te.l_], axis=0)
+    if mean is not None and closed and not su.paper_h:
+        # the φ reset: a = φ̂ fed back = x̂_φ,k − [Φ S x̂_{k−1}]_φ, b = the INS's φ before it
+        # = x_t,φ,k − [Φ S x̂_{k−1}]_φ; its residual linearised about their means
+        ph, fph = ix["phi"], su.flay.sl("phi")
+        m_k = a @ mean
+        v_ = jnp.zeros((3, ny)).at[:, nt:].set(-(te.f @ sm)[ph])
+        u_a = jnp.zeros((3, ny)).at[:, nt + fph.start:nt + fph.stop].set(jnp.eye(3))
+        u_b = jnp.zeros((3, ny)).at[:, ph].set(jnp.eye(3))
+        a_bar, b_bar = (u_a @ m_k + v_ @ mean), (u_b @ m_k + v_ @ mean)
+        res = reset_residual(a_bar, b_bar)
+        ja, jb = jax.jacfwd(reset_residual, argnums=(0, 1))(a_bar, b_bar)
+        l_now, l_prev = ja @ u_a + jb @ u_b, (ja + jb) @ v_
+        e = jnp.zeros((ny, 3)).at[ph].set(jnp.eye(3))
+        a = a + e @ (l_now @ a + l_prev)
+        a = a.at[ph, one].add(res - ja @ a_bar - jb @ b_bar)
+        b = b + e @ (l_now @ b)
     return Step(a, b, p_new, te, fe, gain)
 
 
@@ -94,11 +193,13 @@ def initial(su: tm.Setup, mot, prm: tm.Params, weights):
     return m0, filter_p0(su, k0, prm)
 
 
-def propagate(su: tm.Setup, mot, prm: tm.Params, weights) -> History:
+def propagate(su: tm.Setup, mot, prm: tm.Params, weights, extended: bool = True) -> History:
     """The joint second moment of one motion sample, stored every ``store_every`` epochs.
 
     ``weights`` (len(SOURCES),): each error source's scale (1: all of them; one-hot: that
-    source alone, :mod:`tacmc.analysis.budget`)."""
+    source alone, :mod:`tacmc.analysis.budget`). ``extended``: the engine's closed loop
+    linearised about the mean of the motion sample (:func:`joint_step`); False: the plain
+    linear system."""
     nf = su.flay.n
     one = su.idx["one"].start
     e_mat = jnp.asarray(su.truth_of)
@@ -106,7 +207,7 @@ def propagate(su: tm.Setup, mot, prm: tm.Params, weights) -> History:
 
     def epoch(carry, kk):
         m, p = carry
-        st = joint_step(su, mot, prm, weights, p, kk)
+        st = joint_step(su, mot, prm, weights, p, kk, m[:, one] if extended else None)
         m = st.a @ m @ st.a.T + st.b @ st.b.T
         return (0.5 * (m + m.T), st.p), None
 

@@ -476,6 +476,7 @@ class TruthEpoch(NamedTuple):
     j: Array  # (m, n_t) J_k (its column "one" holds no input: see d)
     l_: Array  # (m, n_xi) L_k
     d: dict  # source -> (m,) deterministic input of the rows (on the constant state)
+    h_now: Array  # (m, n_t) the rows' Jacobian in the truth at this epoch (J = H_now F + H_prev)
 
 
 def _rows_exact(su: Setup, k: Kin, prm: Params, out, master_rate):
@@ -605,7 +606,7 @@ def truth_epoch(su: Setup, mot, prm: Params, k: Kin) -> TruthEpoch:
         dmat = dmat.at[:, nz["jit"]].set((dz * prm.delay_jitter)[:, None])
     j = h_now @ f + h_prev
     l_ = h_now @ g + dmat
-    return TruthEpoch(f, g, j, l_, d)
+    return TruthEpoch(f, g, j, l_, d, h_now)
 
 
 def initial_moment(su: Setup, k0: Kin, prm: Params, weights) -> Array:
