@@ -16,7 +16,17 @@ import pytest
 from tacmc.analysis import budget, covariance, observability, optimise, tuned
 from tacmc.analysis import truth_model as tm
 from tacmc.filters import kalman, tuning
-from tacmc.schema import ChainConfig, ConfigError, FilterConfig, Study
+from tacmc.mc import engine
+from tacmc.schema import (
+    ChainConfig,
+    ConfigError,
+    ErrorFactorConfig,
+    FilterConfig,
+    MasterConfig,
+    MotionConfig,
+    SensorConfig,
+    Study,
+)
 
 
 def _study(duration=4.0, **filt) -> Study:
@@ -40,7 +50,9 @@ def test_second_moment_equals_a_monte_carlo_of_the_linear_system(small):
     """Simulate the truth model (x_t ← F x_t + G ξ, z = J x_t + L ξ + d) and run the Kalman
     filter of tacmc.filters.kalman on the simulated z, per realisation: the mean square of
     x̂ − E x_t at the end equals the analysis's within the Monte Carlo's standard error
-    (exact for a linear system)."""
+    (exact for a linear system). The plain linear system: without the linearisation of the
+    engine's closed loop about the mean (``extended=False``), which
+    test_noise_free_uncompensated_cell_is_the_engines_to_linearisation checks."""
     st, su, mot, prm = small
     mot1 = jax.tree.map(lambda x: x[0], mot)
     w = jnp.ones(len(tm.SOURCES))
@@ -54,7 +66,7 @@ def test_second_moment_equals_a_monte_carlo_of_the_linear_system(small):
     @jax.jit
     def both():
         mats = jax.lax.scan(epoch, p0, 1 + jnp.arange(su.n_epochs))[1]
-        return mats, covariance.propagate(su, mot1, prm, w).mse[-1]
+        return mats, covariance.propagate(su, mot1, prm, w, extended=False).mse[-1]
 
     mats, pred = both()
     pred = np.asarray(pred)
@@ -89,6 +101,58 @@ def test_second_moment_equals_a_monte_carlo_of_the_linear_system(small):
                                                     strict=True))
     # the uncompensated arm's deterministic input dominates the velocity error here
     assert np.all(np.abs(err[:, :3].mean(axis=0)) > 5 * err[:, :3].std(axis=0))
+
+
+def _noise_free(duration, **filt) -> Study:
+    """A deterministic cell: ideal sensors, no flexure, no aiding noise, fixed sway phases
+    (μ fixed, as configured): one realisation is the mean of every realisation."""
+    cfg = ChainConfig(
+        duration_s=duration, motion=MotionConfig(random_phase=False),
+        sensors=SensorConfig(master_imu="ideal", slave_imu="ideal"),
+        errors=ErrorFactorConfig(flexure_sigma_arcmin=[0.0, 0.0, 0.0]),
+        master=MasterConfig(aiding_vel_noise_mps=0.0))
+    f = FilterConfig(channels=["velocity", "rate"], store_every_s=1.0, chunk_s=duration,
+                     **filt)
+    return Study(cfg, f)
+
+
+@pytest.mark.parametrize("compensate", [False, True])
+def test_noise_free_uncompensated_cell_is_the_engines_to_linearisation(compensate):
+    """Without any random source the Monte Carlo engine's one realisation is the mean, and
+    the analysis's predicted mean error of every stored time equals it to linearisation.
+    With the arm uncompensated the first update turns the slave INS by degrees (a 1 m/s
+    velocity residual against a mm/s δv prior goes into the tilt), and the engine's φ then
+    differs from the plain linear system's by arcminutes (the reset's ½ φ̂ × φ, the Φ the
+    engine builds from the INS's own f^n, the INS's second-order velocity error): the
+    analysis linearised about the mean trajectory has them."""
+    st = _noise_free(10.0, lever_arm_compensation=compensate)
+    eng = engine.build(st)
+    n_store = eng.chain.n_epochs // eng.store_every
+
+    @jax.jit
+    def one(key):
+        return eng.advance_one(eng.init_one(key), jnp.zeros((), jnp.int64), n_store)[1].err
+
+    err = np.asarray(one(jax.random.fold_in(jax.random.key(0), 0)))
+    su = tm.setup(st)
+    mot = tm.motion_samples(st, 1)
+    prm = tm.params_of(st)
+    w = jnp.ones(len(tm.SOURCES))
+    ext = np.asarray(jax.jit(lambda: covariance.analyse(su, prm, mot, w))().mean[0])
+    lin = np.asarray(jax.jit(lambda: jax.vmap(lambda mo: covariance.propagate(
+        su, mo, prm, w, extended=False))(mot))().mean[0])
+    q = su.quantities
+    arcmin = 2.908882086657216e-4
+    for g, tol in (("phi", 0.02 * arcmin), ("mu", 0.002 * arcmin), ("theta", 0.002 * arcmin),
+                   ("dv", 2e-4)):
+        sl = [q.index(f"{g}_{a}") for a in "xyz"]
+        dev = np.abs(ext[:, sl] - err[:, sl]).max()
+        assert dev < tol, (g, dev / (1.0 if g == "dv" else arcmin))
+    phi = [q.index(f"phi_{a}") for a in "xyz"]
+    # the plain linear system misses φ_z by ~3′ uncompensated (its heading, unobserved in
+    # 10 s, keeps what the first epochs gave it); compensated the turn is the 40′ mounting's
+    lin_dev = np.abs(lin[:, phi] - err[:, phi]).max() / arcmin
+    assert (lin_dev > 2.0) if not compensate else (lin_dev < 0.1), lin_dev
 
 
 def test_budget_of_random_sources_adds_up_and_shares_sum_to_one():
