@@ -8,9 +8,9 @@ tuning factors: :mod:`tacmc.analysis.tuned`). The
 overrides are those of ``python -m tacmc`` (composed by Hydra from conf/, validated by the
 same checks; ``-m`` sweeps, ``hydra.run.dir=DIR`` puts the tables beside a Monte Carlo
 run's). ``--samples``: ship-motion phase samples averaged (default 16; 8 for sensitivity);
-``--seed``: their draw (sway frequencies of a spectrum); ``--mode reverse|forward``: how
-``sensitivity`` differentiates (default reverse, ``jax.jacrev``). Writes the Parquet tables of
-:mod:`tacmc.analysis.output` and prints a summary (angles in arcmin).
+``--seed``: their draw (sway frequencies of a spectrum); ``--mode forward|reverse``: how
+``sensitivity`` differentiates (default forward, ``jax.jvp``; reverse: ``jax.jacrev``).
+Writes the Parquet tables of :mod:`tacmc.analysis.output` and prints a summary (angles in arcmin).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from tacmc.units import ARCMIN
 COMMANDS = ("covariance", "budget", "observability", "sensitivity", "all", "optimise")
 USAGE = ("usage: python -m tacmc.analysis "
          "{covariance|budget|observability|sensitivity|all|optimise|tuned} "
-         "[--samples N] [--seed S] [--target GROUP] [--mode reverse|forward] "
+         "[--samples N] [--seed S] [--target GROUP] [--mode forward|reverse] "
          "[key=value ...]")
 _ARGS: dict = {}
 
@@ -152,7 +152,7 @@ def _parse(argv: list) -> list:
     if not argv or argv[0] not in COMMANDS:
         print(USAGE, file=sys.stderr)
         sys.exit(2)
-    _ARGS.update(command=argv[0], samples=None, seed=0, target="mu", mode="reverse")
+    _ARGS.update(command=argv[0], samples=None, seed=0, target="mu", mode="forward")
     rest, it = [], iter(argv[1:])
     for a in it:
         if a == "--target":
@@ -164,7 +164,7 @@ def _parse(argv: list) -> list:
         elif a == "--mode":
             _ARGS["mode"] = next(it, None) or ""
             if _ARGS["mode"] not in ("reverse", "forward"):
-                print(f"tacmc.analysis: --mode {_ARGS['mode']!r}: one of reverse, forward",
+                print(f"tacmc.analysis: --mode {_ARGS['mode']!r}: one of forward, reverse",
                       file=sys.stderr)
                 sys.exit(2)
         elif a in ("--samples", "--seed"):

@@ -15,11 +15,13 @@ filter rate is not a continuous parameter (the number of epochs changes) and is 
 Per parameter p and quantity q: derivative ∂q/∂p (q in rad or m/s, p in SI) and elasticity
 ∂ln q/∂ln p = (p/q) ∂q/∂p (0 where p = 0). A parameter named ``key[i]`` is one axis of a
 configuration key; one named by a sensor field moves all three axes of the preset's value
-together. Computed in reverse mode by default (``jax.jacrev``: one ``jax.grad`` pass per
-output quantity through the whole analysis, the scan's epochs recomputed per stored block
-by ``jax.checkpoint`` so memory does not grow with the run's length), or in forward mode
-(``mode="forward"``: ``jax.jvp``, one tangent per parameter); the two agree to round-off
-(≤ 1e-10 relative, tests/analysis). The ship motion's sin/cos carry their own derivative
+together. Computed in forward mode by default (``jax.jvp``, one tangent per parameter,
+vectorised), or in reverse mode (``mode="reverse"``: ``jax.jacrev``, one ``jax.grad`` pass
+per output quantity through the whole analysis, the scan's epochs recomputed per stored
+block by ``jax.checkpoint`` so memory does not grow with the run's length); the two agree to
+round-off (≤ 1e-10 relative, tests/analysis). With ~30 parameters and ~30 outputs the
+forward mode is the cheaper here (docs/analysis.md); reverse mode is the one for a scalar
+objective of many parameters. The ship motion's sin/cos carry their own derivative
 rule (:func:`tacmc.frames.sincos.sincos`), so neither mode differentiates its loop.
 
 The phase samples average the motion's random phases; a parameter that shifts the phase at
@@ -118,11 +120,11 @@ MODES = {"reverse": _reverse, "forward": _forward}
 
 
 def run(study, n_samples: int = 8, seed: int = 0, parameters=PARAMETERS,
-        mode: str = "reverse") -> pd.DataFrame:
+        mode: str = "forward") -> pd.DataFrame:
     """sensitivity.parquet: one row per quantity × parameter × output (``of``:
     rms_predicted | sigma_filter), columns quantity, parameter, of, value (q, SI),
-    parameter_value (SI), derivative, elasticity. ``mode``: ``reverse`` (``jax.jacrev``)
-    or ``forward`` (``jax.jvp``)."""
+    parameter_value (SI), derivative, elasticity. ``mode``: ``forward`` (``jax.jvp``) or
+    ``reverse`` (``jax.jacrev``)."""
     if mode not in MODES:
         raise ValueError(f"sensitivity mode {mode!r}: allowed {sorted(MODES)}")
     su = tm.setup(study)
