@@ -143,6 +143,9 @@ class FilterConfig:
     # add the master-data latency (1, s): the filter reads its slave data Δ̂ late and
     # estimates the residual (channels with a latency row: velocity, rate)
     delay_state: bool = False
+    # add the master's gyro bias (3, master axes, rad/s): the rate row's reference drifts with
+    # it (the increment row pins the slave's attitude to the master's to arcseconds)
+    master_bias_states: bool = False
     feedback: str = "closed"  # closed (δv, φ fed back into the slave INS) | open
     tuning: str = "physical"  # physical | paper
     # carry the cross-covariance of the state noise with the rate / specific-force

@@ -230,6 +230,7 @@ def _check(study: Study):
                           f"in the analysis; allowed channels: {list(CHANNELS)}")
     checks = [(f.rate_h == "increment", "filter.rate_h='increment'", "nominal or paper"),
               (f.delay_state, "filter.delay_state=true", "false"),
+              (f.master_bias_states, "filter.master_bias_states=true", "false"),
               (f.misalignment != "small", f"filter.misalignment={f.misalignment!r}", "small"),
               (cfg.master.type != "strapdown", f"chain.master.type={cfg.master.type!r}",
                "strapdown"),

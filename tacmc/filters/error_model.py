@@ -2,7 +2,7 @@
 
 State (rad, m/s, SI), in this order; optional blocks by config:
 
-    X = [δv (3), φ (3), μ (3), θ (3), θ̇ (3) | ε (3), ∇ (3) | δr (3) | δΔ (1)]
+    X = [δv (3), φ (3), μ (3), θ (3), θ̇ (3) | ε (3), ∇ (3) | δr (3) | δΔ (1) | ε_m (3)]
 
 * δv = v̂_s − v_s: slave INS velocity error, ENU (m/s);
 * φ: slave INS attitude error, ENU, Ĉ_s^n = (I − [φ×]) C_s^n (docs/conventions.md §3);
@@ -13,12 +13,16 @@ State (rad, m/s, SI), in this order; optional blocks by config:
   constant (r̂ the surveyed arm the filter compensates with, 0 without compensation);
 * δΔ (optional ``delay_state``, one state): the master data's latency Δ (s) less the
   filter's running estimate Δ̂, by which it reads its own slave data late so that the
-  residual stays small (fed back into Δ̂ like φ into the attitude).
+  residual stays small (fed back into Δ̂ like φ into the attitude);
+* ε_m (optional ``master_bias_states``): the master's gyro bias (rad/s, master body axes),
+  a random constant, seen by the rate row only (its attitude drifts by −Ĉ_m^n ε_m against
+  the slave's).
 
 Continuous dynamics (Ĉ = Ĉ_s^n, f^n the slave specific force in ENU):
 
     δv̇ = [f^n×] φ + Ĉ ∇ + Ĉ w_a          φ̇ = −[ω_in^n×] φ − Ĉ ε − Ĉ w_g
     μ̇ = 0        θ̈ = −β² θ − 2β θ̇ + η    ε̇ = 0        ∇̇ = 0        δṙ = 0    δΔ̇ = 0
+    ε̇_m = 0
 
 (Coriolis and transport terms of δv and the earth-rate part of δω_in are O(Ω) and are
 dropped, as in the paper's model.) Discretisation over a filter interval T:
@@ -40,6 +44,7 @@ BASE_GROUPS = ("dv", "phi", "mu", "theta", "theta_dot")
 BIAS_GROUPS = ("eps", "nabla")
 LEVER_ARM_GROUP = "dr"  # lever-arm error, master axes (m)
 DELAY_GROUP = "delay"  # residual master-data latency (s), one state
+MASTER_BIAS_GROUP = "eps_m"  # the master's gyro bias, master body axes (rad/s)
 SIZES = {DELAY_GROUP: 1}  # every other group has 3 states
 
 
@@ -59,11 +64,12 @@ class Layout(NamedTuple):
         return name in self.groups
 
 
-def layout(bias_states: bool, lever_arm_states: bool = False, delay_state: bool = False
-           ) -> Layout:
+def layout(bias_states: bool, lever_arm_states: bool = False, delay_state: bool = False,
+           master_bias_states: bool = False) -> Layout:
     return Layout(BASE_GROUPS + (BIAS_GROUPS if bias_states else ())
                   + ((LEVER_ARM_GROUP,) if lever_arm_states else ())
-                  + ((DELAY_GROUP,) if delay_state else ()))
+                  + ((DELAY_GROUP,) if delay_state else ())
+                  + ((MASTER_BIAS_GROUP,) if master_bias_states else ()))
 
 
 class NoiseDensities(NamedTuple):

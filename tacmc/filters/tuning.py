@@ -58,6 +58,10 @@ class Tuning(NamedTuple):
     # (filter.rate_h=increment), which pins φ − Ĉ(μ + θ) to the master's noise; left out
     # elsewhere, where they move nothing measurable, so that published figures keep their bits
     p0_second_order: bool = False
+    # (3, 3) variances of the master gyro's fixed scale-factor (diagonal) and misalignment
+    # (off-diagonal) errors, dimensionless²: the increment rate row counts their share of the
+    # master's attitude change, C_m^n diag(V Δθ_m²) C_n^m, as noise (None: not counted)
+    master_gyro_var: Array | None = None
 
 
 def _bias_p0(lay: Layout, spec: sensors.ImuSpec):
@@ -67,8 +71,9 @@ def _bias_p0(lay: Layout, spec: sensors.ImuSpec):
 
 
 def _extra_p0(lay: Layout, cfg, filt) -> list:
-    """P₀ of the lever-arm error states (the survey σ, with a 1 cm floor) and of the latency
-    residual (the configured latency and its jitter, with a 1 ms floor; Δ̂ starts at 0)."""
+    """P₀ of the lever-arm error states (the survey σ, with a 1 cm floor), of the latency
+    residual (the configured latency and its jitter, with a 1 ms floor; Δ̂ starts at 0) and
+    of the master's gyro bias (its grade's bias and bias instability, 1e-4 °/h floor)."""
     ec = cfg.errors
     out = []
     if lay.has("dr"):
@@ -76,7 +81,24 @@ def _extra_p0(lay: Layout, cfg, filt) -> list:
         out.append(var)
     if lay.has("delay"):
         out.append(np.array([ec.delay_s**2 + ec.delay_jitter_s**2 + 1e-3**2]))
+    if lay.has("eps_m"):
+        m = sensors.preset(cfg.sensors.master_imu)
+        out.append(np.asarray(m.gyro_bias, dtype=float) ** 2
+                   + np.asarray(m.gyro_bias_instability, dtype=float) ** 2
+                   + (1e-4 * DEG_PER_H) ** 2)
     return out
+
+
+def _gyro_matrix_var(spec: sensors.ImuSpec) -> Array:
+    """(3, 3) variances of a grade's gyro scale factor (diagonal) and misalignment (off the
+    diagonal, the six terms of :func:`tacmc.sensors.imu.draw_errors`)."""
+    sf = np.broadcast_to(np.asarray(spec.gyro_scale_factor, dtype=float), (3,))
+    mis = np.asarray(spec.gyro_misalignment, dtype=float)
+    six = np.repeat(mis, 2) if mis.shape == (3,) else np.broadcast_to(mis, (6,))
+    v = np.diag(sf**2)
+    for (i, j), m in zip(((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1)), six, strict=True):
+        v[i, j] = m**2
+    return jnp.asarray(v)
 
 
 def att_error_var(cfg) -> np.ndarray:
@@ -171,7 +193,7 @@ def physical(lay: Layout, cfg, dt: float, filt=None) -> Tuning:
     return Tuning(jnp.asarray(np.concatenate(p0)), True, q, r,
                   jnp.asarray(np.asarray(s_spec.gyro_arw, dtype=float) ** 2),
                   jnp.asarray(np.asarray(s_spec.accel_vrw, dtype=float) ** 2), True,
-                  p0_second_order=fine)
+                  p0_second_order=fine, master_gyro_var=_gyro_matrix_var(m_spec) if fine else None)
 
 
 PRESETS = {"paper": paper, "physical": physical}

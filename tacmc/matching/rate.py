@@ -53,6 +53,8 @@ def measure(lay, out, dt, c_s0_m, paper_form: bool):
         h = h.at[:, lay.sl("phi")].set(k)
     if lay.has("eps"):
         h = h.at[:, lay.sl("eps")].set(jnp.eye(3))
+    if lay.has("eps_m"):  # z_ω holds − C_m^{s0} ε_m
+        h = h.at[:, lay.sl("eps_m")].set(-c_s0_m.T)
     return z, h
 
 

@@ -87,6 +87,7 @@ def _truth_state(lay, real, c: chain.Carry, out: chain.EpochOutput, r_hat, delay
         "nabla": real.slave_errors.accel_bias + c.slave_imu.accel_markov,
         "dr": real.lever_arm - r_hat,
         "delay": jnp.reshape(delay_residual, (1,)),
+        "eps_m": real.master_errors.gyro_bias + c.master_imu.gyro_markov,
     }
     return jnp.concatenate([parts[g] for g in lay.groups])
 
@@ -129,6 +130,13 @@ def build(study: Study, record=None):
     latency = fc.delay_state or cfg.errors.delay_s > 0 or cfg.errors.delay_jitter_s > 0
     skip_until = cfg.errors.max_delay_s + dt + 1e-9
     large = fc.misalignment == "large"
+    # the covariance through the φ reset. Feeding φ̂ back turns the INS by exp([φ̂×]), after
+    # which its error is φ' = J_l(φ̂)(φ − φ̂), not φ − φ̂: the first epochs' φ̂ of ~40′ rotate
+    # the error by ~½ φ̂, arcseconds. The nonlinear model needs it, and so does the increment
+    # rate row, which pins φ − Ĉ(μ + θ) to arcseconds (paper's case: final NEES 26.3 → 23.0
+    # for 21 dof, φ_z RMS/σ 1.37 → 1.13; docs/filter.md). Elsewhere it moves nothing
+    # measurable and is left out, so that published figures keep their bits.
+    reset_jacobian = large or any(incr)
     # numbers as arrays made before tracing: arguments of the compiled program, not constants
     # of it (tacmc.mc.programs)
     p0_scale2 = jnp.asarray(fc.p0_sigma_scale**2)
@@ -181,6 +189,12 @@ def build(study: Study, record=None):
                                               x_prior)
                 z, h, r, cc = delayed_state(r_now, g_now, *prev, phi_m, qd,
                                                           tun.r["rate_increment"], x_prior)
+                c_m_n = quat_to_dcm(out_m.master_q)
+                if lay.has("eps_m"):  # the master's drift over T, −Δφ_m = Ĉ_m^n ε_m T
+                    h = h.at[:, lay.sl("eps_m")].set(c_m_n * dt)
+                if tun.master_gyro_var is not None:  # its scale factor and misalignment
+                    v = tun.master_gyro_var @ out_m.master_dtheta**2
+                    r = r + c_m_n @ jnp.diag(v) @ c_m_n.T
                 zs.append(z), hs.append(h), rs.append(r), cs.append(cc)
                 hfuns.append(lambda x, h=h: h @ x)
                 continue
@@ -251,7 +265,7 @@ def build(study: Study, record=None):
         if feed_phi:
             ins = ins._replace(q=quat_normalize(quat_mul(rotvec_to_quat(x[lay.sl("phi")]),
                                                          ins.q)))
-            if large:  # the error after the reset, φ' = J_l(φ̂) (φ − φ̂): P ← G P Gᵀ
+            if reset_jacobian:  # the error after the reset, φ' = J_l(φ̂) (φ − φ̂): P ← G P Gᵀ
                 ph = lay.sl("phi")
                 g = jnp.eye(lay.n).at[ph, ph].set(right_jacobian(x[ph]).T)
                 s = s._replace(p=g @ s.p @ g.T)

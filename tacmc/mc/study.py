@@ -28,7 +28,8 @@ def _whole(a, b):  # a / b a whole number, up to floating point
 
 def layout_of(f):
     """The error-state layout of a filter configuration."""
-    return error_model.layout(f.bias_states, f.lever_arm_states, f.delay_state)
+    return error_model.layout(f.bias_states, f.lever_arm_states, f.delay_state,
+                              f.master_bias_states)
 
 
 def validate_study(s: Study) -> Study:
@@ -46,7 +47,8 @@ def validate_study(s: Study) -> Study:
         if getattr(f, key) not in values:
             raise ConfigError(f"filter.{key}={getattr(f, key)!r}: must be one of "
                               f"{sorted(values)}")
-    for key in ("lever_arm_compensation", "bias_states", "lever_arm_states", "delay_state"):
+    for key in ("lever_arm_compensation", "bias_states", "lever_arm_states", "delay_state",
+                "master_bias_states"):
         if not isinstance(getattr(f, key), bool):
             raise ConfigError(f"filter.{key}={getattr(f, key)!r}: must be true or false")
     for key in ("store_every_s", "chunk_s", "converged_arcmin", "p0_sigma_scale"):
