@@ -19,6 +19,7 @@ import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -27,18 +28,40 @@ from tacmc.schema import ConfigError
 
 
 def recorder(study):
-    """The engine's ``record``: per epoch the network's features and the KF's gain (n·m)."""
+    """The engine's ``record``: per epoch the network's features, Φ, H, the measurement
+    residual v = z − H x at the true error state x the rows saw, that x, the true error
+    state after the feedback, the KF's gain (n·m) and its estimation error."""
     t_train = study.chain.duration_s
 
-    def record(e, gain):
-        return features(e.t, t_train, e.w_ref, e.f_n, e.c_s_n), gain.reshape(-1)
+    def record(e, gain, x_meas, x_next, err):
+        feat = features(e.t, t_train, e.w_ref, e.f_n, e.c_s_n)
+        return (feat, e.phi, e.h, e.z - e.h @ x_meas, x_meas, x_next, gain.reshape(-1), err)
 
     return record
 
 
-def collect(study, n: int, seed: int, every: int = 1):
-    """Run the KF of ``study`` on n realisations; return (X (samples, 17), Y (samples,
-    n·m), σ time (T_s,), RMS σ (T_s, n)) with every ``every``-th epoch's gain."""
+class Recorded(NamedTuple):
+    """KF runs of n realisations × T epochs, as the state recursion needs them (SI).
+
+    With x the true error state the epoch's rows saw and x⁺ the one after the epoch's
+    feedback, w_k = x_k − Φ_k x⁺_{k−1} (x⁺_{−1} = 0: the filter starts from x̂ = 0) and
+    v_k = z_k − H_k x_k; any gain sequence K_k then has the estimation error
+    e⁻_k = Φ_k e_{k−1} − w_k, e_k = e⁻_k + K_k (v_k − H_k e⁻_k) (e_{−1} = 0), feedback or not
+    (:func:`replay`)."""
+
+    feat: np.ndarray  # (n, T, 17)
+    phi: np.ndarray  # (n, T, s, s)
+    h: np.ndarray  # (n, T, m, s)
+    w: np.ndarray  # (n, T, s)
+    v: np.ndarray  # (n, T, m)
+    gain: np.ndarray  # (n, T, s·m) the KF's
+    err: np.ndarray  # (n, T, s) the KF's estimation error (after the feedback)
+    t: np.ndarray  # (T,) s, the epochs' times
+
+
+def collect(study, n: int, seed: int):
+    """Run the KF of ``study`` on n realisations (mc seed ``seed``); return
+    (:class:`Recorded`, σ time (T_s,), RMS KF σ (T_s, states))."""
     import jax
     import jax.numpy as jnp
 
@@ -52,18 +75,200 @@ def collect(study, n: int, seed: int, every: int = 1):
     keys = jax.vmap(lambda i: batch.realisation_key(jax.random.key(seed), i))(jnp.arange(n))
     carry = jax.jit(jax.vmap(eng.init_one))(keys)
     step = jax.jit(jax.vmap(lambda c, j0: eng.advance_one(c, j0, n_store), in_axes=(0, None)))
-    xs, ys, sig = [], [], []
+    parts, sig = [], []
     for k in range(n_epochs // chunk):
-        carry, (hist, (feat, gain)) = step(carry, jnp.asarray(k * chunk, dtype=jnp.int64))
-        f = np.asarray(feat).reshape(n, -1, N_FEATURES)[:, ::every]
-        g = np.asarray(gain).reshape(n, f.shape[1] * every, -1)[:, ::every]
-        xs.append(f.reshape(-1, N_FEATURES)), ys.append(g.reshape(-1, g.shape[-1]))
+        carry, (hist, aux) = step(carry, jnp.asarray(k * chunk, dtype=jnp.int64))
+        # (n, n_store, every, …) → (n, chunk, …)
+        parts.append([np.asarray(a).reshape((n, -1) + a.shape[3:]) for a in aux])
         sig.append(np.asarray(hist.sigma))  # (n, n_store, states)
+    feat, phi, h, v, x_meas, x_next, gain, err = (np.concatenate(p, axis=1)
+                                                  for p in zip(*parts, strict=True))
+    prev = np.concatenate([np.zeros_like(x_next[:, :1]), x_next[:, :-1]], axis=1)
+    w = x_meas - np.einsum("ntij,ntj->nti", phi, prev)
+    t = (np.arange(feat.shape[1]) + 1) * eng.dt
     sigma = np.concatenate(sig, axis=1)
     t_s = (np.arange(sigma.shape[1]) + 1) * eng.store_every * eng.dt
     # σ at t is the schedule's last entry ≤ t; t = 0 takes the first stored σ
     rms = np.sqrt((np.concatenate([sigma[:, :1], sigma], axis=1) ** 2).mean(axis=0))
-    return np.concatenate(xs), np.concatenate(ys), np.concatenate([[0.0], t_s]), rms
+    return Recorded(feat, phi, h, w, v, gain, err, t), np.concatenate([[0.0], t_s]), rms
+
+
+def replay(k, phi, h, w, v, feedback=None):
+    """Posterior estimation errors (T, s) of x⁻ = Φx, x⁺ = x⁻ + K(z − Hx⁻) with gains k
+    (T, s, m) over one recorded realisation (:class:`Recorded`), as a ``lax.scan``.
+
+    ``feedback``: None (open loop: the error recursion e⁻ = Φe − w, e = e⁻ + K(v − He⁻)), or
+    the slices (δv, φ) the engine feeds back into the slave INS after each update. Then the
+    scan carries the true error state X beside the estimate, as the closed loop has them:
+    X ← ΦX + w, z = HX + v, the update, then δv ← δv − δv̂ and the attitude reset
+    Ĉ ← exp([φ̂×])Ĉ, i.e. φ ← −log(exp([φ̂×]) exp(−[φ×])) — exact where the linear form
+    φ − φ̂ is off by ½ φ̂ × φ, an error that the early, strongly correlated updates of
+    attitude matching amplify to the size of the KF's own error."""
+    import jax
+    import jax.numpy as jnp
+
+    from tacmc.frames.rotation import exp_so3, log_so3
+
+    n = phi.shape[-1]
+    if feedback is None:
+        def one(e, inp):
+            k_, phi_, h_, w_, v_ = inp
+            em = phi_ @ e - w_
+            e = em + k_ @ (v_ - h_ @ em)
+            return e, e
+
+        return jax.lax.scan(one, jnp.zeros(n), (k, phi, h, w, v))[1]
+    dv, ph = feedback
+
+    def one_closed(carry, inp):
+        x_hat, x_true = carry
+        k_, phi_, h_, w_, v_ = inp
+        xp = phi_ @ x_hat
+        xt = phi_ @ x_true + w_
+        x_hat = xp + k_ @ (h_ @ (xt - xp) + v_)
+        if dv is not None:
+            xt = xt.at[dv].add(-x_hat[dv])
+            x_hat = x_hat.at[dv].set(0.0)
+        if ph is not None:
+            xt = xt.at[ph].set(-log_so3(exp_so3(x_hat[ph]) @ exp_so3(-xt[ph])))
+            x_hat = x_hat.at[ph].set(0.0)
+        return (x_hat, xt), x_hat - xt
+
+    return jax.lax.scan(one_closed, (jnp.zeros(n), jnp.zeros(n)), (k, phi, h, w, v))[1]
+
+
+def feedback_of(study, lay):
+    """The (δv, φ) slices the engine feeds back for ``study``'s filter (None: that part is
+    not fed back); None when nothing is (open loop)."""
+    fc = study.filter
+    from tacmc import matching
+
+    rate = any(c.name == "rate" for c in matching.channels_of(matching.scheme_channels(fc)))
+    feed_phi = fc.feedback == "closed" and not (fc.rate_h == "paper" and rate)
+    if fc.feedback != "closed":
+        return None
+    return (lay.sl("dv"), lay.sl("phi") if feed_phi else None)
+
+
+def gain_schedule(rec: Recorded, dense_s: float = 10.0, every_s: float = 1.0):
+    """The KF's RMS gain per entry over realisations and time bins: (bin start times (B,),
+    scale (B, s·m)); one bin per epoch for the first ``dense_s`` s, then ``every_s`` bins."""
+    dt = rec.t[1] - rec.t[0] if len(rec.t) > 1 else rec.t[0]
+    n_dense = min(int(round(dense_s / dt)), len(rec.t))
+    per = max(int(round(every_s / dt)), 1)
+    starts = list(range(n_dense)) + list(range(n_dense, len(rec.t), per))
+    edges = starts + [len(rec.t)]
+    g2 = rec.gain ** 2
+    scale = np.stack([np.sqrt(g2[:, a:b].mean(axis=(0, 1)))
+                      for a, b in zip(edges[:-1], edges[1:], strict=True)])
+    # the lookup (last start ≤ t) is by time: epoch j is at t = (j + 1) dt
+    return (np.asarray(starts) + 1) * dt - 0.5 * dt, scale
+
+
+def schedule_at(times, values, t):
+    """values at the last time ≤ t (the first before it), NumPy or JAX."""
+    import jax.numpy as jnp
+
+    i = jnp.clip(jnp.searchsorted(jnp.asarray(times), t, side="right") - 1, 0, len(times) - 1)
+    return jnp.asarray(values)[i]
+
+
+def mlp(ps, h):
+    """The network on standardised inputs: tanh hidden layers, a linear output."""
+    import jax.numpy as jnp
+
+    for i, (w, b) in enumerate(ps):
+        h = h @ w + b
+        if i < len(ps) - 1:
+            h = jnp.tanh(h)
+    return h
+
+
+def gains(params, stats, k_scale, feat):
+    """K (…, T, s·m) of the network for features (…, T, 17) with the gain scale (T, s·m) of
+    their epochs: (MLP(standardised features) · y_std + y_mean) ⊙ scale."""
+    x_mean, x_std, y_mean, y_std = stats
+    return (mlp(params, (feat - x_mean) / x_std) * y_std + y_mean) * k_scale
+
+
+def state_weights(lay) -> np.ndarray:
+    """Per-state weight of the end-to-end loss: φ and μ, what the studies report, twice the
+    others."""
+    return np.concatenate([np.full(3 if g != "delay" else 1,
+                                   2.0 if g in ("phi", "mu") else 1.0) for g in lay.groups])
+
+
+def e2e_loss(params, stats, k_scale, norm, weight, batch):
+    """Σ_i weight_i · log mean_{realisations, epochs} (e_i / σ_i(t))²: the state recursion's
+    estimation error over the recorded realisations ``batch`` (feat, Φ, H, w, v), each
+    state in units of the KF's σ at that time (``norm`` (T, s)). The log of each state's
+    mean square makes a relative improvement count the same for every state, and keeps the
+    gradient bounded where a candidate gain makes the recursion grow."""
+    import jax
+    import jax.numpy as jnp
+
+    feat, phi, h, w, v = batch
+    b, t, s, m = h.shape[0], h.shape[1], h.shape[3], h.shape[2]
+    k = gains(params, stats, k_scale, feat).reshape(b, t, s, m)
+    e = jax.vmap(replay)(k, phi, h, w, v)
+    ms = jnp.mean((e / norm) ** 2, axis=(0, 1))
+    return jnp.sum(weight * jnp.log(ms)) / jnp.sum(weight)
+
+
+def train_e2e(rec: Recorded, params, stats, k_scale, norm, weight, steps, batch: int = 16,
+              lr: float = 1e-3, windows=(1.0,), seed: int = 0, val: Recorded | None = None,
+              val_every: int = 50, log=None):
+    """Adam (:mod:`optax`, gradient norm clipped at 1) on :func:`e2e_loss`, through the scan
+    of the state recursion, over random batches of recorded realisations. ``windows``: the
+    curriculum, fractions of the run trained on in turn (each over an equal share of the
+    steps: the first fraction's epochs, from the start). With ``val``, the parameters of the
+    lowest full-length validation loss are returned; returns (params, history)."""
+    import jax
+    import jax.numpy as jnp
+    import optax
+
+    opt = optax.chain(optax.clip_by_global_norm(1.0),
+                      optax.adam(optax.cosine_decay_schedule(lr, steps, alpha=0.1)))
+    state = opt.init(params)
+    n_real, n_t = rec.phi.shape[0], rec.phi.shape[1]
+    data = tuple(jnp.asarray(a) for a in (rec.feat, rec.phi, rec.h, rec.w, rec.v))
+    k_scale, norm, weight = jnp.asarray(k_scale), jnp.asarray(norm), jnp.asarray(weight)
+    grad_fns = {}
+
+    def grad_fn(n_e):
+        if n_e not in grad_fns:
+            def step(ps, st, idx):
+                bt = tuple(a[idx, :n_e] for a in data)
+                val_, g = jax.value_and_grad(e2e_loss)(ps, stats, k_scale[:n_e], norm[:n_e],
+                                                       weight, bt)
+                upd, st = opt.update(g, st, ps)
+                return optax.apply_updates(ps, upd), st, val_
+            grad_fns[n_e] = jax.jit(step)
+        return grad_fns[n_e]
+
+    if val is not None:
+        vdata = tuple(jnp.asarray(a) for a in (val.feat, val.phi, val.h, val.w, val.v))
+        val_loss = jax.jit(lambda ps: e2e_loss(ps, stats, k_scale, norm, weight, vdata))
+    key = jax.random.key(seed)
+    best, best_loss, hist = params, np.inf, []
+    for i in range(steps):
+        frac = windows[min(i * len(windows) // steps, len(windows) - 1)]
+        n_e = max(int(round(frac * n_t)), 1)
+        idx = jax.random.choice(jax.random.fold_in(key, i), n_real, (min(batch, n_real),),
+                                replace=False)
+        params, state, loss = grad_fn(n_e)(params, state, idx)
+        row = {"step": i, "window_s": float(rec.t[n_e - 1]), "loss": float(loss)}
+        if val is not None and (i % val_every == val_every - 1 or i == steps - 1):
+            vl = float(val_loss(params))
+            row["val_loss"] = vl
+            if n_e == n_t and np.isfinite(vl) and vl < best_loss:
+                best, best_loss = params, vl
+        hist.append(row)
+        if log is not None:
+            log(row)
+    if val is None or not np.isfinite(best_loss):
+        best = params
+    return best, hist
 
 
 def fit(x, y, hidden: int = 32, steps: int = 4000, batch: int = 4096, lr: float = 3e-3,
@@ -85,15 +290,8 @@ def fit(x, y, hidden: int = 32, steps: int = 4000, batch: int = 4096, lr: float 
         key, k = jax.random.split(key)
         params.append((jax.random.normal(k, (a, b)) * np.sqrt(1.0 / a), jnp.zeros(b)))
 
-    def forward(ps, h):
-        for i, (w, b) in enumerate(ps):
-            h = h @ w + b
-            if i < len(ps) - 1:
-                h = jnp.tanh(h)
-        return h
-
     def loss(ps, xb, yb):
-        return jnp.mean((forward(ps, xb) - yb) ** 2)
+        return jnp.mean((mlp(ps, xb) - yb) ** 2)
 
     opt = optax.adam(optax.cosine_decay_schedule(lr, steps))
     state = opt.init(params)

@@ -94,9 +94,11 @@ def _truth_state(lay, real, c: chain.Carry, out: chain.EpochOutput, r_hat, delay
 def build(study: Study, record=None):
     """Close the engine's functions over a validated study.
 
-    ``record(EpochModel, K)`` (for :func:`tacmc.cli.train_nnkf.collect`; a filter with a
-    ``gain``): ``advance_one`` also returns, for every epoch, what it returns from the
-    epoch's model and the filter's gain K (n × m) after the prediction."""
+    ``record(EpochModel, K, x_meas, x_next, e)`` (for :func:`tacmc.cli.train_nnkf.collect`;
+    a filter with a ``gain``): ``advance_one`` also returns, for every epoch, what it returns
+    from the epoch's model, the filter's gain K (n × m) after the prediction, the true error
+    state its measurements saw (before the feedback), the true error state after the
+    feedback (the one the next epoch's Φ propagates) and the estimation error e."""
     validate_study(study)
     cfg, fc = study.chain, study.filter
     plugin = filters.get(fc.name)
@@ -214,10 +216,8 @@ def build(study: Study, record=None):
         e_out = out
         e, master_rate = epoch_model(real, fcar, out)
         res = filt.step(fcar.state, e)
-        if record is not None:
-            aux = record(e, filt.gain(res.prior, e))
-        else:
-            aux = None
+        gain = filt.gain(res.prior, e) if record is not None else None
+        c_meas = c  # the chain as the epoch's measurements saw it, before the feedback
         chol_p = res.chol  # the Cholesky factor of the final P, where the update made it
         if latency:  # the first master windows reach before t = 0, where it sent nothing
             s = jax.tree.map(lambda a, b: jnp.where(out.t > skip_until, a, b), res.posterior,
@@ -270,6 +270,13 @@ def build(study: Study, record=None):
         # the KF's factor of its final P (the update's, or the hold-off check's)
         ne = kalman.nees(err, s.p) if chol_p is None else kalman.nees_factor(err, chol_p)
         ne = jnp.where(s.diverged, jnp.nan, ne)  # a diverged realisation has no NEES
+        aux = None
+        if record is not None:
+            # the true error state the epoch's rows measured (before the feedback), and
+            # the one the next epoch propagates (after it): x̂ after the reset less e
+            truth_meas = _truth_state(lay, real, c_meas, e_out, r_surveyed,
+                                      delay_s - fcar.delay_hat)
+            aux = record(e, gain, truth_meas, s.x - err, err)
         return (FilterCarry(s, ins.v, master_rate, delay_hat, prev), c, err, sigma, ne, aux)
 
     class Carry(NamedTuple):
