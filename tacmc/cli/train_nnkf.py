@@ -165,14 +165,6 @@ def gain_schedule(rec: Recorded, dense_s: float = 10.0, every_s: float = 1.0):
     return (np.asarray(starts) + 1) * dt - 0.5 * dt, scale
 
 
-def schedule_at(times, values, t):
-    """values at the last time ≤ t (the first before it), NumPy or JAX."""
-    import jax.numpy as jnp
-
-    i = jnp.clip(jnp.searchsorted(jnp.asarray(times), t, side="right") - 1, 0, len(times) - 1)
-    return jnp.asarray(values)[i]
-
-
 def mlp(ps, h):
     """The network on standardised inputs: tanh hidden layers, a linear output."""
     import jax.numpy as jnp
@@ -198,37 +190,42 @@ def state_weights(lay) -> np.ndarray:
                                    2.0 if g in ("phi", "mu") else 1.0) for g in lay.groups])
 
 
-def e2e_loss(params, stats, k_scale, norm, weight, batch):
+def e2e_loss(params, stats, k_scale, norm, weight, batch, feedback=None):
     """Σ_i weight_i · log mean_{realisations, epochs} (e_i / σ_i(t))²: the state recursion's
     estimation error over the recorded realisations ``batch`` (feat, Φ, H, w, v), each
-    state in units of the KF's σ at that time (``norm`` (T, s)). The log of each state's
+    state in units of a scale at that time (``norm`` (T, s): the trainer uses the KF's RMS
+    error over the training runs, so that 0 is the KF's accuracy). The log of each state's
     mean square makes a relative improvement count the same for every state, and keeps the
-    gradient bounded where a candidate gain makes the recursion grow."""
+    gradient bounded where a candidate gain makes the recursion grow. ``feedback``: as for
+    :func:`replay`."""
     import jax
     import jax.numpy as jnp
 
     feat, phi, h, w, v = batch
     b, t, s, m = h.shape[0], h.shape[1], h.shape[3], h.shape[2]
     k = gains(params, stats, k_scale, feat).reshape(b, t, s, m)
-    e = jax.vmap(replay)(k, phi, h, w, v)
+    e = jax.vmap(lambda *z: replay(*z, feedback=feedback))(k, phi, h, w, v)
     ms = jnp.mean((e / norm) ** 2, axis=(0, 1))
     return jnp.sum(weight * jnp.log(ms)) / jnp.sum(weight)
 
 
 def train_e2e(rec: Recorded, params, stats, k_scale, norm, weight, steps, batch: int = 16,
               lr: float = 1e-3, windows=(1.0,), seed: int = 0, val: Recorded | None = None,
-              val_every: int = 50, log=None):
-    """Adam (:mod:`optax`, gradient norm clipped at 1) on :func:`e2e_loss`, through the scan
+              val_every: int = 50, log=None, feedback=None, weight_decay: float = 0.0):
+    """AdamW (:mod:`optax`, gradient norm clipped at 1, decoupled weight decay
+    ``weight_decay``) on :func:`e2e_loss`, through the scan
     of the state recursion, over random batches of recorded realisations. ``windows``: the
     curriculum, fractions of the run trained on in turn (each over an equal share of the
     steps: the first fraction's epochs, from the start). With ``val``, the parameters of the
-    lowest full-length validation loss are returned; returns (params, history)."""
+    lowest full-length validation loss are returned; returns (params, history).
+    ``feedback``: as for :func:`replay`."""
     import jax
     import jax.numpy as jnp
     import optax
 
     opt = optax.chain(optax.clip_by_global_norm(1.0),
-                      optax.adam(optax.cosine_decay_schedule(lr, steps, alpha=0.1)))
+                      optax.adamw(optax.cosine_decay_schedule(lr, steps, alpha=0.1),
+                                  weight_decay=weight_decay))
     state = opt.init(params)
     n_real, n_t = rec.phi.shape[0], rec.phi.shape[1]
     data = tuple(jnp.asarray(a) for a in (rec.feat, rec.phi, rec.h, rec.w, rec.v))
@@ -237,10 +234,11 @@ def train_e2e(rec: Recorded, params, stats, k_scale, norm, weight, steps, batch:
 
     def grad_fn(n_e):
         if n_e not in grad_fns:
-            def step(ps, st, idx):
+            # the recorded data are arguments, not constants folded into the program
+            def step(ps, st, idx, data, k_scale, norm, weight):
                 bt = tuple(a[idx, :n_e] for a in data)
                 val_, g = jax.value_and_grad(e2e_loss)(ps, stats, k_scale[:n_e], norm[:n_e],
-                                                       weight, bt)
+                                                       weight, bt, feedback)
                 upd, st = opt.update(g, st, ps)
                 return optax.apply_updates(ps, upd), st, val_
             grad_fns[n_e] = jax.jit(step)
@@ -248,7 +246,10 @@ def train_e2e(rec: Recorded, params, stats, k_scale, norm, weight, steps, batch:
 
     if val is not None:
         vdata = tuple(jnp.asarray(a) for a in (val.feat, val.phi, val.h, val.w, val.v))
-        val_loss = jax.jit(lambda ps: e2e_loss(ps, stats, k_scale, norm, weight, vdata))
+        val_fn = jax.jit(lambda ps, d, k, nm, wt: e2e_loss(ps, stats, k, nm, wt, d, feedback))
+
+        def val_loss(ps):
+            return val_fn(ps, vdata, k_scale, norm, weight)
     key = jax.random.key(seed)
     best, best_loss, hist = params, np.inf, []
     for i in range(steps):
@@ -256,7 +257,7 @@ def train_e2e(rec: Recorded, params, stats, k_scale, norm, weight, steps, batch:
         n_e = max(int(round(frac * n_t)), 1)
         idx = jax.random.choice(jax.random.fold_in(key, i), n_real, (min(batch, n_real),),
                                 replace=False)
-        params, state, loss = grad_fn(n_e)(params, state, idx)
+        params, state, loss = grad_fn(n_e)(params, state, idx, data, k_scale, norm, weight)
         row = {"step": i, "window_s": float(rec.t[n_e - 1]), "loss": float(loss)}
         if val is not None and (i % val_every == val_every - 1 or i == steps - 1):
             vl = float(val_loss(params))
@@ -297,24 +298,26 @@ def fit(x, y, hidden: int = 32, steps: int = 4000, batch: int = 4096, lr: float 
     state = opt.init(params)
 
     @jax.jit
-    def train_step(ps, st, k):
+    def train_step(ps, st, k, xn, yn):  # the data as arguments, not folded constants
         idx = jax.random.randint(k, (batch,), 0, xn.shape[0])
         val, grads = jax.value_and_grad(loss)(ps, xn[idx], yn[idx])
         upd, st = opt.update(grads, st, ps)
         return optax.apply_updates(ps, upd), st, val
 
     for i in range(steps):
-        params, state, _ = train_step(params, state, jax.random.fold_in(key, i))
+        params, state, _ = train_step(params, state, jax.random.fold_in(key, i), xn, yn)
     final = float(loss(params, xn, yn))
     return params, (x_mean, x_std, y_mean, y_std), final
 
 
-def save(path: Path, params, stats, sigma_t, sigma, meta: dict) -> None:
+def save(path: Path, params, stats, sigma_t, sigma, meta: dict, k_scale=None) -> None:
     """Write the weights file atomically (temp file in the same directory, then rename)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {f"w{i}": np.asarray(w) for i, (w, _) in enumerate(params)}
     arrays |= {f"b{i}": np.asarray(b) for i, (_, b) in enumerate(params)}
     arrays |= dict(zip(("x_mean", "x_std", "y_mean", "y_std"), stats, strict=True))
+    if k_scale is not None:  # (bin start times (B,), gain scale (B, n·m))
+        arrays |= {"k_scale_t": np.asarray(k_scale[0]), "k_scale": np.asarray(k_scale[1])}
     meta = dict(meta, n_layers=len(params))
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
@@ -350,43 +353,136 @@ def final_rms(res: dict) -> dict:
     return {q: float(np.sqrt(np.mean(e[:, i] ** 2))) for i, q in enumerate(res["quantities"])}
 
 
+def kf_relative(e, err, tail: int):
+    """Per state, the RMS over realisations and the last ``tail`` epochs of the errors e
+    (n, T, s) over that of the KF's err: what the held-out check compares, on a replay."""
+    a = np.sqrt(np.mean(np.asarray(e)[:, -tail:] ** 2, axis=(0, 1)))
+    return a / np.sqrt(np.mean(err[:, -tail:] ** 2, axis=(0, 1)))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tacmc.cli.train_nnkf",
-                                 description="Train the NN-aided KF's gain network: run the "
-                                 "KF, fit the network, evaluate on fresh runs.")
+                                 description="Train the NN-aided KF's gain network end to end "
+                                 "through the filter's state recursion on recorded KF runs, "
+                                 "evaluate on fresh runs.")
     tr = ap
     tr.add_argument("--out", default="nnkf_weights/vel_rate.npz", help="weights file")
     tr.add_argument("--n", type=int, default=64, help="training realisations")
+    tr.add_argument("--val", type=int, default=16, help="validation realisations (the next "
+                    "ones of the training seed; they select the parameters)")
     tr.add_argument("--seed", type=int, default=1000, help="training mc seed (≠ studies')")
-    tr.add_argument("--every", type=int, default=2, help="keep every k-th epoch's gain")
+    tr.add_argument("--every", type=int, default=2, help="warm start: every k-th epoch")
     tr.add_argument("--hidden", type=int, default=32, help="hidden units per layer")
-    tr.add_argument("--steps", type=int, default=4000, help="Adam steps")
+    tr.add_argument("--steps", type=int, default=2000, help="warm-start Adam steps "
+                    "(least squares on the KF's gains in scale units)")
+    tr.add_argument("--e2e-steps", type=int, default=600, help="end-to-end Adam steps")
+    tr.add_argument("--batch", type=int, default=16, help="realisations per end-to-end step")
+    tr.add_argument("--lr", type=float, default=1e-3, help="end-to-end learning rate")
+    tr.add_argument("--weight-decay", type=float, default=1e-4, help="AdamW weight decay")
+    tr.add_argument("--windows", default="0.05,0.2,0.5,1",
+                    help="curriculum: fractions of the run, trained on in turn")
     tr.add_argument("--eval", type=int, default=256, help="held-out realisations (seed 0)")
     tr.add_argument("overrides", nargs="*", help="Hydra overrides of the study, as for "
                     "python -m tacmc (the filter is forced to the KF for training)")
     a = ap.parse_args(argv)
-    for k in ("n", "every", "hidden", "steps"):
+    for k in ("n", "every", "hidden", "steps", "batch"):
         if getattr(a, k) < 1:
             print(f"tacmc.cli.train_nnkf: --{k}={getattr(a, k)}: must be >= 1", file=sys.stderr)
             return 2
     try:
+        windows = tuple(float(w) for w in a.windows.split(","))
+        if not windows or not all(0 < w <= 1 for w in windows) or windows[-1] != 1:
+            raise ValueError
+    except ValueError:
+        print(f"tacmc.cli.train_nnkf: --windows={a.windows!r}: must be fractions in (0, 1], "
+              "comma-separated, the last 1", file=sys.stderr)
+        return 2
+    try:
         app, study = compose_study(a.overrides + ["filter=kf"])
+        from tacmc.mc.study import layout_of
+
+        lay = layout_of(study.filter)
+        e = study.chain.errors
+        if study.filter.misalignment == "large" or e.delay_s > 0 or e.delay_jitter_s > 0 \
+                or study.filter.delay_state:
+            raise ConfigError("the state recursion of tacmc.filters.nnkf is trained for the "
+                              "small-misalignment model without latency; allowed: "
+                              "filter.misalignment=small, no delay")
     except ConfigError as e:
         print(f"tacmc.cli.train_nnkf: bad configuration: {e}", file=sys.stderr)
         return 2
+    import jax.numpy as jnp
+
     out = Path(a.out)
     t0 = time.perf_counter()
-    x, y, sigma_t, sigma = collect(study, a.n, a.seed, a.every)
+    rec_all, sigma_t, sigma = collect(study, a.n + a.val, a.seed)
+    rec = Recorded(*(x[:a.n] if x.ndim > 1 else x for x in rec_all))
+    val = Recorded(*(x[a.n:] if x.ndim > 1 else x for x in rec_all)) if a.val else None
+    del rec_all
     t_collect = time.perf_counter() - t0
-    params, stats, loss = fit(x, y, a.hidden, a.steps)
+    n_s, m = rec.h.shape[3], rec.h.shape[2]
+    k_scale = gain_schedule(rec)
+    from tacmc.filters.nnkf import _last_at
+
+    scale_t = np.asarray(_last_at(k_scale[0], k_scale[1], jnp.asarray(rec.t)))  # (T, s·m)
+    # each state at each epoch in units of the KF's RMS error there (training runs)
+    norm = np.sqrt(np.mean(rec.err ** 2, axis=0)) + 1e-300  # (T, s)
+    # warm start: least squares on the KF's gains in units of the scale schedule
+    x = rec.feat[:, ::a.every].reshape(-1, N_FEATURES)
+    y = (rec.gain / np.where(scale_t > 0, scale_t, 1.0))[:, ::a.every].reshape(-1, n_s * m)
+    params, stats, ls_loss = fit(x, y, a.hidden, a.steps)
+    del x, y
     t_fit = time.perf_counter() - t0 - t_collect
+    fb = feedback_of(study, lay)
+    weight = state_weights(lay)
+    tail = max(int(round(10.0 / (rec.t[1] - rec.t[0]))), 1) if len(rec.t) > 1 else 1
+
+    def report(tag, ps):
+        if val is None:
+            return {}
+        import jax
+
+        k = gains(ps, stats, jnp.asarray(scale_t), jnp.asarray(val.feat))
+        ev = jax.jit(jax.vmap(lambda *z: replay(*z, feedback=fb)))(
+            k.reshape(val.h.shape[:2] + (n_s, m)), val.phi, val.h, val.w, val.v)
+        rel = kf_relative(ev, val.err, tail)
+        names = error_model.quantity_names(lay)
+        print(f"  {tag}: validation RMS / KF's, last 10 s: " + " ".join(
+            f"{q} {r:.2f}" for q, r in zip(names, rel, strict=True)
+            if q.split("_")[0] in ("phi", "mu", "theta") and q.count("_") == 1), flush=True)
+        return dict(zip(names, map(float, rel), strict=True))
+
+    from tacmc.filters import error_model
+
+    rel_ls = report("warm start", params)
+
+    def log(row):
+        if row["step"] % 50 == 0 or "val_loss" in row:
+            print(f"  step {row['step']:5d} window {row['window_s']:6.1f} s loss "
+                  f"{row['loss']:8.4f}" + (f" val {row['val_loss']:8.4f}" if "val_loss" in row
+                                           else ""), flush=True)
+
+    params, hist = train_e2e(rec, params, stats, scale_t, norm, weight, a.e2e_steps,
+                             a.batch, a.lr, windows, val=val, log=log, feedback=fb,
+                             weight_decay=a.weight_decay)
+    t_e2e = time.perf_counter() - t0 - t_collect - t_fit
+    rel_e2e = report("end to end", params)
     meta = {"identity": identity(study), "trained_duration_s": study.chain.duration_s,
-            "n_train": a.n, "train_seed": a.seed, "samples": int(x.shape[0]),
-            "hidden": a.hidden, "steps": a.steps, "train_loss": loss,
-            "overrides": a.overrides, "collect_s": t_collect, "fit_s": t_fit}
-    save(out, params, stats, sigma_t, sigma, meta)
-    print(f"tacmc.cli.train_nnkf: {x.shape[0]} gains from {a.n} KF runs ({t_collect:.0f} s), fit "
-          f"{a.steps} steps ({t_fit:.0f} s), standardised loss {loss:.4f} → {out}")
+            "training": "end-to-end through the state recursion (warm start: least squares "
+                        "on the KF's gains in scale units)",
+            "n_train": a.n, "n_val": a.val, "train_seed": a.seed, "hidden": a.hidden,
+            "steps": a.steps, "e2e_steps": a.e2e_steps, "batch": a.batch, "lr": a.lr,
+            "weight_decay": a.weight_decay,
+            "windows": list(windows), "warm_start_loss": ls_loss,
+            "final_loss": hist[-1]["loss"] if hist else None,
+            "val_loss": min((r["val_loss"] for r in hist if "val_loss" in r
+                             and r["window_s"] == float(rec.t[-1])), default=None),
+            "val_rel_warm_start": rel_ls, "val_rel": rel_e2e,
+            "overrides": a.overrides, "collect_s": t_collect, "fit_s": t_fit, "e2e_s": t_e2e}
+    save(out, params, stats, sigma_t, sigma, meta, k_scale)
+    print(f"tacmc.cli.train_nnkf: {a.n} + {a.val} KF runs ({t_collect:.0f} s), warm start "
+          f"{a.steps} steps ({t_fit:.0f} s), end to end {a.e2e_steps} steps ({t_e2e:.0f} s) "
+          f"→ {out}", flush=True)
     if a.eval:
         from tacmc.mc import engine
 
@@ -399,14 +495,18 @@ def main(argv=None) -> int:
                         "wall_s": r["wall_s"]}
         ev["meta"] = meta
         ev["n_eval"], ev["eval_seed"] = a.eval, app.mc.seed
+        ev["command"] = "python -m tacmc.cli.train_nnkf " + " ".join(
+            argv if argv is not None else sys.argv[1:])
         Path(str(out) + ".eval.json").write_text(json.dumps(ev, indent=1))
         from tacmc.units import ARCMIN
 
         print(f"held-out ({a.eval} realisations, mc.seed={app.mc.seed}) final RMS, arcmin:")
         for q in ev["kf"]["final_rms"]:
-            if q.split("_")[0] in ("mu", "phi"):
-                print(f"  {q:6s} kf {ev['kf']['final_rms'][q] / ARCMIN:7.3f}   nnkf "
-                      f"{ev['nnkf']['final_rms'][q] / ARCMIN:7.3f}")
+            if q.split("_")[0] in ("mu", "phi", "theta") and q.count("_") == 1:
+                k_, n_ = ev["kf"]["final_rms"][q], ev["nnkf"]["final_rms"][q]
+                print(f"  {q:8s} kf {k_ / ARCMIN:7.3f}   nnkf {n_ / ARCMIN:7.3f}   "
+                      f"ratio {n_ / k_:5.2f}")
+        print(f"  diverged: kf {ev['kf']['diverged']}, nnkf {ev['nnkf']['diverged']}")
     return 0
 
 

@@ -79,9 +79,13 @@ class Network:
         self.y_mean, self.y_std = np.asarray(data["y_mean"]), np.asarray(data["y_std"])
         self.sigma_t = np.asarray(data["sigma_t"])  # (T_s,) s
         self.sigma = np.asarray(data["sigma"])  # (T_s, n)
+        # the gain scale schedule (end-to-end trained files): K = network ⊙ scale(t)
+        self.k_scale_t = np.asarray(data["k_scale_t"]) if "k_scale_t" in data else None
+        self.k_scale = np.asarray(data["k_scale"]) if "k_scale" in data else None
 
-    def gain(self, feat):
-        """K (flattened n·m) for a feature vector (JAX, traceable)."""
+    def gain(self, feat, t=None):
+        """K (flattened n·m) for a feature vector at time t (s) (JAX, traceable); t is
+        needed by a file with a gain scale schedule."""
         import jax.numpy as jnp
 
         h = (feat - self.x_mean) / self.x_std
@@ -89,15 +93,22 @@ class Network:
             h = h @ w + b
             if i < len(self.weights) - 1:
                 h = jnp.tanh(h)
-        return h * self.y_std + self.y_mean
+        k = h * self.y_std + self.y_mean
+        if self.k_scale is not None:
+            k = k * _last_at(self.k_scale_t, self.k_scale, t)
+        return k
 
     def sigma_at(self, t):
         """(n,) the KF schedule σ at time t (s): the last stored time ≤ t (first before)."""
-        import jax.numpy as jnp
+        return _last_at(self.sigma_t, self.sigma, t)
 
-        i = jnp.clip(jnp.searchsorted(jnp.asarray(self.sigma_t), t, side="right") - 1, 0,
-                     len(self.sigma_t) - 1)
-        return jnp.asarray(self.sigma)[i]
+
+def _last_at(times, values, t):
+    """values at the last of times ≤ t (the first before them); JAX, traceable."""
+    import jax.numpy as jnp
+
+    i = jnp.clip(jnp.searchsorted(jnp.asarray(times), t, side="right") - 1, 0, len(times) - 1)
+    return jnp.asarray(values)[i]
 
 
 def resolve(path: str) -> Path:
@@ -175,7 +186,7 @@ def build(study, o: Options, lay):
 
     def step(s: kalman.KfState, e) -> Step:
         x_pred = e.phi @ s.x
-        k_nn = net.gain(features(e.t, t_train, e.w_ref, e.f_n, e.c_s_n)).reshape(
+        k_nn = net.gain(features(e.t, t_train, e.w_ref, e.f_n, e.c_s_n), e.t).reshape(
             lay.n, e.z.shape[0])
         x_new = x_pred + k_nn @ (e.z - e.h @ x_pred)
         p_new = jnp.diag(net.sigma_at(e.t) ** 2)
