@@ -1,11 +1,23 @@
-"""``python -m tacmc.cli.train_nnkf [--out FILE] [--n N] [--seed S] [--hidden H] [--steps K]
-[--eval M] [hydra overrides…]``: train the NN-aided KF's gain network (:mod:`tacmc.filters.nnkf`).
+"""``python -m tacmc.cli.train_nnkf [--out FILE] [--n N] [--val V] [--seed S] [--hidden H]
+[--steps K] [--e2e-steps E] [--batch B] [--lr LR] [--weight-decay WD] [--windows F,…]
+[--eval M] [hydra overrides…]``: train the NN-aided KF's gain network (:mod:`tacmc.filters.nnkf`)
+end to end, through the filter.
 
-Runs the KF on N realisations (seeds S…, distinct from the studies' default mc.seed=0),
-trains the network (Adam, :mod:`optax`) by least squares against the KF's gain recorded
-every epoch, writes the weights file (``.npz``: parameters, normalisation, σ schedule and the
-study identity it is valid for) atomically, then runs the KF and the NN-aided KF on M fresh
-realisations (mc.seed=0) and writes ``FILE.eval.json`` with both filters' final RMS errors.
+1. Runs the KF (closed loop, as the studies do) on N + V realisations (mc seed S, distinct
+   from the studies' default mc.seed=0), recording per epoch the network's features, Φ, H,
+   the true error state before and after the feedback and the KF's gain (:func:`collect`).
+2. Warm start: least squares of the network on the KF's gains in units of their RMS
+   schedule s(t) (:func:`fit`, :func:`gain_schedule`).
+3. End to end: AdamW through the ``lax.scan`` of the state recursion x⁻ = Φx,
+   x⁺ = x⁻ + K_θ(z − Hx⁻), replayed closed loop over the recorded runs (:func:`replay`),
+   on the estimation error per state in units of the KF's RMS error (:func:`e2e_loss`),
+   random batches of B runs, over a curriculum of growing windows from t = 0; the V
+   validation runs select the parameters (:func:`train_e2e`).
+4. Writes the weights file (``.npz``: parameters, normalisation, gain scale and σ schedules,
+   the study identity it is valid for) atomically, then runs the KF and the NN-aided KF on
+   M fresh realisations (mc.seed=0) and writes ``FILE.eval.json`` with both filters' final
+   RMS errors.
+
 ``filter=nnkf filter.options.weights=FILE`` then runs it like any filter.
 """
 
@@ -379,6 +391,8 @@ def main(argv=None) -> int:
     tr.add_argument("--batch", type=int, default=16, help="realisations per end-to-end step")
     tr.add_argument("--lr", type=float, default=1e-3, help="end-to-end learning rate")
     tr.add_argument("--weight-decay", type=float, default=1e-4, help="AdamW weight decay")
+    tr.add_argument("--warm-scale", type=float, default=1.0, help="the warm start's gains "
+                    "× this (< 1: damped)")
     tr.add_argument("--windows", default="0.05,0.2,0.5,1",
                     help="curriculum: fractions of the run, trained on in turn")
     tr.add_argument("--eval", type=int, default=256, help="held-out realisations (seed 0)")
@@ -431,6 +445,9 @@ def main(argv=None) -> int:
     x = rec.feat[:, ::a.every].reshape(-1, N_FEATURES)
     y = (rec.gain / np.where(scale_t > 0, scale_t, 1.0))[:, ::a.every].reshape(-1, n_s * m)
     params, stats, ls_loss = fit(x, y, a.hidden, a.steps)
+    # a damped warm start (the network's gains × warm_scale) where the fitted gains alone
+    # make the loop grow too fast for the gradient to recover
+    stats = (stats[0], stats[1], stats[2] * a.warm_scale, stats[3] * a.warm_scale)
     del x, y
     t_fit = time.perf_counter() - t0 - t_collect
     fb = feedback_of(study, lay)
@@ -472,7 +489,7 @@ def main(argv=None) -> int:
                         "on the KF's gains in scale units)",
             "n_train": a.n, "n_val": a.val, "train_seed": a.seed, "hidden": a.hidden,
             "steps": a.steps, "e2e_steps": a.e2e_steps, "batch": a.batch, "lr": a.lr,
-            "weight_decay": a.weight_decay,
+            "weight_decay": a.weight_decay, "warm_scale": a.warm_scale,
             "windows": list(windows), "warm_start_loss": ls_loss,
             "final_loss": hist[-1]["loss"] if hist else None,
             "val_loss": min((r["val_loss"] for r in hist if "val_loss" in r

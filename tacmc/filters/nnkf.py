@@ -1,29 +1,30 @@
 """Neural-network-aided Kalman filter: a small network in place of the KF's gain.
 
 The KF spends most of its per-epoch work on the covariance (ΦPΦᵀ, HPHᵀ, the Joseph form,
-a Cholesky factor of S): O(n³) for n states. Once tuned, its gain K_k is a smooth function
-of how far the alignment has come and of the geometry the measurement and transition
-matrices see. ``nnkf`` learns that function from Monte Carlo runs of the KF and then runs
-only the state part:
+a Cholesky factor of S): O(n³) for n states. ``nnkf`` runs only the state part:
 
-    x⁻ = Φ x,    K = g_θ(features),    x⁺ = x⁻ + K (z − H x⁻)
+    x⁻ = Φ x,    K = g_θ(features) ⊙ s(t),    x⁺ = x⁻ + K (z − H x⁻)
 
 features (17, dimensionless): t / T_train, log(1 + t/10 s) / log(1 + T_train/10 s),
 C_m^{s0}ᵀ ω_m / (0.2 rad/s) (the master rate in slave axes, the rate rows' [ω̄×]),
 f^n / g (the velocity rows' [f×] coupling), vec Ĉ_s^n (the bias and noise directions).
-g_θ: 17 → H → H → n·m multilayer perceptron, tanh, on standardised inputs and outputs,
-trained (Adam, :mod:`optax`) by least squares against the KF's gain recorded every epoch.
+g_θ: 17 → H → H → n·m multilayer perceptron, tanh, on standardised inputs; s(t) the KF's
+RMS gain per entry over the training runs (per epoch for the first 10 s, then per second),
+so that the network's outputs are O(1) while the gains fall by orders of magnitude.
 
-Three designs that kept the gain closer to the KF's failed on held-out runs and are
-recorded in docs/filter.md (gains in σ units, a residual on the ensemble's gain schedule,
-a network covariance in the KF's gain formula: all gave loops that diverged); this one,
-least squares on the raw gains, is stable but fits the late, small gains loosely.
+Training (``python -m tacmc.cli.train_nnkf``, :mod:`tacmc.cli.train_nnkf`) is end to end:
+KF runs record per epoch the features, Φ, H and the true error state; the state recursion
+above is replayed over them in a ``jax.lax.scan`` — closed loop, with the engine's
+feedback and exact attitude reset, so that with the KF's gains it reproduces the engine's
+errors to round-off — and θ is fitted by AdamW (:mod:`optax`) through the scan to the
+estimation error (per state, in units of the KF's RMS error), warm-started by least
+squares on the KF's gains in units of s(t). docs/filter.md has the design, the designs
+that failed and the held-out results.
 
 Its σ (for tables and NEES) is not propagated: it is the training ensemble's RMS KF σ at
 that time, per state, as a diagonal P — stated in every result as "σ from the KF schedule".
 
-Weights are trained by ``python -m tacmc.cli.train_nnkf`` (:mod:`tacmc.cli.train_nnkf`);
-``filter=nnkf filter.options.weights=FILE`` then runs it like any filter.
+``filter=nnkf filter.options.weights=FILE`` runs a weights file like any filter.
 """
 
 from __future__ import annotations
