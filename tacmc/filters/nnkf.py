@@ -1,29 +1,30 @@
 """Neural-network-aided Kalman filter: a small network in place of the KF's gain.
 
 The KF spends most of its per-epoch work on the covariance (ΦPΦᵀ, HPHᵀ, the Joseph form,
-a Cholesky factor of S): O(n³) for n states. Once tuned, its gain K_k is a smooth function
-of how far the alignment has come and of the geometry the measurement and transition
-matrices see. ``nnkf`` learns that function from Monte Carlo runs of the KF and then runs
-only the state part:
+a Cholesky factor of S): O(n³) for n states. ``nnkf`` runs only the state part:
 
-    x⁻ = Φ x,    K = g_θ(features),    x⁺ = x⁻ + K (z − H x⁻)
+    x⁻ = Φ x,    K = g_θ(features) ⊙ s(t),    x⁺ = x⁻ + K (z − H x⁻)
 
 features (17, dimensionless): t / T_train, log(1 + t/10 s) / log(1 + T_train/10 s),
 C_m^{s0}ᵀ ω_m / (0.2 rad/s) (the master rate in slave axes, the rate rows' [ω̄×]),
 f^n / g (the velocity rows' [f×] coupling), vec Ĉ_s^n (the bias and noise directions).
-g_θ: 17 → H → H → n·m multilayer perceptron, tanh, on standardised inputs and outputs,
-trained (Adam, :mod:`optax`) by least squares against the KF's gain recorded every epoch.
+g_θ: 17 → H → H → n·m multilayer perceptron, tanh, on standardised inputs; s(t) the KF's
+RMS gain per entry over the training runs (per epoch for the first 10 s, then per second),
+so that the network's outputs are O(1) while the gains fall by orders of magnitude.
 
-Three designs that kept the gain closer to the KF's failed on held-out runs and are
-recorded in docs/filter.md (gains in σ units, a residual on the ensemble's gain schedule,
-a network covariance in the KF's gain formula: all gave loops that diverged); this one,
-least squares on the raw gains, is stable but fits the late, small gains loosely.
+Training (``python -m tacmc.cli.train_nnkf``, :mod:`tacmc.cli.train_nnkf`) is end to end:
+KF runs record per epoch the features, Φ, H and the true error state; the state recursion
+above is replayed over them in a ``jax.lax.scan`` — closed loop, with the engine's
+feedback and exact attitude reset, so that with the KF's gains it reproduces the engine's
+errors to round-off — and θ is fitted by AdamW (:mod:`optax`) through the scan to the
+estimation error (per state, in units of the KF's RMS error), warm-started by least
+squares on the KF's gains in units of s(t). docs/filter.md has the design, the designs
+that failed and the held-out results.
 
 Its σ (for tables and NEES) is not propagated: it is the training ensemble's RMS KF σ at
 that time, per state, as a diagonal P — stated in every result as "σ from the KF schedule".
 
-Weights are trained by ``python -m tacmc.cli.train_nnkf`` (:mod:`tacmc.cli.train_nnkf`);
-``filter=nnkf filter.options.weights=FILE`` then runs it like any filter.
+``filter=nnkf filter.options.weights=FILE`` runs a weights file like any filter.
 """
 
 from __future__ import annotations
@@ -80,9 +81,13 @@ class Network:
         self.y_mean, self.y_std = np.asarray(data["y_mean"]), np.asarray(data["y_std"])
         self.sigma_t = np.asarray(data["sigma_t"])  # (T_s,) s
         self.sigma = np.asarray(data["sigma"])  # (T_s, n)
+        # the gain scale schedule (end-to-end trained files): K = network ⊙ scale(t)
+        self.k_scale_t = np.asarray(data["k_scale_t"]) if "k_scale_t" in data else None
+        self.k_scale = np.asarray(data["k_scale"]) if "k_scale" in data else None
 
-    def gain(self, feat):
-        """K (flattened n·m) for a feature vector (JAX, traceable)."""
+    def gain(self, feat, t=None):
+        """K (flattened n·m) for a feature vector at time t (s) (JAX, traceable); t is
+        needed by a file with a gain scale schedule."""
         import jax.numpy as jnp
 
         h = (feat - self.x_mean) / self.x_std
@@ -90,15 +95,22 @@ class Network:
             h = h @ w + b
             if i < len(self.weights) - 1:
                 h = jnp.tanh(h)
-        return h * self.y_std + self.y_mean
+        k = h * self.y_std + self.y_mean
+        if self.k_scale is not None:
+            k = k * _last_at(self.k_scale_t, self.k_scale, t)
+        return k
 
     def sigma_at(self, t):
         """(n,) the KF schedule σ at time t (s): the last stored time ≤ t (first before)."""
-        import jax.numpy as jnp
+        return _last_at(self.sigma_t, self.sigma, t)
 
-        i = jnp.clip(jnp.searchsorted(jnp.asarray(self.sigma_t), t, side="right") - 1, 0,
-                     len(self.sigma_t) - 1)
-        return jnp.asarray(self.sigma)[i]
+
+def _last_at(times, values, t):
+    """values at the last of times ≤ t (the first before them); JAX, traceable."""
+    import jax.numpy as jnp
+
+    i = jnp.clip(jnp.searchsorted(jnp.asarray(times), t, side="right") - 1, 0, len(times) - 1)
+    return jnp.asarray(values)[i]
 
 
 def resolve(path: str) -> Path:
@@ -176,7 +188,7 @@ def build(study, o: Options, lay):
 
     def step(s: kalman.KfState, e) -> Step:
         x_pred = e.phi @ s.x
-        k_nn = net.gain(features(e.t, t_train, e.w_ref, e.f_n, e.c_s_n)).reshape(
+        k_nn = net.gain(features(e.t, t_train, e.w_ref, e.f_n, e.c_s_n), e.t).reshape(
             lay.n, e.z.shape[0])
         x_new = x_pred + k_nn @ (e.z - e.h @ x_pred)
         p_new = jnp.diag(net.sigma_at(e.t) ** 2)
