@@ -19,7 +19,8 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 from jax import Array
-from jax.scipy.linalg import cho_solve, solve_triangular
+
+from tacmc.filters import linalg
 
 
 class KfState(NamedTuple):
@@ -38,7 +39,7 @@ def _sym(p):
 
 def healthy(x, p) -> Array:
     """Finite, and P positive definite (its Cholesky factor finite)."""
-    return healthy_factor(x, jnp.linalg.cholesky(p))
+    return healthy_factor(x, linalg.cholesky(p))
 
 
 def healthy_factor(x, chol) -> Array:
@@ -82,7 +83,7 @@ def fading_factor(s: KfState, phi, qd, z, h, r, innov_cov, k, forgetting,
     hqr = h @ qd @ h.T + r
     m_mat = h @ phi @ s.p @ phi.T @ h.T
     s_mat = _sym(m_mat + hqr)
-    nis = jnp.trace(cho_solve((jnp.linalg.cholesky(s_mat), True), c)) / z.shape[0]
+    nis = jnp.trace(linalg.cho_solve(linalg.cholesky(s_mat), c)) / z.shape[0]
     tr_m = jnp.trace(m_mat)
     ratio = jnp.where(tr_m > 0, jnp.trace(c - hqr) / jnp.where(tr_m > 0, tr_m, 1.0), 1.0)
     lam = jnp.where(nis > threshold, jnp.clip(ratio, 1.0, max_factor), 1.0)
@@ -98,8 +99,8 @@ def gain(p, h, r, c=None) -> tuple[Array, Array]:
         s_mat = _sym(h @ pht + c.T @ h.T + r)
     else:
         s_mat = _sym(h @ pht + r)
-    chol = jnp.linalg.cholesky(s_mat)
-    return cho_solve((chol, True), pht.T).T, chol
+    chol = linalg.cholesky(s_mat)
+    return linalg.cho_solve(chol, pht.T).T, chol
 
 
 def update(s: KfState, z, h, r, c=None) -> tuple[KfState, Array]:
@@ -131,8 +132,8 @@ def update_factor(s: KfState, z, h, r, c=None) -> tuple[KfState, Array, Array]:
         p = p - cross - cross.T
     p = _sym(p)
     x = s.x + k @ nu
-    w = solve_triangular(chol, nu, lower=True)
-    chol_p = jnp.linalg.cholesky(p)
+    w = linalg.solve_lower(chol, nu)
+    chol_p = linalg.cholesky(p)
     return freeze(s, x, p, healthy_factor(x, chol_p)), w @ w, chol_p
 
 
@@ -149,10 +150,10 @@ def _guard(old: KfState, x, p) -> KfState:
 
 def nees(err, p) -> Array:
     """eᵀ P⁻¹ e for estimation error e = x̂ − x."""
-    return nees_factor(err, jnp.linalg.cholesky(p))
+    return nees_factor(err, linalg.cholesky(p))
 
 
 def nees_factor(err, chol) -> Array:
     """eᵀ P⁻¹ e from the lower Cholesky factor of P."""
-    w = solve_triangular(chol, err, lower=True)
+    w = linalg.solve_lower(chol, err)
     return w @ w

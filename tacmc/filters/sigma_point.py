@@ -41,8 +41,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
-from jax.scipy.linalg import cho_solve, solve_triangular
 
+from tacmc.filters import linalg
 from tacmc.filters.kalman import KfState, _guard, _sym
 
 JITTER = 1e-9  # relative diagonal lift of P when its Cholesky factorisation fails
@@ -87,8 +87,8 @@ def simplex(n: int, w0: float = 0.0) -> SigmaPoints:
 
 def points(x, p, sp: SigmaPoints) -> Array:
     """(m, n) sigma points of (x, P): x + L χ_i."""
-    chol = jnp.linalg.cholesky(p)
-    lifted = jnp.linalg.cholesky(p + jnp.diag(JITTER * jnp.diag(p)))
+    chol = linalg.cholesky(p)
+    lifted = linalg.cholesky(p + jnp.diag(JITTER * jnp.diag(p)))
     chol = jnp.where(jnp.all(jnp.isfinite(chol)), chol, lifted)
     return x + jnp.asarray(sp.chi) @ chol.T
 
@@ -117,12 +117,12 @@ def update(s: KfState, z, hx, r, sp: SigmaPoints) -> tuple[KfState, Array]:
     dx = pts - s.x
     p_zz = _sym((dz.T * wc) @ dz + r)
     p_xz = (dx.T * wc) @ dz
-    chol = jnp.linalg.cholesky(p_zz)
-    k = cho_solve((chol, True), p_xz.T).T
+    chol = linalg.cholesky(p_zz)
+    k = linalg.cho_solve(chol, p_xz.T).T
     nu = z - z_bar
     x = s.x + k @ nu
     p = _sym(s.p - k @ p_zz @ k.T)
-    w = solve_triangular(chol, nu, lower=True)
+    w = linalg.solve_lower(chol, nu)
     ok = jnp.all(jnp.isfinite(pts))  # a P whose Cholesky failed gives NaN points
     return _guard(s, jnp.where(ok, x, jnp.nan), p), w @ w
 

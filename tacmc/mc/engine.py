@@ -32,7 +32,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from tacmc import chain, filters, matching, results
-from tacmc.filters import base, error_model, kalman, tuning
+from tacmc.filters import base, error_model, kalman, linalg, tuning
 from tacmc.frames import earth
 from tacmc.frames.rotation import (
     attitude_error,
@@ -239,7 +239,7 @@ def build(study: Study, record=None):
             if chol_p is not None:
                 # while held off, only predict's weak check has seen P: the full one here,
                 # its factor serving the NEES
-                chol_p = jnp.linalg.cholesky(s.p)
+                chol_p = linalg.cholesky(s.p)
                 old = fcar.state
                 fz = kalman.freeze(kalman.KfState(old.x, old.p, old.diverged), s.x, s.p,
                                    kalman.healthy_factor(s.x, chol_p) & ~s.diverged)

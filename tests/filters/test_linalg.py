@@ -1,0 +1,42 @@
+"""The filters' one-matrix-per-call Cholesky and triangular solves equal JAX's batched
+ones bit for bit, under one and two levels of vmap, and keep their NaN on failure."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.scipy.linalg import cho_solve, solve_triangular
+
+from tacmc.filters import linalg
+
+
+def _spd(rng, shape, n):
+    a = rng.standard_normal((*shape, n, n))
+    return a @ np.swapaxes(a, -1, -2) + n * np.eye(n)
+
+
+def test_batched_equals_jax_bit_for_bit():
+    rng = np.random.default_rng(0)
+    p = jnp.asarray(_spd(rng, (4, 16), 24))
+    b = jnp.asarray(rng.standard_normal((4, 16, 24)))
+    bm = jnp.asarray(rng.standard_normal((4, 16, 24, 6)))
+    twice = lambda f: jax.jit(jax.vmap(jax.vmap(f)))  # noqa: E731
+    ref_l = twice(jnp.linalg.cholesky)(p)
+    np.testing.assert_array_equal(twice(linalg.cholesky)(p), ref_l)
+    np.testing.assert_array_equal(twice(linalg.solve_lower)(ref_l, b),
+                                  twice(lambda l, x: solve_triangular(l, x, lower=True))(ref_l, b))
+    np.testing.assert_array_equal(twice(linalg.cho_solve)(ref_l, bm),
+                                  twice(lambda l, x: cho_solve((l, True), x))(ref_l, bm))
+    # one side batched only (a shared factor), and unbatched
+    shared = jax.jit(jax.vmap(linalg.solve_lower, in_axes=(None, 0)))(ref_l[0, 0], b[0])
+    np.testing.assert_array_equal(
+        shared, jax.vmap(lambda x: solve_triangular(ref_l[0, 0], x, lower=True))(b[0]))
+    np.testing.assert_allclose(ref_l[0, 0] @ ref_l[0, 0].T, p[0, 0], rtol=1e-12)
+
+
+def test_a_matrix_that_is_not_positive_definite_gives_nan():
+    bad = jnp.asarray(np.diag([1.0, -1.0, 2.0]))
+    out = jax.jit(jax.vmap(linalg.cholesky))(jnp.stack([bad, jnp.eye(3)]))
+    assert not np.isfinite(np.asarray(out[0])).all()
+    np.testing.assert_array_equal(out[1], np.eye(3))
