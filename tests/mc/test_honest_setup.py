@@ -1,0 +1,36 @@
+"""The honest set-up of the paper's case (``model=integrated_bias_master``: the integrated
+model with the slave's and the master's gyro biases as states and the increment rate row):
+its σ is the error's, checked on a short Monte Carlo (docs/filter.md, "How honest is each
+set-up"). With the default 15-state model the same check fails by far (φ RMS/σ 1.7–3.1)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tacmc import results
+from tacmc.api import compose
+from tacmc.mc import engine
+
+N, T = 128, 60.0  # the ratio's standard error ≈ 1/√(2N) = 6 %: the band is ±3σ wide
+
+
+def test_integrated_bias_master_is_honest_in_the_papers_case():
+    _, s = compose(["model=integrated_bias_master", f"chain.duration_s={T}",
+                    f"filter.chunk_s={T}"])
+    assert s.filter.master_bias_states and s.filter.rate_h == "increment"
+    r = engine.run(s, N, 0, progress=False)
+    assert not r["diverged"].any()
+    e, sg = r["err"][:, -1], r["sigma"][:, -1]
+    ratio = np.sqrt(np.mean(e**2, axis=0) / np.mean(sg**2, axis=0))
+    q = list(r["quantities"])
+    checked = {n: float(ratio[q.index(n)]) for n in q if n.split("_")[0] in ("phi", "mu")
+               or n in ("theta_x", "theta_y", "theta_z")}
+    assert len(checked) == 9
+    print({k: round(v, 3) for k, v in checked.items()})
+    for name, v in checked.items():
+        assert 0.8 <= v <= 1.25, (name, v, checked)
+    # the mean NEES over the stored times after 20 s: within 10 % of its degrees of freedom
+    ns = results.nees_summary(r["nees"], ~r["diverged"], dof=r["dof"])
+    late = ns["mean"][r["t_s"] > 20.0]
+    print("mean NEES", float(late.mean()), "dof", r["dof"])
+    assert abs(late.mean() / r["dof"] - 1.0) < 0.10, (late.mean(), r["dof"])
