@@ -11,7 +11,9 @@ per core) every thread of the pool can be such a waiting call: the run deadlocks
 These functions are those of JAX, each with a batching rule that maps the unbatched call
 over the batch (``jax.lax.map``): LAPACK sees one matrix per call, factorises it on the
 calling thread and never waits on the pool. The values are the same LAPACK routine's on
-the same matrix, bit for bit (tests/filters/test_linalg.py).
+the same matrix, bit for bit (tests/filters/test_linalg.py). Differentiated (the covariance
+analysis's gradients), each takes JAX's own derivative rule (``jax.custom_jvp``), so forward
+and reverse mode work as with the library functions.
 """
 
 from __future__ import annotations
@@ -28,42 +30,40 @@ def _moved(args, batched, axis_size):
                  for a, b in zip(args, batched, strict=True))
 
 
-@custom_vmap
-def cholesky(a):
-    """Lower Cholesky factor of a symmetric positive-definite a (n, n); NaN where it fails,
-    as ``jnp.linalg.cholesky``."""
-    return jnp.linalg.cholesky(a)
+def _one_per_call(plain):
+    """``plain`` with a batching rule that maps the unbatched call over the batch, and
+    ``plain``'s own derivative."""
+
+    @custom_vmap
+    def mapped(*args):
+        return plain(*args)
+
+    @mapped.def_vmap
+    def _rule(axis_size, in_batched, *args):
+        return jax.lax.map(lambda a: mapped(*a), _moved(args, in_batched, axis_size)), True
+
+    @jax.custom_jvp
+    def f(*args):
+        return mapped(*args)
+
+    @f.defjvp
+    def _jvp(primals, tangents):
+        return jax.jvp(plain, primals, tangents)
+
+    return f
 
 
-@cholesky.def_vmap
-def _cholesky_vmap(axis_size, in_batched, a):
-    return jax.lax.map(cholesky, a), True
+cholesky = _one_per_call(jnp.linalg.cholesky)
+cholesky.__doc__ = """Lower Cholesky factor of a symmetric positive-definite a (n, n); NaN
+where it fails, as ``jnp.linalg.cholesky``."""
 
+solve_lower = _one_per_call(lambda l, b: _solve_triangular(l, b, lower=True))
+solve_lower.__doc__ = """x with L x = b, L (n, n) lower triangular, b (n,) or (n, k)."""
 
-@custom_vmap
-def solve_lower(l, b):
-    """x with L x = b, L (n, n) lower triangular, b (n,) or (n, k)."""
-    return _solve_triangular(l, b, lower=True)
-
-
-@solve_lower.def_vmap
-def _solve_lower_vmap(axis_size, in_batched, l, b):
-    l, b = _moved((l, b), in_batched, axis_size)
-    return jax.lax.map(lambda lb: solve_lower(*lb), (l, b)), True
+solve_lower_t = _one_per_call(lambda l, b: _solve_triangular(l, b, lower=True, trans="T"))
+solve_lower_t.__doc__ = """x with Lᵀ x = b, L (n, n) lower triangular."""
 
 
 def cho_solve(l, b):
     """x with (L Lᵀ) x = b from the lower factor L, b (n,) or (n, k)."""
     return solve_lower_t(l, solve_lower(l, b))
-
-
-@custom_vmap
-def solve_lower_t(l, b):
-    """x with Lᵀ x = b, L (n, n) lower triangular."""
-    return _solve_triangular(l, b, lower=True, trans="T")
-
-
-@solve_lower_t.def_vmap
-def _solve_lower_t_vmap(axis_size, in_batched, l, b):
-    l, b = _moved((l, b), in_batched, axis_size)
-    return jax.lax.map(lambda lb: solve_lower_t(*lb), (l, b)), True

@@ -40,3 +40,21 @@ def test_a_matrix_that_is_not_positive_definite_gives_nan():
     out = jax.jit(jax.vmap(linalg.cholesky))(jnp.stack([bad, jnp.eye(3)]))
     assert not np.isfinite(np.asarray(out[0])).all()
     np.testing.assert_array_equal(out[1], np.eye(3))
+
+
+def test_derivatives_are_jaxs_in_both_modes():
+    rng = np.random.default_rng(1)
+    p = jnp.asarray(_spd(rng, (3,), 5))
+    b = jnp.asarray(rng.standard_normal((3, 5)))
+
+    def ours(p, b):
+        return jnp.sum(jax.vmap(lambda q, c: linalg.cho_solve(linalg.cholesky(q), c))(p, b))
+
+    def theirs(p, b):
+        return jnp.sum(jax.vmap(lambda q, c: cho_solve((jnp.linalg.cholesky(q), True), c))(p, b))
+
+    for mode in (jax.grad, jax.jacfwd):
+        g1 = mode(ours, argnums=(0, 1))(p, b)
+        g2 = mode(theirs, argnums=(0, 1))(p, b)
+        for a, c in zip(g1, g2, strict=True):
+            np.testing.assert_allclose(a, c, rtol=1e-12, atol=1e-14)
