@@ -8,10 +8,11 @@ per core) every thread of the pool can be such a waiting call: the run deadlocks
 (seen with 24 states and 128 realisations per device: both pool threads inside
 ``lapack_dpotrf_ffi`` → ``ParallelBatchMap`` → ``BlockingCounter::Wait``; docs/speed.md).
 
-These functions are those of JAX, each with a batching rule that maps the unbatched call
-over the batch (``jax.lax.map``): LAPACK sees one matrix per call, factorises it on the
-calling thread and never waits on the pool. The values are the same LAPACK routine's on
-the same matrix, bit for bit (tests/filters/test_linalg.py). Differentiated (the covariance
+These functions are those of JAX, each with a batching rule that, on a split host, maps
+the unbatched call over the batch (``jax.lax.map``): LAPACK sees one matrix per call,
+factorises it on the calling thread and never waits on the pool. With one device the
+batched call is kept. The values are the same LAPACK routine's on the same matrix, bit for
+bit (tests/filters/test_linalg.py). Differentiated (the covariance
 analysis's gradients), each takes JAX's own derivative rule (``jax.custom_jvp``), so forward
 and reverse mode work as with the library functions.
 """
@@ -30,6 +31,14 @@ def _moved(args, batched, axis_size):
                  for a, b in zip(args, batched, strict=True))
 
 
+def split_host() -> bool:
+    """Several CPU devices in this process (tacmc's one device per core): the case in which
+    the pool's threads can all be waiting in a batched LAPACK call. With one device its
+    program holds one pool thread, the batch's parts run on the others, and the batched
+    call is kept (it is what the results were computed with before)."""
+    return jax.default_backend() == "cpu" and jax.local_device_count() > 1
+
+
 def _one_per_call(plain):
     """``plain`` with a batching rule that maps the unbatched call over the batch, and
     ``plain``'s own derivative."""
@@ -40,6 +49,9 @@ def _one_per_call(plain):
 
     @mapped.def_vmap
     def _rule(axis_size, in_batched, *args):
+        if not split_host():  # JAX's own batching: a batched call, as without this rule
+            axes = tuple(0 if b else None for b in in_batched)
+            return jax.vmap(plain, in_axes=axes)(*args), True
         return jax.lax.map(lambda a: mapped(*a), _moved(args, in_batched, axis_size)), True
 
     @jax.custom_jvp

@@ -97,6 +97,11 @@ def validate_study(s: Study) -> Study:
         raise ConfigError(f"filter.model='integrated': the integrated flexure + lever-arm model "
                           f"acts on the velocity row, which filter.matching={f.matching!r} does "
                           f"not have; use model=rigid or a matching with vel")
+    if f.master_bias_states and (s.chain.master.type == "platform"
+                                 or not any(c == "rate" for c in matching.scheme_channels(f))):
+        raise ConfigError("filter.master_bias_states=true: the master's gyro bias is seen by "
+                          "the rate row of a strapdown master only; needs a matching with "
+                          "rate and chain.master.type=strapdown, or false")
     if f.lever_arm_states and not f.lever_arm_compensation:
         raise ConfigError("filter.lever_arm_states=true: the states estimate the survey error "
                           "of the compensated arm; needs filter.lever_arm_compensation=true")

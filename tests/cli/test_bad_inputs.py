@@ -162,6 +162,8 @@ CASES = [
      "tacmc_schema"),
     ("a primary config of --config-dir that is a list",
      "--config-dir={confdir} --config-name=alist", "--config-name=alist", "YAML mapping"),
+    ("master-bias states without a rate row", "filter.master_bias_states=true matching=vel",
+     "filter.master_bias_states", "a matching with rate"),
 ]
 
 

@@ -1,11 +1,13 @@
-"""The filters' one-matrix-per-call Cholesky and triangular solves equal JAX's batched
-ones bit for bit, under one and two levels of vmap, and keep their NaN on failure."""
+"""The filters' Cholesky and triangular solves equal JAX's batched ones bit for bit, under
+one and two levels of vmap, in the one-matrix-per-call form of a split host and in the
+batched form of one device, and keep their NaN on failure."""
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from jax.scipy.linalg import cho_solve, solve_triangular
 
 from tacmc.filters import linalg
@@ -16,7 +18,13 @@ def _spd(rng, shape, n):
     return a @ np.swapaxes(a, -1, -2) + n * np.eye(n)
 
 
-def test_batched_equals_jax_bit_for_bit():
+@pytest.fixture(params=[True, False], ids=["one_per_call", "batched"])
+def split(request, monkeypatch):
+    monkeypatch.setattr(linalg, "split_host", lambda: request.param)
+    return request.param
+
+
+def test_batched_equals_jax_bit_for_bit(split):
     rng = np.random.default_rng(0)
     p = jnp.asarray(_spd(rng, (4, 16), 24))
     b = jnp.asarray(rng.standard_normal((4, 16, 24)))
@@ -35,14 +43,14 @@ def test_batched_equals_jax_bit_for_bit():
     np.testing.assert_allclose(ref_l[0, 0] @ ref_l[0, 0].T, p[0, 0], rtol=1e-12)
 
 
-def test_a_matrix_that_is_not_positive_definite_gives_nan():
+def test_a_matrix_that_is_not_positive_definite_gives_nan(split):
     bad = jnp.asarray(np.diag([1.0, -1.0, 2.0]))
     out = jax.jit(jax.vmap(linalg.cholesky))(jnp.stack([bad, jnp.eye(3)]))
     assert not np.isfinite(np.asarray(out[0])).all()
     np.testing.assert_array_equal(out[1], np.eye(3))
 
 
-def test_derivatives_are_jaxs_in_both_modes():
+def test_derivatives_are_jaxs_in_both_modes(split):
     rng = np.random.default_rng(1)
     p = jnp.asarray(_spd(rng, (3,), 5))
     b = jnp.asarray(rng.standard_normal((3, 5)))
