@@ -72,6 +72,11 @@ def layout(bias_states: bool, lever_arm_states: bool = False, delay_state: bool 
                   + ((MASTER_BIAS_GROUP,) if master_bias_states else ()))
 
 
+def layout_of(f) -> Layout:
+    """The layout a filter configuration (:class:`tacmc.schema.FilterConfig`) asks for."""
+    return layout(f.bias_states, f.lever_arm_states, f.delay_state, f.master_bias_states)
+
+
 class NoiseDensities(NamedTuple):
     """Continuous white-noise densities driving the model (per axis)."""
 

@@ -61,8 +61,7 @@ def identity(study) -> dict:
     from tacmc.filters import error_model
 
     f, c = study.filter, study.chain
-    lay = error_model.layout(f.bias_states, f.lever_arm_states, f.delay_state,
-                             f.master_bias_states)
+    lay = error_model.layout_of(f)
     return {"matching": f.matching, "groups": list(lay.groups), "model": f.model,
             "rate_h": f.rate_h, "tuning": f.tuning, "feedback": f.feedback,
             "lever_arm_compensation": bool(f.lever_arm_compensation),

@@ -191,7 +191,7 @@ def build(study: Study, record=None):
                                               x_prior)
                 z, h, r, cc = delayed_state(r_now, g_now, *prev, phi_m, qd,
                                                           tun.r["rate_increment"], x_prior)
-                c_m_n = quat_to_dcm(out_m.master_q)
+                c_m_n = quat_to_dcm(out_m.master_q)  # read only by the two rows below
                 if lay.has("eps_m"):  # the master's drift over T, −Δφ_m = Ĉ_m^n ε_m T
                     h = h.at[:, lay.sl("eps_m")].set(c_m_n * dt)
                 if tun.master_gyro_var is not None:  # its scale factor and misalignment

@@ -28,8 +28,7 @@ def _whole(a, b):  # a / b a whole number, up to floating point
 
 def layout_of(f):
     """The error-state layout of a filter configuration."""
-    return error_model.layout(f.bias_states, f.lever_arm_states, f.delay_state,
-                              f.master_bias_states)
+    return error_model.layout_of(f)
 
 
 def validate_study(s: Study) -> Study:
