@@ -1,7 +1,9 @@
 # tacmc default: the paper's §7 case — moored, sway pitch 10°/6 s, roll 12.5°/12 s,
 # yaw 5°/8 s; slave at 60° azimuth, μ = [20′, 40′, 10′], flexure 10′/60 s, lever arm
-# [10, 10, 5] m; velocity + angular-rate matching, Kalman filter, rigid lever arm
-# compensated, 600 s of alignment, 256 realisations.
+# [10, 10, 5] m; velocity + angular-rate matching, Kalman filter, lever arm compensated,
+# 600 s of alignment, 256 realisations. Filter model: model=honest (the integrated
+# flexure + lever-arm model with slave and master bias states and the increment rate row,
+# 24 states, whose σ can be believed); the paper's 15-state model is model=rigid.
 defaults:
   - tacmc_schema
   - scenario: moored
@@ -9,7 +11,7 @@ defaults:
   - master: strapdown
   - filter: kf
   - matching: vel_rate
-  - model: rigid
+  - model: honest
   - tuning: physical
   - mc: default
   - _self_

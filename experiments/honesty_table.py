@@ -1,8 +1,10 @@
 """Is the filter honest? The verdict of every filter × matching cell of the paper's case.
 
-    python experiments/honesty_table.py [--n 256] [--out experiments_out/honesty] [--skip-run]
+    python experiments/honesty_table.py [--n 256] [--model honest|rigid|...]
+        [--out experiments_out/honesty] [--doc docs/results/honesty.md] [--skip-run]
 
-Runs the paper's §7 case (moored, 600 s, physical tuning, the default model) through the
+Runs the paper's §7 case (moored, 600 s, physical tuning, the filter model ``--model``:
+default ``honest``, the command line's default; ``rigid`` is the paper's 15 states) through the
 CLI for kf, fmkf, ukf, ssukf × vel, vel_rate, vel_att, vel_rate_att, vel_sf, rate_sf, and
 nnkf × vel_rate (the only scheme with shipped weights), then writes
 ``docs/results/honesty.md``: per cell the verdict of :func:`tacmc.report.honesty_verdict`
@@ -22,6 +24,10 @@ from tacmc import report
 from tacmc.report import honesty
 
 SCHEMES = "vel,vel_rate,vel_att,vel_rate_att,vel_sf,rate_sf"
+MODELS = {"rigid": ": the paper's 15 states, rigid lever arm, nominal rate row",
+          "honest": (": slave biases as states, the integrated model where the scheme has a "
+                     "velocity row, the increment rate row with the master's gyro bias where "
+                     "the filter carries the cross-covariance (kf, fmkf), 21–24 states")}
 
 
 def sweep(out: Path, n: int, extra: list) -> None:
@@ -61,19 +67,22 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=256)
     ap.add_argument("--out", default="experiments_out/honesty")
     ap.add_argument("--doc", default="docs/results/honesty.md")
+    ap.add_argument("--model", default="honest", help="the model group (conf/model)")
     ap.add_argument("--skip-run", action="store_true", help="only rebuild the table")
     a = ap.parse_args(argv)
     out = Path(a.out)
     if not a.skip_run:
-        sweep(out / "family", a.n, ["filter=kf,fmkf,ukf,ssukf", f"matching={SCHEMES}"])
-        sweep(out / "nnkf", a.n, ["filter=nnkf", "matching=vel_rate"])
+        sweep(out / "family", a.n, ["filter=kf,fmkf,ukf,ssukf", f"matching={SCHEMES}",
+                                    f"model={a.model}"])
+        if a.model == "rigid":  # the only model with shipped weights
+            sweep(out / "nnkf", a.n, ["filter=nnkf", "matching=vel_rate", "model=rigid"])
     md = ["# Is the filter honest? Every filter × matching cell of the paper's case", "",
           f"{a.n} realisations per cell, the paper's §7 case (moored, 600 s, physical "
-          "tuning, the default filter model: 15 states, rigid lever arm, nominal rate row). "
+          f"tuning, filter model `model={a.model}`{MODELS.get(a.model, '')}). "
           "RMS/σ: final ensemble RMS error over the RMS of the filter's own σ, the range over "
           "the group's three axes. NEES inside / above: share of the stored times from 20 s "
           "on at which the mean NEES lies inside / above its χ² 95 % band. Made by "
-          f"`python experiments/honesty_table.py --n {a.n}`.", "",
+          f"`python experiments/honesty_table.py --n {a.n} --model {a.model}`.", "",
           table([out]), "", "Rule: " + honesty.VERDICT_RULE, ""]
     Path(a.doc).write_text("\n".join(md))
     print(a.doc)

@@ -65,7 +65,8 @@ def main(argv=None) -> int:
     paths = a.runs
     if not paths:
         cmd = [sys.executable, "-m", "tacmc", "-m", f"mc.n_realisations={a.n}",
-               "matching=vel_rate,vel_att", "filter.lever_arm_compensation=true,false",
+               "model=rigid", "matching=vel_rate,vel_att",
+               "filter.lever_arm_compensation=true,false",
                f"hydra.sweep.dir={out}"]
         print(" ".join(cmd), flush=True)
         subprocess.run(cmd, check=True)

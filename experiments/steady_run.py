@@ -4,7 +4,8 @@
         python experiments/steady_run.py --n 256 --duration 200
     perf report -i perf.data --sort dso,sym --stdio
 
-Runs ``python -m tacmc``'s default study (plus any ``OVERRIDE``) for ``--n`` realisations
+Runs ``python -m tacmc model=rigid`` (the paper's 15-state filter model, as B1 of
+``make bench``; any ``OVERRIDE`` after it) for ``--n`` realisations
 over ``--duration`` s in 10 s chunks, without histories, and prints the wall time of the
 first chunk (compilation, or a cache read) and the mean of the others. ``perf record -D``
 starts sampling after the delay (ms), so a warm compilation cache keeps the start-up out of
@@ -31,7 +32,8 @@ def main(argv=None):
     ap.add_argument("--duration", type=float, default=200.0)
     ap.add_argument("override", nargs="*")
     a = ap.parse_args(argv)
-    _, study = compose([f"chain.duration_s={a.duration}", "filter.chunk_s=10", *a.override])
+    _, study = compose(["model=rigid", f"chain.duration_s={a.duration}", "filter.chunk_s=10",
+                        *a.override])
     t = time.perf_counter()
     r = engine.run(study, a.n, seed=1, progress=False, histories=False)
     wall = time.perf_counter() - t

@@ -41,7 +41,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     out = Path(a.out)
     if not a.skip_run:
-        sweep(out / "rigid", a.n, ["filter.lever_arm_compensation=true,false",
+        sweep(out / "rigid", a.n, ["model=rigid", "filter.lever_arm_compensation=true,false",
                                    "filter.rate_h=nominal,paper", "tuning=paper,physical"])
         sweep(out / "integrated", a.n, ["filter.lever_arm_compensation=true,false",
                                         "model=integrated", "tuning=physical"])

@@ -135,9 +135,12 @@ class FilterConfig:
     lever_arm_compensation: bool = True  # rigid lever-arm term removed from z_v (and z_f)
     # nominal (no φ column) | paper (the paper's H, φ open-loop) | increment (the change of
     # the slave's attitude against master × estimated mounting: a delayed-state row whose
-    # noise is the master's only, docs/filter.md)
+    # noise is the master's only, docs/filter.md) | auto (increment with master_bias_states
+    # where the scheme and the filter allow it, else nominal: tacmc.mc.study.resolved)
     rate_h: str = "nominal"
-    model: str = "rigid"  # rigid | integrated (flexure-induced lever arm in the velocity row)
+    # rigid | integrated (flexure-induced lever arm in the velocity row) | auto (integrated
+    # where the scheme has a velocity row, else rigid)
+    model: str = "rigid"
     bias_states: bool = False  # add slave gyro and accelerometer biases (21 states)
     lever_arm_states: bool = False  # add the lever-arm error δr (3, master axes, m)
     # add the master-data latency (1, s): the filter reads its slave data Δ̂ late and

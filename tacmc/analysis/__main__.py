@@ -7,7 +7,8 @@ with ``--analysis COMMAND`` that analysis, of the filter with ``--scale NAME=FAC
 tuning factors: :mod:`tacmc.analysis.tuned`). The
 overrides are those of ``python -m tacmc`` (composed by Hydra from conf/, validated by the
 same checks; ``-m`` sweeps, ``hydra.run.dir=DIR`` puts the tables beside a Monte Carlo
-run's). ``--samples``: ship-motion phase samples averaged (default 16; 8 for sensitivity);
+run's), with ``model=rigid`` (the paper's 15 states) unless they name a model: the command
+line's default ``model=honest`` is outside the truth model. ``--samples``: ship-motion phase samples averaged (default 16; 8 for sensitivity);
 ``--seed``: their draw (sway frequencies of a spectrum); ``--mode forward|reverse``: how
 ``sensitivity`` differentiates (default forward, ``jax.jvp``; reverse: ``jax.jacrev``).
 Writes the Parquet tables of :mod:`tacmc.analysis.output` and prints a summary (angles in arcmin).
@@ -184,6 +185,14 @@ def _parse(argv: list) -> list:
     return rest + ["~hydra.callbacks.tacmc"]
 
 
+def with_model(overrides: list) -> list:
+    """``overrides`` with ``model=rigid`` added unless they name a model: the analysis
+    covers the paper's filter models, not the command line's default ``model=honest``
+    (its increment rate row and master-bias states are outside the truth model)."""
+    named = any(o.partition("=")[0].lstrip("+~") == "model" for o in overrides)
+    return list(overrides) if named else [*overrides, "model=rigid"]
+
+
 def main(argv=None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "tuned":  # the Monte Carlo (or an analysis) of a tuned filter
@@ -191,11 +200,11 @@ def main(argv=None) -> None:
 
         args, analysis = tuned.prepare(argv[1:])
         if analysis is None:
-            sys.argv = [sys.argv[0], *args]
+            sys.argv = [sys.argv[0], *with_model(args)]
             cli.entry()
             return
         argv = [analysis, *args]
-    sys.argv = [sys.argv[0], *_parse(argv)]
+    sys.argv = [sys.argv[0], *with_model(_parse(argv))]
     job()
 
 

@@ -37,7 +37,7 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from tacmc.mc.study import validate_study
+from tacmc.mc.study import resolved, validate_study
 from tacmc.schema import AppConfig, ConfigError, McConfig, Study, resolve_file
 
 log = logging.getLogger("tacmc")
@@ -215,7 +215,10 @@ def to_study(cfg, validated: dict | None = None) -> tuple[AppConfig, Study]:
     check_keys(cfg)
     app = OmegaConf.to_object(cfg)
     _check_mc(app.mc)
-    study = Study(app.chain, app.filter)
+    # model=honest's 'auto' values, chosen from the scheme and the filter; the run's
+    # manifest and tables record what was chosen
+    study = resolved(Study(app.chain, app.filter))
+    app = dataclasses.replace(app, filter=study.filter)
     key = None
     if validated is not None:
         key = repr(dataclasses.replace(app, mc=dataclasses.replace(app.mc, seed=0)))

@@ -138,8 +138,10 @@ def check(study, weights: str) -> Network:
     diff = {k: (have.get(k), v) for k, v in want.items() if have.get(k) != v}
     if diff:
         k, (h, w) = next(iter(diff.items()))
+        hint = (f"model={have['model']} (the model the file was trained for) or "
+                if have.get("model") in ("rigid", "integrated") else "")
         raise ConfigError(f"filter.options.weights={weights!r}: trained for "
-                          f"{k}={h!r}, the study has {k}={w!r}; allowed: retrain with "
+                          f"{k}={h!r}, the study has {k}={w!r}; allowed: {hint}retrain with "
                           f"`python -m tacmc.cli.train_nnkf` for this filter")
     return net
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+import dataclasses
+
 from tacmc import filters, matching
 from tacmc.filters import error_model
 from tacmc.schema import ConfigError, Study, validate
@@ -31,6 +33,38 @@ def layout_of(f):
     return error_model.layout_of(f)
 
 
+def resolved(s: Study) -> Study:
+    """The study with ``filter.model`` and ``filter.rate_h`` set to ``auto`` replaced by
+    what the scheme and the filter allow (``model=honest``, the command line's default):
+
+    * ``model=auto``: ``integrated`` (the flexure-induced lever arm in the velocity row)
+      where the scheme has a velocity channel, else ``rigid``;
+    * ``rate_h=auto``: ``increment`` with the master's gyro-bias states
+      (``master_bias_states=true``) where the scheme has a rate channel, the master is a
+      strapdown INS and the filter carries P and the noise cross-covariance with the linear
+      model and no latency state (kf, fmkf); else ``nominal``, with
+      ``master_bias_states`` as given.
+
+    These are the conditions under which :func:`validate_study` accepts each form, so a
+    resolved study is validated like any other. Other values pass through unchanged."""
+    f = s.filter
+    if f.model != "auto" and f.rate_h != "auto":
+        return s
+    names = set(matching.scheme_channels(f))
+    changes = {}
+    if f.model == "auto":
+        changes["model"] = "integrated" if "velocity" in names else "rigid"
+    if f.rate_h == "auto":
+        plugin = filters.FILTERS.get(f.name)
+        fits = (plugin is not None and plugin.cross_covariance and plugin.covariance
+                and "rate" in names and s.chain.master.type == "strapdown"
+                and f.misalignment == "small" and not f.delay_state)
+        changes["rate_h"] = "increment" if fits else "nominal"
+        if fits:
+            changes["master_bias_states"] = True
+    return dataclasses.replace(s, filter=dataclasses.replace(f, **changes))
+
+
 def validate_study(s: Study) -> Study:
     """Check the study; returns it. The filter's own options are checked by its plugin."""
     validate(s.chain)
@@ -42,6 +76,11 @@ def validate_study(s: Study) -> Study:
                "rate_h": {"nominal", "paper", "increment"}, "model": {"rigid", "integrated"},
                "feedback": {"closed", "open"},
                "tuning": set(tuning.PRESETS), "shared_noise": {"none", "flexure", "all"}}
+    for key in ("model", "rate_h"):
+        if getattr(f, key) == "auto":
+            raise ConfigError(f"filter.{key}='auto': is chosen by tacmc.mc.study.resolved(study) "
+                              "(the command line and tacmc.run call it); resolve the study "
+                              "first or name the value")
     for key, values in allowed.items():
         if getattr(f, key) not in values:
             raise ConfigError(f"filter.{key}={getattr(f, key)!r}: must be one of "

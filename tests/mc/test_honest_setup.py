@@ -1,7 +1,8 @@
-"""The honest set-up of the paper's case (``model=integrated_bias_master``: the integrated
-model with the slave's and the master's gyro biases as states and the increment rate row):
-its σ is the error's, checked on a short Monte Carlo (docs/filter.md, "How honest is each
-set-up"). With the default 15-state model the same check fails by far (φ RMS/σ 1.7–3.1)."""
+"""The default study, ``python -m tacmc`` (``model=honest``, with vel_rate and the KF: the
+integrated model with the slave's and the master's gyro biases as states and the increment
+rate row, 24 states): its σ is the error's, checked on a short Monte Carlo (docs/filter.md,
+"How honest is each set-up"). With the paper's 15-state model (``model=rigid``) the same
+check fails by far (φ RMS/σ 1.7–3.1)."""
 
 from __future__ import annotations
 
@@ -14,10 +15,13 @@ from tacmc.mc import engine
 N, T = 128, 60.0  # the ratio's standard error ≈ 1/√(2N) = 6 %: the band is ±3σ wide
 
 
-def test_integrated_bias_master_is_honest_in_the_papers_case():
-    _, s = compose(["model=integrated_bias_master", f"chain.duration_s={T}",
-                    f"filter.chunk_s={T}"])
+def test_the_default_study_is_honest_in_the_papers_case():
+    _, s = compose([f"chain.duration_s={T}", f"filter.chunk_s={T}"])
     assert s.filter.master_bias_states and s.filter.rate_h == "increment"
+    assert s.filter.model == "integrated" and s.filter.bias_states
+    # the default is the explicit honest set-up, value for value
+    assert s == compose(["model=integrated_bias_master", f"chain.duration_s={T}",
+                         f"filter.chunk_s={T}"])[1]
     r = engine.run(s, N, 0, progress=False)
     assert not r["diverged"].any()
     e, sg = r["err"][:, -1], r["sigma"][:, -1]

@@ -1,0 +1,52 @@
+"""The command line's default filter model, ``model=honest``: its ``auto`` values are chosen
+from the scheme and the filter (:func:`tacmc.mc.study.resolved`), so every filter × scheme
+of the paper's case is a valid cell, and each gets the model the rules name."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from tacmc.api import compose
+from tacmc.mc.study import resolved, validate_study
+from tacmc.schema import ConfigError, Study
+
+SCHEMES = ("vel", "vel_rate", "vel_att", "vel_rate_att", "vel_sf", "rate_sf", "rate", "att")
+CROSS = ("kf", "fmkf")  # the filters that carry the noise cross-covariance
+
+
+@pytest.mark.parametrize("name", ["kf", "fmkf", "ukf", "ssukf"])
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_every_cell_of_the_default_model_is_valid_and_chosen_by_the_rules(name, scheme):
+    _, s = compose([f"filter={name}", f"matching={scheme}"])
+    f = s.filter
+    velocity, rate = scheme.startswith("vel"), "rate" in scheme
+    assert f.bias_states
+    assert f.model == ("integrated" if velocity else "rigid")
+    increment = rate and name in CROSS
+    assert f.rate_h == ("increment" if increment else "nominal")
+    assert f.master_bias_states == increment
+    validate_study(s)
+
+
+def test_a_platform_master_gets_the_nominal_row():
+    _, s = compose(["master=platform", "matching=vel_att"])
+    assert (s.filter.rate_h, s.filter.master_bias_states) == ("nominal", False)
+
+
+def test_explicit_values_pass_through_and_auto_is_refused_unresolved():
+    _, s = compose(["model=rigid"])
+    assert (s.filter.model, s.filter.rate_h, s.filter.bias_states) == ("rigid", "nominal", False)
+    assert resolved(s) is s
+    raw = Study()
+    raw = dataclasses.replace(raw, filter=dataclasses.replace(raw.filter, model="auto"))
+    with pytest.raises(ConfigError, match=r"filter.model='auto'.*resolved"):
+        validate_study(raw)
+    assert resolved(raw).filter.model == "integrated"
+
+
+def test_the_nnkf_weights_say_which_model_they_were_trained_for():
+    with pytest.raises(ConfigError, match=r"allowed: model=rigid"):
+        compose(["filter=nnkf"])
+    assert compose(["filter=nnkf", "model=rigid"])[1].filter.model == "rigid"
