@@ -1,8 +1,8 @@
 """tacmc benchmark suite (``make bench``): speed, scale, a side-by-side baseline, a roofline.
 
     python experiments/bench.py [--quick]
-        [--cases B1,B2,dispatch,baseline,roofline,scaling,stacking] [--n 1000]
-        [--duration 600] [--scaling-n 100,1000,10000] [--scaling-t 300,600,1200]
+        [--cases B1,peer,B2,dispatch,baseline,roofline,scaling,stacking] [--n 1000]
+        [--duration 600] [--peer PATH] [--scaling-n 100,1000,10000] [--scaling-t 300,600,1200]
         [--scaling-grid "100:300,600;1000:30,60"] [--repeats 1] [--out bench_results] [--tag X]
 
 Cases (every timed case runs in its own spawned Python process, so that its peak RSS —
@@ -19,6 +19,18 @@ Cases (every timed case runs in its own spawned Python process, so that its peak
   (``lower().compile()``, timed); for the study, ``engine.run`` reports no per-chunk times,
   so the time of each chunk is taken from its progress line (a timestamped stderr) and the
   compile time is the first chunk less the median of the others.
+* **peer** — an independent hand-written implementation of the same chain (one Numba
+  kernel, ``numba_chain.py``), given by ``--peer PATH`` or the environment variable
+  ``TACMC_PEER`` (skipped, saying so, when neither is; it needs ``numba``: ``pip install -e
+  '.[bench]'``, which ``make bench`` does). Run as it is, in its own process, at B1's N and
+  T on as many threads as tacmc has host devices: ``SCRIPT _bench_inner --N N --T T
+  --threads K --inner-out FILE`` (a warm-up, then one timed run). Recorded: its timed wall
+  and CPU seconds (warm-up excluded), the warm-up, the process's peak RSS and CPU
+  (``os.wait4``), its final μ/θ RMS; the script by file name and SHA-256, not by path.
+  With B1 selected too, B1's study and the peer alternate (study, peer, study, peer, ...:
+  ``--repeats`` pairs, each in its own process, so that both meet the same load), and the
+  run ends on a table of the pairs, their medians and tacmc_B1_wall_excluding_compile /
+  peer_wall (B1's "run" above over the peer's timed wall), with both final μ/θ RMS.
 * **B2** — the study with ``filter.name=ukf`` and ``ssukf``; skipped, with the reason, while
   ``engine.validate_study`` rejects the name.
 * **scaling** — the study at every N × T of ``--scaling-n`` × ``--scaling-t``: run time
@@ -230,6 +242,22 @@ class _StampedStderr:
         return self.inner.flush()
 
 
+def _final_rms_arcmin(r: dict) -> dict:
+    """RMS over the realisations of the final μ and θ errors (arcmin, per axis) of an
+    ``engine.run(histories=False)`` result: the figures the peer reports beside its time."""
+    import numpy as np
+
+    from tacmc.units import ARCMIN
+
+    fe = np.asarray(r["summary"]["final_error"])
+    names = list(r["quantities"])
+    out = {}
+    for g in ("mu", "theta"):
+        cols = [names.index(f"{g}_{ax}") for ax in "xyz" if f"{g}_{ax}" in names]
+        out[f"{g}_rms_arcmin"] = (np.sqrt(np.mean(fe[:, cols] ** 2, axis=0)) / ARCMIN).tolist()
+    return out
+
+
 def worker_study(a: dict) -> dict:
     """engine.run(histories=False) of the default study (filter name / sizes from ``a``)."""
     from tacmc import schema as config
@@ -257,6 +285,7 @@ def worker_study(a: dict) -> dict:
         # is every chunk at that typical time (needs ≥ 2 chunks)
         typical = statistics.median(rest) if rest else float("nan")
         runs.append({"wall_s": r["wall_s"], "first_chunk_s": r["first_chunk_s"],
+                     **_final_rms_arcmin(r),
                      "chunk_s_wall": chunks, "compile_s": chunks[0] - typical,
                      "run_s": sum(rest) + typical,
                      "chunk_cpu_s": chunks_cpu,
@@ -390,6 +419,145 @@ def spawn(kind: str, **a) -> dict:
     return {"error": tail, "returncode": p.returncode}
 
 
+# --------------------------------------------------------------------------- the peer
+# An independent hand-written implementation of the B1 chain (one Numba kernel), run as it
+# is: ``SCRIPT _bench_inner --N N --T T --threads K --inner-out FILE`` does a warm-up (JIT
+# or its cache), then one timed run, and writes its wall_s, cpu_s and final μ/θ RMS to FILE.
+
+PEER_ENV = "TACMC_PEER"
+
+
+def peer_script(a) -> tuple[str | None, str]:
+    """(the peer script's path, "") or (None, why the peer case is skipped). ``--peer``
+    wins over the environment variable; nothing is looked for anywhere else."""
+    path = a.peer or os.environ.get(PEER_ENV, "")
+    if not path:
+        return None, f"skipped: no peer script given (--peer PATH or {PEER_ENV}=PATH)"
+    if not Path(path).is_file():
+        return None, f"skipped: the peer script {path!r} is not a file"
+    import importlib.util
+
+    if importlib.util.find_spec("numba") is None:
+        return None, ("skipped: numba is not installed in this environment (the peer needs "
+                      "it: pip install -e '.[bench]', as make bench does)")
+    return path, ""
+
+
+def _file_id(path: str) -> dict:
+    """The peer as recorded: file name and SHA-256 (its path is the machine's, not kept)."""
+    import hashlib
+
+    return {"script": Path(path).name,
+            "script_sha256": hashlib.sha256(Path(path).read_bytes()).hexdigest()}
+
+
+def run_peer(script: str, n: int, t: float, threads: int) -> dict:
+    """One run of the peer in a fresh process (in a temporary folder, its working
+    directory); returns the peer's own JSON plus the whole process's peak RSS and CPU
+    seconds (``os.wait4``: this child's rusage alone), its wall time, and the load average,
+    or an error entry with the tail of its output."""
+    import tempfile
+
+    load0 = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory(prefix="tacmc_peer_") as tmp:
+        out, log_path = Path(tmp) / "peer.json", Path(tmp) / "peer.log"
+        cmd = [sys.executable, str(Path(script).resolve()), "_bench_inner", "--N", str(n),
+               "--T", repr(float(t)), "--threads", str(threads), "--inner-out", str(out)]
+        t0 = time.perf_counter()
+        with open(log_path, "w") as log:
+            p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=tmp,
+                                 env=os.environ.copy())
+            _, status, ru = os.wait4(p.pid, 0)
+            p.returncode = os.waitstatus_to_exitcode(status)
+        process_s = time.perf_counter() - t0
+        text = log_path.read_text(errors="replace")
+        res = json.loads(out.read_text()) if p.returncode == 0 and out.is_file() else None
+    if res is None:
+        tail = "\n".join(text.strip().splitlines()[-15:])
+        print(f"  peer failed (rc {p.returncode}):\n{tail}", flush=True)
+        return {"error": tail, "returncode": p.returncode}
+    asked = {"N": n, "T_s": float(t), "threads": threads}
+    got = {k: res.get(k) for k in asked}
+    if got != asked:  # a peer that ran something else is no side-by-side figure
+        msg = f"the peer ran {got}, not {asked}"
+        print(f"  peer: {msg}", flush=True)
+        return {"error": msg, "returncode": p.returncode, "peer": res}
+    return {"peer": res, "wall_s": res["wall_s"], "cpu_s": res["cpu_s"],
+            "compile_s": res.get("warmup_compile_s"),
+            "mu_rms_arcmin": res.get("mu_rms"), "theta_rms_arcmin": res.get("theta_rms"),
+            "peak_rss_mb": ru.ru_maxrss / 1024.0,  # KiB on Linux
+            "process_cpu_s": ru.ru_utime + ru.ru_stime, "process_s": process_s,
+            "loadavg_1min": [load0, os.getloadavg()[0]]}
+
+
+def _rms_cols(res: dict) -> dict:
+    """μ/θ RMS (arcmin) as one scalar column per axis, for the Parquet rows."""
+    out = {}
+    for g in ("mu", "theta"):
+        v = res.get(f"{g}_rms_arcmin") or [None] * 3
+        out.update({f"{g}_{ax}_rms_arcmin": x for ax, x in zip("xyz", v, strict=True)})
+    return out
+
+
+def _peer_row(res: dict, n: int, t: float, repeat: int, name: str) -> dict:
+    return {"case": "peer", "stage": name, "filter": "kf", "n": n, "duration_s": t,
+            "compile_s": res["compile_s"], "run_s": res["wall_s"], "run_cpu_s": res["cpu_s"],
+            "realisation_steps_per_s": n * t * 100.0 / res["wall_s"],
+            "filter_epochs_per_s": n * t * 10.0 / res["wall_s"],
+            "peak_rss_mb": res["peak_rss_mb"], "devices": res["peer"].get("threads"),
+            "loadavg_1min_end": res["loadavg_1min"][1], "repeat": repeat, **_rms_cols(res)}
+
+
+def side_by_side(b1: list, peer: list) -> dict:
+    """Pairs run one after the other (B1 study, peer, B1 study, peer, ...): each pair's B1
+    wall excluding compilation (``run_s``, B1's definition) over the peer's timed wall
+    (``wall_s``, its warm-up excluded), and the medians over the pairs in which both ran."""
+    pairs = []
+    for i, (b, p) in enumerate(zip(b1, peer, strict=True)):
+        if "run_s" not in b or "wall_s" not in p:
+            continue
+        pairs.append({"pair": i + 1, "b1_run_s": b["run_s"], "b1_run_cpu_s": b["run_cpu_s"],
+                      "peer_wall_s": p["wall_s"], "peer_cpu_s": p["cpu_s"],
+                      "ratio": b["run_s"] / p["wall_s"],
+                      "ratio_cpu": b["run_cpu_s"] / p["cpu_s"]})
+    out = {"pairs": pairs}
+    if pairs:
+        med = {k: statistics.median(x[k] for x in pairs)
+               for k in ("b1_run_s", "b1_run_cpu_s", "peer_wall_s", "peer_cpu_s", "ratio",
+                         "ratio_cpu")}
+        out["median"] = med
+        out["ratio_of_medians"] = med["b1_run_s"] / med["peer_wall_s"]
+    return out
+
+
+def print_side_by_side(sbs: dict) -> None:
+    h = sbs["header"]
+    print(f"side by side: B1 study (engine.run, excl. compilation) and the peer "
+          f"{h['script']} (timed run, warm-up excl.), {h['n']} × {h['duration_s']:g} s, "
+          f"{h['threads']} threads / devices, alternated:")
+    print(f"  {'pair':>6s} {'B1 wall':>9s} {'B1 CPU':>9s} {'peer wall':>10s} {'peer CPU':>9s} "
+          f"{'B1/peer':>8s} {'(CPU)':>7s}")
+    rows = [(str(x["pair"]), x) for x in sbs["pairs"]]
+    if "median" in sbs:
+        rows.append(("median", sbs["median"]))
+    for lab, x in rows:
+        print(f"  {lab:>6s} {x['b1_run_s']:8.2f}s {x['b1_run_cpu_s']:8.2f}s "
+              f"{x['peer_wall_s']:9.2f}s {x['peer_cpu_s']:8.2f}s {x['ratio']:7.2f}× "
+              f"{x['ratio_cpu']:6.2f}×")
+    if "median" in sbs:
+        print(f"  tacmc_B1_wall_excluding_compile / peer_wall: {sbs['ratio_of_medians']:.2f} "
+              f"(ratio of the medians; median of the pairs' ratios "
+              f"{sbs['median']['ratio']:.2f})")
+    else:
+        print("  no pair in which both ran")
+    for g, sym in (("mu", "μ"), ("theta", "θ")):
+        b, p = h.get(f"b1_{g}_rms_arcmin"), h.get(f"peer_{g}_rms_arcmin")
+        if b and p:
+            print(f"  final {sym} RMS (arcmin, x y z): tacmc "
+                  f"{' '.join(f'{v:.2f}' for v in b)}, peer {' '.join(f'{v:.2f}' for v in p)}")
+    print(flush=True)
+
+
 # --------------------------------------------------------------------------- machine
 
 def machine_info() -> dict:
@@ -457,7 +625,8 @@ def _study_row(case, res, n, t, filt, stage="study"):
             "run_cpu_s": res.get("run_cpu_s"),
             "realisation_steps_per_s": steps / run_s, "filter_epochs_per_s": n * t * 10 / run_s,
             "peak_rss_mb": res.get("peak_rss_mb"), "devices": res.get("devices"),
-            "loadavg_1min_end": (res.get("loadavg_1min") or [None, None])[1]}
+            "loadavg_1min_end": (res.get("loadavg_1min") or [None, None])[1],
+            **_rms_cols((res.get("runs") or [{}])[0])}
 
 
 def _chunk(a, t: float) -> float:
@@ -469,14 +638,92 @@ def _chunk(a, t: float) -> float:
     return float(c)
 
 
-def case_b1(a, rows, report):
+def _merge_studies(sds: list) -> dict:
+    """The study results of several processes (one run each) as one, medians over them."""
+    bad = [x for x in sds if "error" in x]
+    if bad:
+        return bad[0]
+    runs = [r for x in sds for r in x["runs"]]
+    return {"runs": runs, "run_s": statistics.median(x["run_s"] for x in sds),
+            "run_cpu_s": statistics.median(x["run_cpu_s"] for x in sds),
+            "compile_s": sds[0]["compile_s"], "devices": sds[0]["devices"],
+            "peak_rss_mb": max(x["peak_rss_mb"] for x in sds),
+            "process_s": sum(x["process_s"] for x in sds), "processes": len(sds),
+            "loadavg_1min": [sds[0]["loadavg_1min"][0], sds[-1]["loadavg_1min"][1]]}
+
+
+def _print_peer_run(i: int, r: dict) -> None:
+    if "wall_s" in r:
+        print(f"  peer run {i + 1}: wall {r['wall_s']:.2f} s, CPU {r['cpu_s']:.2f} s "
+              f"(warm-up {r['compile_s']:.1f} s excluded), peak RSS {r['peak_rss_mb']:.0f} MB",
+              flush=True)
+
+
+def _peer_results(a, rows, report, peer: dict, runs: list) -> None:
+    name = Path(peer["path"]).stem
+    report["peer"].update({"runs": runs, "n": a.n, "duration_s": a.duration,
+                           "threads": peer["threads"]})
+    ok = [r for r in runs if "wall_s" in r]
+    for i, r in enumerate(runs):
+        if "wall_s" in r:
+            rows.append(_peer_row(r, a.n, a.duration, i, name))
+    if ok:
+        report["peer"]["median_wall_s"] = statistics.median(r["wall_s"] for r in ok)
+        report["peer"]["median_cpu_s"] = statistics.median(r["cpu_s"] for r in ok)
+
+
+def case_peer(a, rows, report, peer: dict) -> None:
+    """The peer alone (B1 not selected): ``--repeats`` runs, each in its own process."""
+    print(f"peer: {report['peer']['script']}, {a.n} realisations × {a.duration:g} s, "
+          f"{peer['threads']} threads", flush=True)
+    runs = []
+    for i in range(a.repeats):
+        runs.append(run_peer(peer["path"], a.n, a.duration, peer["threads"]))
+        _print_peer_run(i, runs[-1])
+    _peer_results(a, rows, report, peer, runs)
+
+
+def case_b1(a, rows, report, peer: dict | None = None):
+    """B1; with ``peer``, its study and the peer alternate (study, peer, study, peer, ...:
+    ``--repeats`` pairs, each run in its own process, the study once per process), so that
+    both meet the same load, and the pairs' table goes into ``report["side_by_side"]``."""
+    peer_rows: list = []  # after B1's own rows
+    _case_b1(a, rows, report, peer, peer_rows)
+    rows.extend(peer_rows)
+
+
+def _case_b1(a, rows, report, peer, peer_rows):
     n, t = a.n, a.duration
     chunk = _chunk(a, t)
     print(f"B1: {n} realisations × {t:g} s (100 Hz IMU, 10 Hz 15-state KF, vel_rate)",
           flush=True)
     st = spawn("stages", n=n, duration_s=t, repeats=a.repeats,
                stages=["truth", "truth+sensors", "chain"])
-    sd = spawn("study", n=n, duration_s=t, chunk_s=chunk, repeats=a.repeats)
+    if peer is None:
+        sd = spawn("study", n=n, duration_s=t, chunk_s=chunk, repeats=a.repeats)
+    else:
+        print(f"  study and peer {report['peer']['script']} alternated, {a.repeats} pairs, "
+              f"{peer['threads']} threads", flush=True)
+        sds, pruns = [], []
+        for i in range(a.repeats):
+            sds.append(spawn("study", n=n, duration_s=t, chunk_s=chunk, repeats=1))
+            if "run_s" in sds[-1]:
+                print(f"  study run {i + 1}: {sds[-1]['run_s']:.2f} s excl. compilation, "
+                      f"CPU {sds[-1]['run_cpu_s']:.2f} s", flush=True)
+            pruns.append(run_peer(peer["path"], n, t, peer["threads"]))
+            _print_peer_run(i, pruns[-1])
+        sd = _merge_studies(sds)
+        _peer_results(a, peer_rows, report, peer, pruns)
+        sbs = side_by_side(sds, pruns)
+        first = next((r for r in pruns if "wall_s" in r), {})
+        sbs["header"] = {"script": report["peer"]["script"], "n": n, "duration_s": t,
+                         "threads": peer["threads"],
+                         "b1_mu_rms_arcmin": (sd.get("runs") or [{}])[0].get("mu_rms_arcmin"),
+                         "b1_theta_rms_arcmin":
+                             (sd.get("runs") or [{}])[0].get("theta_rms_arcmin"),
+                         "peer_mu_rms_arcmin": first.get("mu_rms_arcmin"),
+                         "peer_theta_rms_arcmin": first.get("theta_rms_arcmin")}
+        report["side_by_side"] = sbs
     report["B1"] = {"stages": st, "study": sd, "n": n, "duration_s": t, "chunk_s": chunk}
     if "error" in st or "error" in sd:
         return
@@ -500,7 +747,10 @@ def case_b1(a, rows, report):
                      "realisation_steps_per_s": steps / v["median_s"],
                      "filter_epochs_per_s": None, "peak_rss_mb": st["peak_rss_mb"],
                      "devices": st["devices"], "loadavg_1min_end": st["loadavg_1min"][1]})
-    rows.append(_study_row("B1", sd, n, t, "kf"))
+    row = _study_row("B1", sd, n, t, "kf")
+    if "ratio_of_medians" in report.get("side_by_side", {}):
+        row["ratio_to_peer"] = report["side_by_side"]["ratio_of_medians"]
+    rows.append(row)
     report["B1"]["parts_s"] = parts
     print(f"  {'program':36s} {'compile':>8s} {'run':>9s} {'CPU':>9s} {'M steps/s':>10s}")
     for k in ("truth", "truth+sensors", "chain"):
@@ -743,7 +993,10 @@ def main(argv=None):
         return _worker_main(argv[1])
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small sizes: check the suite works")
-    ap.add_argument("--cases", default="B1,B2,dispatch,baseline,roofline,scaling,stacking")
+    ap.add_argument("--cases",
+                    default="B1,peer,B2,dispatch,baseline,roofline,scaling,stacking")
+    ap.add_argument("--peer", default=None, help=f"the peer script (default: ${PEER_ENV}); "
+                    "run at B1's --n and --duration, alternated with B1's study")
     ap.add_argument("--dispatch-n", type=int, default=None, help="(256) dispatch case N")
     ap.add_argument("--dispatch-t", type=float, default=None, help="(60) dispatch case T")
     ap.add_argument("--n", type=int, default=None, help="B1/B2 realisations (1000)")
@@ -771,7 +1024,7 @@ def main(argv=None):
         if getattr(a, k) is None:
             setattr(a, k, v)
     cases = [c.strip() for c in a.cases.split(",") if c.strip()]
-    unknown = set(cases) - {"B1", "B2", "scaling", "baseline", "roofline", "stacking",
+    unknown = set(cases) - {"B1", "peer", "B2", "scaling", "baseline", "roofline", "stacking",
                             "dispatch"}
     if unknown:
         ap.error(f"unknown cases {sorted(unknown)}")
@@ -782,14 +1035,29 @@ def main(argv=None):
     machine = machine_info()
     print(f"{machine['cpu_model']}, {machine['cores']} cores, jax {machine['jax']}, "
           f"{machine['device_count']} devices, block {machine['tacmc_block']}", flush=True)
+    peer_path, why = peer_script(a) if "peer" in cases else (None, "")
+    # the peer's path is this machine's: kept out of the results (file name and hash only)
+    args = {**vars(a), "peer": Path(a.peer).name if a.peer else None}
+    command = [Path(x).name if x == a.peer else
+               f"--peer={Path(x[7:]).name}" if x.startswith("--peer=") else x for x in argv]
     report = {"timestamp_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-              "command": "python experiments/bench.py " + " ".join(argv),
-              "machine": machine, "quick": q, "args": vars(a),
+              "command": "python experiments/bench.py " + " ".join(command),
+              "machine": machine, "quick": q, "args": args,
               "loadavg_1min_start": os.getloadavg()[0]}
     rows: list = []
     t0 = time.perf_counter()
+    peer = None
+    if "peer" in cases:
+        if peer_path is None:
+            print(f"peer: {why}", flush=True)
+            report["peer"] = {"skipped": why}
+        else:  # as many threads as tacmc has host devices
+            report["peer"] = _file_id(peer_path)
+            peer = {"path": peer_path, "threads": machine["device_count"]}
     if "B1" in cases:
-        case_b1(a, rows, report)
+        case_b1(a, rows, report, peer)
+    elif peer is not None:
+        case_peer(a, rows, report, peer)
     if "B2" in cases:
         case_b2(a, rows, report)
     if "baseline" in cases:
@@ -808,6 +1076,8 @@ def main(argv=None):
                 f"{k}: {v * 1e3:.2f} ms" for k, v in s["times_s"].items())
                 + f"; ratios {', '.join(f'{r:.2f}' for r in s['doubling_ratios'])} "
                   "(linear = 2)", flush=True)
+    if "side_by_side" in report:  # last, so that it is the figure the run ends on
+        print_side_by_side(report["side_by_side"])
     report["total_s"] = time.perf_counter() - t0
     stem = ("bench_quick" if q else "bench") + (f"_{a.tag}" if a.tag else "")
     write_results(Path(a.out), stem, report, rows, machine)
