@@ -3,6 +3,9 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+BENCH_STAMP := $(VENV)/.installed-bench
+# extra arguments of experiments/bench.py, e.g. BENCH_ARGS="--peer PATH --repeats 3"
+BENCH_ARGS ?=
 
 .PHONY: install test run bench bench-quick lint browser slurm clean
 
@@ -12,6 +15,11 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
+# the benchmark's extra (numba, for the peer case) on top of the dev install
+$(BENCH_STAMP): $(STAMP)
+	$(BIN)/pip install --quiet -e '.[dev,bench]'
+	touch $(BENCH_STAMP)
+
 install: $(STAMP)
 
 test: $(STAMP)
@@ -20,13 +28,14 @@ test: $(STAMP)
 run: $(STAMP)
 	$(BIN)/python -m tacmc
 
-# the full suite (B1, B2, scaling, baseline, roofline); long on 2 cores: see docs/speed.md
-bench: $(STAMP)
-	$(BIN)/python experiments/bench.py
+# the full suite (B1 with the peer beside it, B2, scaling, baseline, roofline); long on
+# 2 cores: see docs/speed.md. The peer script: TACMC_PEER=PATH or BENCH_ARGS="--peer PATH"
+bench: $(BENCH_STAMP)
+	$(BIN)/python experiments/bench.py $(BENCH_ARGS)
 
 # every case at small sizes, to check that the suite works (a few minutes)
-bench-quick: $(STAMP)
-	$(BIN)/python experiments/bench.py --quick
+bench-quick: $(BENCH_STAMP)
+	$(BIN)/python experiments/bench.py --quick $(BENCH_ARGS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check tacmc tests experiments
