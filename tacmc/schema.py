@@ -141,7 +141,9 @@ class FilterConfig:
     # rigid | integrated (flexure-induced lever arm in the velocity row) | auto (integrated
     # where the scheme has a velocity row, else rigid)
     model: str = "rigid"
-    bias_states: bool = False  # add slave gyro and accelerometer biases (21 states)
+    # add slave gyro and accelerometer biases (21 states); auto: true unless the scheme has a
+    # specific-force row (tacmc.mc.study.resolved)
+    bias_states: Any = False
     lever_arm_states: bool = False  # add the lever-arm error δr (3, master axes, m)
     # add the master-data latency (1, s): the filter reads its slave data Δ̂ late and
     # estimates the residual (channels with a latency row: velocity, rate)

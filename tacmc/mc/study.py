@@ -34,30 +34,41 @@ def layout_of(f):
 
 
 def resolved(s: Study) -> Study:
-    """The study with ``filter.model`` and ``filter.rate_h`` set to ``auto`` replaced by
-    what the scheme and the filter allow (``model=honest``, the command line's default):
+    """The study with ``filter.model``, ``filter.bias_states`` and ``filter.rate_h`` set to
+    ``auto`` replaced by the most honest choice the scheme and the filter allow
+    (``model=honest``, the command line's default; docs/filter.md, "How honest is each
+    set-up"):
 
     * ``model=auto``: ``integrated`` (the flexure-induced lever arm in the velocity row)
       where the scheme has a velocity channel, else ``rigid``;
+    * ``bias_states=auto``: true unless the scheme has a specific-force channel (that row
+      with bias states is grossly inconsistent in the paper's case);
     * ``rate_h=auto``: ``increment`` with the master's gyro-bias states
-      (``master_bias_states=true``) where the scheme has a rate channel, the master is a
+      (``master_bias_states=true``) where the scheme has a rate and a velocity channel and
+      no attitude channel (the attitude row carries the master's attitude error, which the
+      model lacks: beside the increment row it makes μ and θ 13–21× overconfident; without
+      the velocity row, rate_sf, the increment row leaves μ, θ 1.7–5.9× overconfident where
+      the nominal row has them right), the master is a
       strapdown INS and the filter carries P and the noise cross-covariance with the linear
-      model and no latency state (kf, fmkf); else ``nominal``, with
-      ``master_bias_states`` as given.
+      model and no latency state (kf, fmkf); else ``nominal``, with ``master_bias_states``
+      as given.
 
-    These are the conditions under which :func:`validate_study` accepts each form, so a
-    resolved study is validated like any other. Other values pass through unchanged."""
+    The increment conditions are those under which :func:`validate_study` accepts the form,
+    so a resolved study is validated like any other. Other values pass through unchanged."""
     f = s.filter
-    if f.model != "auto" and f.rate_h != "auto":
+    if "auto" not in (f.model, f.rate_h, f.bias_states):
         return s
     names = set(matching.scheme_channels(f))
     changes = {}
     if f.model == "auto":
         changes["model"] = "integrated" if "velocity" in names else "rigid"
+    if f.bias_states == "auto":
+        changes["bias_states"] = "specific_force" not in names
     if f.rate_h == "auto":
         plugin = filters.FILTERS.get(f.name)
         fits = (plugin is not None and plugin.cross_covariance and plugin.covariance
-                and "rate" in names and s.chain.master.type == "strapdown"
+                and {"rate", "velocity"} <= names and "attitude" not in names
+                and s.chain.master.type == "strapdown"
                 and f.misalignment == "small" and not f.delay_state)
         changes["rate_h"] = "increment" if fits else "nominal"
         if fits:
@@ -76,8 +87,8 @@ def validate_study(s: Study) -> Study:
                "rate_h": {"nominal", "paper", "increment"}, "model": {"rigid", "integrated"},
                "feedback": {"closed", "open"},
                "tuning": set(tuning.PRESETS), "shared_noise": {"none", "flexure", "all"}}
-    for key in ("model", "rate_h"):
-        if getattr(f, key) == "auto":
+    for key in ("model", "rate_h", "bias_states"):
+        if isinstance(getattr(f, key), str) and getattr(f, key) == "auto":
             raise ConfigError(f"filter.{key}='auto': is chosen by tacmc.mc.study.resolved(study) "
                               "(the command line and tacmc.run call it); resolve the study "
                               "first or name the value")

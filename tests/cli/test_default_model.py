@@ -22,9 +22,10 @@ def test_every_cell_of_the_default_model_is_valid_and_chosen_by_the_rules(name, 
     _, s = compose([f"filter={name}", f"matching={scheme}"])
     f = s.filter
     velocity, rate = scheme.startswith("vel"), "rate" in scheme
-    assert f.bias_states
+    specific_force, attitude = scheme.endswith("sf"), scheme.endswith("att")
+    assert f.bias_states is (not specific_force)
     assert f.model == ("integrated" if velocity else "rigid")
-    increment = rate and name in CROSS
+    increment = rate and velocity and not attitude and name in CROSS
     assert f.rate_h == ("increment" if increment else "nominal")
     assert f.master_bias_states == increment
     validate_study(s)
