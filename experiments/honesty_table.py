@@ -25,9 +25,11 @@ from tacmc.report import honesty
 
 SCHEMES = "vel,vel_rate,vel_att,vel_rate_att,vel_sf,rate_sf"
 MODELS = {"rigid": ": the paper's 15 states, rigid lever arm, nominal rate row",
-          "honest": (": slave biases as states, the integrated model where the scheme has a "
-                     "velocity row, the increment rate row with the master's gyro bias where "
-                     "the filter carries the cross-covariance (kf, fmkf), 21–24 states")}
+          "honest": (", chosen per cell: the slave's biases as states unless the scheme has "
+                     "a specific-force row, the integrated model where it has a velocity row, "
+                     "the increment rate row with the master's gyro bias where it has velocity "
+                     "and rate rows and no attitude row and the filter carries the "
+                     "cross-covariance (kf, fmkf); 15–24 states")}
 
 
 def sweep(out: Path, n: int, extra: list) -> None:

@@ -39,7 +39,8 @@ def _sweep_cmd(sweep):
     return [sys.executable, "-m", "tacmc", "-m", "hydra/launcher=tacmc_slurm",
             f"hydra.launcher.partition={slurm_cluster.PARTITION}",
             "hydra.launcher.cpus_per_task=1", "hydra.launcher.mem_gb=1",
-            "hydra.launcher.timeout_min=10", "chain.duration_s=4,1200", "filter.chunk_s=2",
+            "hydra.launcher.timeout_min=10", "model=rigid", "chain.duration_s=4,1200",
+            "filter.chunk_s=2",
             "filter.store_every_s=1", "mc.n_realisations=3", "progress=always",
             f"hydra.sweep.dir={sweep}"]
 

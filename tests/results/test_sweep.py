@@ -19,7 +19,8 @@ import pytest
 from tacmc import report, results
 from tacmc.results import dataset as gather
 
-SMALL = ["chain.duration_s=2", "filter.chunk_s=2", "filter.store_every_s=1",
+# the paper's 15-state model: a fixed set of N_Q quantities and columns in every cell
+SMALL = ["model=rigid", "chain.duration_s=2", "filter.chunk_s=2", "filter.store_every_s=1",
          "mc.n_realisations=3"]
 SWEEP = [*SMALL, "matching=vel_rate,vel_att"]
 N_Q = 15  # estimated quantities of the 15-state filter
@@ -256,7 +257,7 @@ def test_gather_replaces_only_its_own_dataset_and_never_a_cell_or_a_user_folder(
 
 
 
-TINY = ["chain.duration_s=2", "filter.chunk_s=1", "mc.n_realisations=2"]
+TINY = ["model=rigid", "chain.duration_s=2", "filter.chunk_s=1", "mc.n_realisations=2"]
 
 
 def test_a_reused_sweep_folder_gathers_only_the_cells_of_the_sweep_that_ran(tmp_path, capsys):
@@ -317,7 +318,8 @@ def test_sigkill_mid_cell_then_resume(tmp_path):
     a write cut short, re-run the same command: cell 0 is skipped, cell 1 recomputed, every
     table complete, no duplicate rows, no partial file."""
     sweep = tmp_path / "sweep"
-    args = _cmd("-m", "chain.duration_s=10,60", "filter.chunk_s=2", "filter.store_every_s=1",
+    args = _cmd("-m", "model=rigid", "chain.duration_s=10,60", "filter.chunk_s=2",
+                "filter.store_every_s=1",
                 "mc.n_realisations=3", f"hydra.sweep.dir={sweep}", "progress=always")
     err = tmp_path / "first.err"
     with open(tmp_path / "first.out", "wb") as out, open(err, "wb") as errf:
