@@ -30,7 +30,9 @@ realisation diverged, sticky, its estimate frozen (as in :mod:`tacmc.filters.kal
 engine flags and counts it. (The lift is not applied always: on the strongly correlated P of
 transfer alignment — φ, μ and θ nearly collinear — even a 1e-12 relative lift moves the
 posterior σ by 1e-7 relative within 30 s, measured, where the exact factor agrees with the
-KF to 5e-12.)
+KF to 5e-12.) The lifted factor is computed only when some realisation needs it
+(:func:`square_root`: in a vmapped batch, once for the batch, only if some factor is not
+finite); on CPU each batched factorisation is a loop over the batch calling LAPACK.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
+from jax.custom_batching import custom_vmap
 
 from tacmc.filters import linalg
 from tacmc.filters.kalman import KfState, _guard, _sym
@@ -85,12 +88,58 @@ def simplex(n: int, w0: float = 0.0) -> SigmaPoints:
     return SigmaPoints(chi, w, w.copy())
 
 
+def _lifted(p) -> Array:
+    """Cholesky factor of P with its diagonal raised by ``JITTER`` relative (the fallback)."""
+    return linalg.cholesky(p + jnp.diag(JITTER * jnp.diag(p)))
+
+
+def _square_root_plain(p, chol) -> Array:
+    """What :func:`square_root` computes, written directly: it factors the lifted P always.
+    (Its derivative rule, and the definition the batched form is tested against.)"""
+    return jnp.where(jnp.all(jnp.isfinite(chol)), chol, _lifted(p))
+
+
+@custom_vmap
+def _square_roots(p, chol) -> Array:
+    """:func:`square_root` of a batch (b, n, n) of P and their factors: the lifted factors
+    are computed only if some factor of the batch is not finite, and replace those."""
+    ok = jnp.all(jnp.isfinite(chol), axis=(-2, -1))  # (b,)
+    lifted = jax.lax.cond(jnp.all(ok), lambda: chol, lambda: jax.vmap(_lifted)(p))
+    return jnp.where(ok[:, None, None], chol, lifted)
+
+
+@_square_roots.def_vmap
+def _square_roots_rule(axis_size, in_batched, p, chol):
+    """Under vmap (a batch of batches): one flat batch, so that the lift is decided once
+    for all of it (a lax.cond on a vmapped predicate would run both branches)."""
+    p, chol = (a if b else jnp.broadcast_to(a, (axis_size, *a.shape))
+               for a, b in zip((p, chol), in_batched, strict=True))
+    flat = _square_roots(p.reshape(-1, *p.shape[2:]), chol.reshape(-1, *chol.shape[2:]))
+    return flat.reshape(chol.shape), True
+
+
+@jax.custom_jvp
+def square_root(p, chol) -> Array:
+    """The square root L of P (n, n) the points are spread with, from its Cholesky factor
+    ``chol``: ``chol`` where it is finite, else the factor of P with its diagonal lifted by
+    ``JITTER`` relative (NaN where that fails too). Vmapped, the lifted factor is computed
+    only when some realisation needs it."""
+    return _square_roots(p[None], chol[None])[0]
+
+
+@square_root.defjvp
+def _square_root_jvp(primals, tangents):
+    return jax.jvp(_square_root_plain, primals, tangents)
+
+
+def spread(x, root, sp: SigmaPoints) -> Array:
+    """(m, n) sigma points x + L χ_i of (x, P) from a square root L of P (L Lᵀ = P)."""
+    return x + jnp.asarray(sp.chi) @ root.T
+
+
 def points(x, p, sp: SigmaPoints) -> Array:
-    """(m, n) sigma points of (x, P): x + L χ_i."""
-    chol = linalg.cholesky(p)
-    lifted = linalg.cholesky(p + jnp.diag(JITTER * jnp.diag(p)))
-    chol = jnp.where(jnp.all(jnp.isfinite(chol)), chol, lifted)
-    return x + jnp.asarray(sp.chi) @ chol.T
+    """(m, n) sigma points of (x, P), factoring P: x + L χ_i."""
+    return spread(x, square_root(p, linalg.cholesky(p)), sp)
 
 
 def predict(s: KfState, fx, qd, sp: SigmaPoints) -> KfState:

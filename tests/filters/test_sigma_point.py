@@ -19,7 +19,7 @@ import pytest
 from tacmc import chain
 from tacmc.frames import earth
 from tacmc.mc import engine
-from tacmc.filters import error_model, kalman as kf, sigma_point
+from tacmc.filters import error_model, kalman as kf, linalg, sigma_point
 from tacmc.truth import flexure
 from tacmc.matching import attitude
 from tacmc.schema import ChainConfig, ConfigError, SensorConfig
@@ -95,6 +95,154 @@ def test_an_indefinite_covariance_marks_the_realisation_diverged():
     out = sigma_point.predict(s, lambda v: v, jnp.eye(3), sp)
     assert bool(out.diverged)
     np.testing.assert_array_equal(np.asarray(out.x), np.zeros(3))  # frozen, not NaN
+
+
+def _reference_points(x, p, sp):
+    """The points as the filters once spread them: P factored, and its lifted form factored
+    too, every time; the lifted factor taken where the plain one is not finite."""
+    chol = linalg.cholesky(p)
+    lifted = linalg.cholesky(p + jnp.diag(sigma_point.JITTER * jnp.diag(p)))
+    chol = jnp.where(jnp.all(jnp.isfinite(chol)), chol, lifted)
+    return x + jnp.asarray(sp.chi) @ chol.T
+
+
+def _reference_guard(old, x, p):
+    """(x, P, diverged) after the full check, P factored afresh."""
+    x0, p0, div0 = old
+    ok = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(linalg.cholesky(p))) & ~div0
+    return jnp.where(ok, x, x0), jnp.where(ok, p, p0), ~ok
+
+
+def _reference_predict(s, fx, qd, sp):
+    pts = _reference_points(s[0], s[1], sp)
+    y = jax.vmap(fx)(pts)
+    x = jnp.asarray(sp.wm) @ y
+    d = y - x
+    p = 0.5 * ((d.T * sp.wc) @ d + qd + ((d.T * sp.wc) @ d + qd).T)
+    return _reference_guard(s, jnp.where(jnp.all(jnp.isfinite(pts)), x, jnp.nan), p)
+
+
+def _reference_update(s, z, hx, r, sp):
+    x0, p0, _ = s
+    pts = _reference_points(x0, p0, sp)
+    zs = jax.vmap(hx)(pts)
+    z_bar = jnp.asarray(sp.wm) @ zs
+    dz, dx = zs - z_bar, pts - x0
+    p_zz = (dz.T * sp.wc) @ dz + r
+    p_zz = 0.5 * (p_zz + p_zz.T)
+    p_xz = (dx.T * sp.wc) @ dz
+    chol = linalg.cholesky(p_zz)
+    k = linalg.cho_solve(chol, p_xz.T).T
+    nu = z - z_bar
+    p = p0 - k @ p_zz @ k.T
+    w = linalg.solve_lower(chol, nu)
+    x = jnp.where(jnp.all(jnp.isfinite(pts)), x0 + k @ nu, jnp.nan)
+    return _reference_guard(s, x, 0.5 * (p + p.T)), w @ w
+
+
+def _lanes(n, m, rng):
+    """Inputs of 8 realisations: P positive definite (widely spread scales), P that round-off
+    made indefinite (an eigenvalue −1e-12: only the lifted factor is finite), P truly
+    indefinite (the realisation diverges), and a positive-definite P already diverged."""
+    kinds = ["pd", "lift", "pd", "indefinite", "pd", "lift", "diverged", "pd"]
+    ps, div = [], []
+    for kind in kinds:
+        if kind == "lift":
+            v, _ = np.linalg.qr(rng.standard_normal((n, n)))
+            p = v @ np.diag(np.r_[rng.uniform(0.5, 2.0, n - 1), -1e-12]) @ v.T
+            p = 0.5 * (p + p.T)
+            assert not np.isfinite(np.asarray(linalg.cholesky(jnp.asarray(p)))).all()
+        elif kind == "indefinite":
+            p = np.diag(rng.uniform(0.5, 2.0, n)) * np.r_[1.0, -1.0, np.ones(n - 2)]
+        else:
+            p = _random_cov(n, rng)
+        ps.append(p)
+        div.append(kind == "diverged")
+    x = rng.standard_normal((len(kinds), n)) * 1e-2
+    a = np.eye(n) + 0.05 * rng.standard_normal((n, n))
+    qd = _random_cov(n, rng) * 1e-3
+    h = rng.standard_normal((m, n))
+    r = np.diag(rng.uniform(0.1, 1.0, m))
+    z = rng.standard_normal((len(kinds), m)) * 1e-2
+    # nonlinear: the points' spread matters
+    fx = lambda v: jnp.asarray(a) @ v + 0.1 * jnp.sin(v) ** 2  # noqa: E731
+    hx = lambda v: jnp.asarray(h) @ v + 0.2 * v[:m] * v[1:m + 1]  # noqa: E731
+    return (jnp.asarray(x), jnp.asarray(np.stack(ps)), jnp.asarray(div), fx, jnp.asarray(qd),
+            jnp.asarray(z), hx, jnp.asarray(r), kinds)
+
+
+@pytest.fixture(params=[True, False], ids=["one_per_call", "batched"])
+def split(request, monkeypatch):
+    monkeypatch.setattr(linalg, "split_host", lambda: request.param)
+    return request.param
+
+
+@pytest.mark.parametrize("kind", ["scaled", "simplex"])
+@pytest.mark.parametrize("batching", ["vmap", "nested_vmap", "unbatched"])
+def test_predict_and_update_equal_the_direct_formulas_bit_for_bit(kind, batching, split):
+    """The lift computed only where needed gives exactly what factoring the lifted P for
+    every set of points gave: x, P, diverged and NIS bit for bit,
+    for healthy lanes, lanes that need the lifted factor and lanes that diverge, in a
+    batch that needs the lift and in one that does not."""
+    n, m = 9, 4
+    x, p, div, fx, qd, z, hx, r, kinds = _lanes(n, m, np.random.default_rng(3))
+    sp = sigma_point.scaled(n, 0.5, 2.0, 1.0) if kind == "scaled" else sigma_point.simplex(n)
+
+    def ours(x, p, div, z):
+        s = kf.KfState(x, p, div)
+        prior = sigma_point.predict(s, fx, qd, sp)
+        post, nis = sigma_point.update(prior, z, hx, r, sp)
+        alone, nis_alone = sigma_point.update(s, z, hx, r, sp)  # the update's own lift
+        return prior, post, nis, alone, nis_alone
+
+    def theirs(x, p, div, z):
+        prior = _reference_predict((x, p, div), fx, qd, sp)
+        post, nis = _reference_update(prior, z, hx, r, sp)
+        alone, nis_alone = _reference_update((x, p, div), z, hx, r, sp)
+        return prior, post, nis, alone, nis_alone
+
+    def run(f, *args):
+        if batching == "vmap":
+            return jax.jit(jax.vmap(f))(*args)
+        if batching == "nested_vmap":
+            two = jax.tree.map(lambda a: a.reshape(2, 4, *a.shape[1:]), args)
+            out = jax.jit(jax.vmap(jax.vmap(f)))(*two)
+            return jax.tree.map(lambda a: a.reshape(8, *a.shape[2:]), out)
+        one = jax.jit(f)
+        outs = [one(*(a[i] for a in args)) for i in range(8)]
+        return jax.tree.map(lambda *a: jnp.stack(a), *outs)
+
+    k = np.array(kinds)
+    mixed = None
+    for lanes in (np.arange(8), np.flatnonzero(k == "pd").repeat(2)):  # mixed; none lifted
+        args = tuple(a[lanes] for a in (x, p, div, z))
+        got, ref = run(ours, *args), run(theirs, *args)
+        mixed = got if mixed is None else mixed
+        for g, w in ((got[0], ref[0]), (got[1], ref[1]), (got[3], ref[3])):
+            for a, b in zip((g.x, g.p, g.diverged), w, strict=True):
+                np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(got[2], ref[2])
+        np.testing.assert_array_equal(got[4], ref[4])
+    # what the lanes did: the lifted ones ran, the indefinite one diverged
+    assert not np.asarray(mixed[1].diverged)[k == "pd"].any()
+    assert not np.asarray(mixed[0].diverged)[k == "lift"].any()
+    assert np.asarray(mixed[1].diverged)[(k == "indefinite") | (k == "diverged")].all()
+
+
+def test_the_square_root_is_differentiable_as_its_direct_form():
+    """Forward and reverse mode through the lazily lifted square root: the derivatives of
+    the direct form, which factors the lifted P always."""
+    rng = np.random.default_rng(5)
+    n = 4
+    ps = jnp.asarray(np.stack([_random_cov(n, rng) + np.eye(n) for _ in range(3)]))
+
+    def loss(ps, root):
+        return jnp.sum(jax.vmap(lambda p: root(p, linalg.cholesky(p)))(ps) ** 2)
+
+    for mode in (jax.grad, jax.jacfwd):
+        g = mode(loss)(ps, sigma_point.square_root)
+        ref = mode(loss)(ps, sigma_point._square_root_plain)
+        np.testing.assert_allclose(g, ref, rtol=1e-12, atol=1e-14)
 
 
 def _relative_gap(a, b, sigma):
