@@ -8,6 +8,11 @@ epoch (the error model's Φ and Q_d, the matching scheme's z, H, R) and calls th
 State: any NamedTuple with the fields ``x`` (n,), ``p`` (n, n) and ``diverged`` () bool —
 :class:`tacmc.filters.kalman.KfState`, or a filter's own NamedTuple that extends it. The
 engine feeds the closed-loop corrections back through ``x`` and reads σ and NEES from ``p``.
+A state may also carry ``chol`` (n, n), the lower Cholesky factor of ``p`` exactly as
+:func:`tacmc.filters.linalg.cholesky` gives it (NaN where it fails; the unscented filters',
+:class:`tacmc.filters.sigma_point.FactoredState`): the engine then refactors where it changes
+``p`` after the step (the φ reset) and takes the NEES from ``chol``, and its ``Step.chol``
+must be None.
 """
 
 from __future__ import annotations
@@ -44,7 +49,8 @@ class Step(NamedTuple):
     prior: Any  # state after the prediction only (kept while master data are held off)
     posterior: Any  # state after the update
     # lower Cholesky factor of the posterior P where the update computed it (the engine then
-    # reuses it for the NEES and checks a held-off prior's P the same way); None otherwise
+    # reuses it for the NEES and checks a held-off prior's P the same way); None otherwise,
+    # and for a state that carries its own factor
     chol: Array | None
 
 

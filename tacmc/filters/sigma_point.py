@@ -30,9 +30,21 @@ realisation diverged, sticky, its estimate frozen (as in :mod:`tacmc.filters.kal
 engine flags and counts it. (The lift is not applied always: on the strongly correlated P of
 transfer alignment — φ, μ and θ nearly collinear — even a 1e-12 relative lift moves the
 posterior σ by 1e-7 relative within 30 s, measured, where the exact factor agrees with the
-KF to 5e-12.) The lifted factor is computed only when some realisation needs it
-(:func:`square_root`: in a vmapped batch, once for the batch, only if some factor is not
-finite); on CPU each batched factorisation is a loop over the batch calling LAPACK.
+KF to 5e-12.)
+
+Factorisations (on CPU a batch of small Cholesky factorisations is a loop over the batch
+calling LAPACK, so their number is much of an epoch's cost). The state is a
+:class:`FactoredState`: (x, P, diverged) and ``chol``, the Cholesky factor of P exactly as
+:func:`tacmc.filters.linalg.cholesky` gives it (NaN where it fails). The full check after a
+step factors the new P (:func:`guard`); that factor is kept with P, frozen with it, and is
+the one the next set of points needs: the update's points take the predict check's factor
+of P⁻, the next epoch's predict takes the factor of P⁺ — or the engine's, which refactors
+where it changes P after the step (the φ reset P ← G P Gᵀ) and takes the NEES from the
+factor it carries (:mod:`tacmc.filters.base`). The lifted factor is computed only
+when some realisation needs it (:func:`square_root`: in a vmapped batch, once for the
+batch, only if some factor is not finite). One epoch then factors P twice (the two checks),
+three times with the engine's φ reset, where it took seven; the values are those of
+factoring P afresh for every use, bit for bit (tests/filters/test_sigma_point.py).
 """
 
 from __future__ import annotations
@@ -45,8 +57,8 @@ import numpy as np
 from jax import Array
 from jax.custom_batching import custom_vmap
 
-from tacmc.filters import linalg
-from tacmc.filters.kalman import KfState, _guard, _sym
+from tacmc.filters import kalman, linalg
+from tacmc.filters.kalman import _sym
 
 JITTER = 1e-9  # relative diagonal lift of P when its Cholesky factorisation fails
 
@@ -86,6 +98,29 @@ def simplex(n: int, w0: float = 0.0) -> SigmaPoints:
         chi[j + 1, j - 1] = j * a
     w = np.concatenate([[w0], np.full(n + 1, w1)])
     return SigmaPoints(chi, w, w.copy())
+
+
+class FactoredState(NamedTuple):
+    """The unscented filters' state: the KF's, and the Cholesky factor of its P."""
+
+    x: Array  # (n,) state estimate
+    p: Array  # (n, n) covariance
+    diverged: Array  # () bool, sticky
+    chol: Array  # (n, n) linalg.cholesky(p): lower Cholesky factor of P, NaN where it fails
+
+
+def init(x0, p0) -> FactoredState:
+    """The state at (x̂₀, P₀), with P₀'s factor."""
+    return FactoredState(x0, p0, jnp.zeros((), dtype=bool), linalg.cholesky(p0))
+
+
+def guard(old: FactoredState, x, p) -> FactoredState:
+    """:func:`tacmc.filters.kalman.freeze` with the full check (x finite, the Cholesky factor
+    of P finite), keeping the check's factor with the P it is the factor of: the new P's, or
+    where the realisation is frozen the old P's."""
+    chol = linalg.cholesky(p)
+    f = kalman.freeze(old, x, p, kalman.healthy_factor(x, chol))
+    return FactoredState(f.x, f.p, f.diverged, jnp.where(f.diverged, old.chol, chol))
 
 
 def _lifted(p) -> Array:
@@ -142,23 +177,25 @@ def points(x, p, sp: SigmaPoints) -> Array:
     return spread(x, square_root(p, linalg.cholesky(p)), sp)
 
 
-def predict(s: KfState, fx, qd, sp: SigmaPoints) -> KfState:
-    """x̂⁻ = Σ w_m f(X_i), P⁻ = Σ w_c (f(X_i) − x̂⁻)(…)ᵀ + Q_d; ``fx`` maps (n,) → (n,)."""
-    pts = points(s.x, s.p, sp)
+def predict(s: FactoredState, fx, qd, sp: SigmaPoints) -> FactoredState:
+    """x̂⁻ = Σ w_m f(X_i), P⁻ = Σ w_c (f(X_i) − x̂⁻)(…)ᵀ + Q_d; ``fx`` maps (n,) → (n,).
+    The points are spread with the state's factor of P."""
+    pts = spread(s.x, square_root(s.p, s.chol), sp)
     y = jax.vmap(fx)(pts)
     wm, wc = jnp.asarray(sp.wm), jnp.asarray(sp.wc)
     x = wm @ y
     d = y - x
     p = _sym((d.T * wc) @ d + qd)
     ok = jnp.all(jnp.isfinite(pts))  # a P whose Cholesky failed gives NaN points
-    return _guard(s, jnp.where(ok, x, jnp.nan), p)
+    return guard(s, jnp.where(ok, x, jnp.nan), p)
 
 
-def update(s: KfState, z, hx, r, sp: SigmaPoints) -> tuple[KfState, Array]:
+def update(s: FactoredState, z, hx, r, sp: SigmaPoints) -> tuple[FactoredState, Array]:
     """Unscented update with z = h(x) + v, v ~ N(0, R) (R an (m, m) matrix); ``hx`` maps
-    (n,) → (m,). Returns the new state and the normalised innovation squared
+    (n,) → (m,). The points are spread with the state's factor of P (the predict check's,
+    of P⁻). Returns the new state and the normalised innovation squared
     (z − z̄)ᵀ P_zz⁻¹ (z − z̄)."""
-    pts = points(s.x, s.p, sp)
+    pts = spread(s.x, square_root(s.p, s.chol), sp)
     zs = jax.vmap(hx)(pts)
     wm, wc = jnp.asarray(sp.wm), jnp.asarray(sp.wc)
     z_bar = wm @ zs
@@ -173,24 +210,23 @@ def update(s: KfState, z, hx, r, sp: SigmaPoints) -> tuple[KfState, Array]:
     p = _sym(s.p - k @ p_zz @ k.T)
     w = linalg.solve_lower(chol, nu)
     ok = jnp.all(jnp.isfinite(pts))  # a P whose Cholesky failed gives NaN points
-    return _guard(s, jnp.where(ok, x, jnp.nan), p), w @ w
+    return guard(s, jnp.where(ok, x, jnp.nan), p), w @ w
 
 
 def built(sp: SigmaPoints):
     """The unscented filter's init and step for a point set (shared by ukf and ssukf):
     the process through ``EpochModel.fx``, the scheme's measurement through ``hx``."""
-    from tacmc.filters import kalman
     from tacmc.filters.base import Built, Step
 
-    def init(x0, p0, m):
-        return kalman.init(x0, p0)
+    def start(x0, p0, m):
+        return init(x0, p0)
 
-    def step(s: KfState, e) -> Step:
+    def step(s: FactoredState, e) -> Step:
         prior = predict(s, e.fx, e.qd, sp)
         post, _ = update(prior, e.z, e.hx, e.r, sp)
-        return Step(prior, post, None)
+        return Step(prior, post, None)  # the factor of P is the state's own
 
-    return Built(init, step)
+    return Built(start, step)
 
 
 def check_reach(study, lay, radius: float, key: str, remedy: str) -> None:

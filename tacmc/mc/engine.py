@@ -233,6 +233,11 @@ def build(study: Study, record=None):
         gain = filt.gain(res.prior, e) if record is not None else None
         c_meas = c  # the chain as the epoch's measurements saw it, before the feedback
         chol_p = res.chol  # the Cholesky factor of the final P, where the update made it
+        # a state that carries the factor of its P (tacmc.filters.base): kept with P below
+        factored = "chol" in getattr(type(res.posterior), "_fields", ())
+        if factored and chol_p is not None:
+            raise ValueError(f"filter {fc.name!r}: a state carrying its factor returns no "
+                             "Step.chol")
         if latency:  # the first master windows reach before t = 0, where it sent nothing
             s = jax.tree.map(lambda a, b: jnp.where(out.t > skip_until, a, b), res.posterior,
                              res.prior)
@@ -269,6 +274,8 @@ def build(study: Study, record=None):
                 ph = lay.sl("phi")
                 g = jnp.eye(lay.n).at[ph, ph].set(right_jacobian(x[ph]).T)
                 s = s._replace(p=g @ s.p @ g.T)
+                if factored:  # the factor follows P: the NEES's and the next epoch's
+                    s = s._replace(chol=linalg.cholesky(s.p))
             x = x.at[lay.sl("phi")].set(0.0)
         c = c._replace(slave_ins=ins)
         out = out._replace(slave_v=ins.v, slave_q=ins.q)
@@ -281,7 +288,10 @@ def build(study: Study, record=None):
         err = s.x - _truth_state(lay, real, c, out, r_surveyed,
                                  delay_s - delay_hat)
         sigma = jnp.sqrt(jnp.diag(s.p))
-        # the KF's factor of its final P (the update's, or the hold-off check's)
+        # the KF's factor of its final P (the update's, or the hold-off check's), or the
+        # factor a state carries of its P
+        if factored:
+            chol_p = s.chol
         ne = kalman.nees(err, s.p) if chol_p is None else kalman.nees_factor(err, chol_p)
         ne = jnp.where(s.diverged, jnp.nan, ne)  # a diverged realisation has no NEES
         aux = None

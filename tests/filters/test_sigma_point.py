@@ -80,7 +80,7 @@ def test_unscented_step_on_a_linear_model_is_the_numpy_kf(kind):
     h, r = rng.standard_normal((m, n)), np.diag(rng.uniform(0.1, 1.0, m))
     z = rng.standard_normal(m)
     sp = sigma_point.scaled(n, 0.5, 2.0, 1.0) if kind == "scaled" else sigma_point.simplex(n)
-    s = kf.init(jnp.asarray(x), jnp.asarray(p))
+    s = sigma_point.init(jnp.asarray(x), jnp.asarray(p))
     s = sigma_point.predict(s, lambda v: jnp.asarray(a) @ v, jnp.asarray(q), sp)
     s, _ = sigma_point.update(s, jnp.asarray(z), lambda v: jnp.asarray(h) @ v, jnp.asarray(r),
                               sp)
@@ -91,7 +91,7 @@ def test_unscented_step_on_a_linear_model_is_the_numpy_kf(kind):
 
 def test_an_indefinite_covariance_marks_the_realisation_diverged():
     sp = sigma_point.simplex(3)
-    s = kf.init(jnp.zeros(3), jnp.diag(jnp.array([1.0, -1.0, 1.0])))
+    s = sigma_point.init(jnp.zeros(3), jnp.diag(jnp.array([1.0, -1.0, 1.0])))
     out = sigma_point.predict(s, lambda v: v, jnp.eye(3), sp)
     assert bool(out.diverged)
     np.testing.assert_array_equal(np.asarray(out.x), np.zeros(3))  # frozen, not NaN
@@ -180,8 +180,8 @@ def split(request, monkeypatch):
 @pytest.mark.parametrize("kind", ["scaled", "simplex"])
 @pytest.mark.parametrize("batching", ["vmap", "nested_vmap", "unbatched"])
 def test_predict_and_update_equal_the_direct_formulas_bit_for_bit(kind, batching, split):
-    """The lift computed only where needed gives exactly what factoring the lifted P for
-    every set of points gave: x, P, diverged and NIS bit for bit,
+    """The factor kept with P and the lift computed only where needed give exactly what
+    factoring P afresh for every set of points gave: x, P, diverged and NIS bit for bit,
     for healthy lanes, lanes that need the lifted factor and lanes that diverge, in a
     batch that needs the lift and in one that does not."""
     n, m = 9, 4
@@ -189,7 +189,7 @@ def test_predict_and_update_equal_the_direct_formulas_bit_for_bit(kind, batching
     sp = sigma_point.scaled(n, 0.5, 2.0, 1.0) if kind == "scaled" else sigma_point.simplex(n)
 
     def ours(x, p, div, z):
-        s = kf.KfState(x, p, div)
+        s = sigma_point.init(x, p)._replace(diverged=div)
         prior = sigma_point.predict(s, fx, qd, sp)
         post, nis = sigma_point.update(prior, z, hx, r, sp)
         alone, nis_alone = sigma_point.update(s, z, hx, r, sp)  # the update's own lift
@@ -221,6 +221,8 @@ def test_predict_and_update_equal_the_direct_formulas_bit_for_bit(kind, batching
         for g, w in ((got[0], ref[0]), (got[1], ref[1]), (got[3], ref[3])):
             for a, b in zip((g.x, g.p, g.diverged), w, strict=True):
                 np.testing.assert_array_equal(a, b)
+            # the state's factor is its P's, as factored afresh
+            np.testing.assert_array_equal(g.chol, jax.vmap(linalg.cholesky)(g.p))
         np.testing.assert_array_equal(got[2], ref[2])
         np.testing.assert_array_equal(got[4], ref[4])
     # what the lanes did: the lifted ones ran, the indefinite one diverged
@@ -243,6 +245,62 @@ def test_the_square_root_is_differentiable_as_its_direct_form():
         g = mode(loss)(ps, sigma_point.square_root)
         ref = mode(loss)(ps, sigma_point._square_root_plain)
         np.testing.assert_allclose(g, ref, rtol=1e-12, atol=1e-14)
+
+
+def _factorisations(jaxpr, in_cond=False, out=None):
+    """(sizes of the unconditional Cholesky factorisations, sizes of those inside a cond)."""
+    out = out if out is not None else ([], [])
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "cholesky":
+            out[in_cond].append(eqn.invars[0].aval.shape[-1])
+        for v in eqn.params.values():
+            for sub in (v if isinstance(v, (tuple, list)) else (v,)):
+                sub = getattr(sub, "jaxpr", sub)
+                if hasattr(sub, "eqns"):
+                    _factorisations(sub, in_cond or eqn.primitive.name == "cond", out)
+    return out
+
+
+def test_an_unscented_epoch_factors_its_covariance_twice():
+    """One vmapped predict + update: P⁻ and P⁺ factored once each (the checks; the points
+    take the kept factors), the innovation covariance once, the lifted P only inside a
+    cond (twice: the predict's and the update's points)."""
+    n, m = 9, 4
+    x, p, div, fx, qd, z, hx, r, _ = _lanes(n, m, np.random.default_rng(3))
+    sp = sigma_point.simplex(n)
+
+    def step(x, p, z):
+        s = sigma_point.predict(sigma_point.init(x, p), fx, qd, sp)
+        return sigma_point.update(s, z, hx, r, sp)
+
+    closed = jax.make_jaxpr(jax.vmap(step))(x, p, z)
+    always, in_cond = _factorisations(closed.jaxpr)
+    assert sorted(always) == [m, n, n, n]  # P₀ (init), P⁻, P⁺; P_zz
+    assert in_cond == [n, n]
+
+
+def test_the_engine_keeps_the_factor_with_p_through_its_reset():
+    """Through the engine's epochs (the latency hold-off, the φ reset P ← G P Gᵀ of the
+    large-misalignment model): the factor the state carries is that of its P as factored
+    afresh, and the NEES is the one of that P, bit for bit."""
+    ch = ChainConfig(duration_s=1.0)
+    ch.errors.delay_s = 0.05  # the first updates held off
+    eng = engine.build(Study(ch, FilterConfig(name="ukf", misalignment="large",
+                                              chunk_s=1.0)))
+    real = eng.chain.draw(jax.random.key(2))
+    c = eng.chain.init(real)
+    f = eng.filter_init(c)
+    step = jax.jit(lambda c, j, d: eng.chain.epoch(real, c, j, d))
+    filt = jax.jit(lambda f, c, out: eng.filter_epoch(real, f, c, out))
+    afresh = jax.jit(linalg.cholesky)
+    nees = jax.jit(kf.nees)
+    for j in range(6):
+        c, out = step(c, j, f.delay_hat)
+        f, c, err, _, ne, _ = filt(f, c, out)
+        s = f.state
+        assert not bool(s.diverged)
+        np.testing.assert_array_equal(s.chol, afresh(s.p))
+        np.testing.assert_array_equal(ne, nees(err, s.p))
 
 
 def _relative_gap(a, b, sigma):
