@@ -276,6 +276,7 @@ def build(study: Study, record=None):
                 s = s._replace(p=g @ s.p @ g.T)
                 if factored:  # the factor follows P: the NEES's and the next epoch's
                     s = s._replace(chol=linalg.cholesky(s.p))
+                chol_p = None  # the update's factor is of P before the reset: not the NEES's
             x = x.at[lay.sl("phi")].set(0.0)
         c = c._replace(slave_ins=ins)
         out = out._replace(slave_v=ins.v, slave_q=ins.q)

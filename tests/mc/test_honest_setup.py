@@ -38,3 +38,28 @@ def test_the_default_study_is_honest_in_the_papers_case():
     late = ns["mean"][r["t_s"] > 20.0]
     print("mean NEES", float(late.mean()), "dof", r["dof"])
     assert abs(late.mean() / r["dof"] - 1.0) < 0.10, (late.mean(), r["dof"])
+
+
+def test_the_nees_after_the_reset_is_the_one_of_the_reset_p():
+    """With the increment row the engine turns P through the φ reset (P ← G P Gᵀ) after the
+    update; the NEES it stores is that of the P after the reset, the P whose σ it stores,
+    bit for bit (not the update's factor of the P before it)."""
+    import jax
+
+    from tacmc.filters import kalman
+
+    _, s = compose(["chain.duration_s=1", "filter.chunk_s=1"])
+    assert s.filter.rate_h == "increment"
+    eng = engine.build(s)
+    real = eng.chain.draw(jax.random.key(2))
+    c = eng.chain.init(real)
+    f = eng.filter_init(c)
+    step = jax.jit(lambda c, j, d: eng.chain.epoch(real, c, j, d))
+    filt = jax.jit(lambda f, c, out: eng.filter_epoch(real, f, c, out))
+    nees = jax.jit(kalman.nees)
+    for j in range(6):
+        c, out = step(c, j, f.delay_hat)
+        f, c, err, sigma, ne, _ = filt(f, c, out)
+        assert not bool(f.state.diverged)
+        np.testing.assert_array_equal(sigma, np.sqrt(np.diag(f.state.p)))
+        np.testing.assert_array_equal(ne, nees(err, f.state.p))
