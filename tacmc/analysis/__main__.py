@@ -8,7 +8,8 @@ tuning factors: :mod:`tacmc.analysis.tuned`). The
 overrides are those of ``python -m tacmc`` (composed by Hydra from conf/, validated by the
 same checks; ``-m`` sweeps, ``hydra.run.dir=DIR`` puts the tables beside a Monte Carlo
 run's), with ``model=rigid`` (the paper's 15 states) unless they name a model: the command
-line's default ``model=honest`` is outside the truth model. ``--samples``: ship-motion phase samples averaged (default 16; 8 for sensitivity);
+line's default ``model=honest`` is outside the truth model. ``--samples``: ship-motion
+phase samples averaged (default 16; 8 for sensitivity);
 ``--seed``: their draw (sway frequencies of a spectrum); ``--mode forward|reverse``: how
 ``sensitivity`` differentiates (default forward, ``jax.jvp``; reverse: ``jax.jacrev``).
 Writes the Parquet tables of :mod:`tacmc.analysis.output` and prints a summary (angles in arcmin).

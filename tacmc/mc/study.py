@@ -9,9 +9,9 @@ error, never a fallback.
 
 from __future__ import annotations
 
-import numpy as np
-
 import dataclasses
+
+import numpy as np
 
 from tacmc import filters, matching
 from tacmc.filters import error_model

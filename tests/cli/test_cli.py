@@ -68,7 +68,8 @@ def test_a_cell_is_recomputed_when_its_weights_file_changes_and_kept_across_code
     weights, run = tmp_path / "w.npz", tmp_path / "run"
     shipped = Path(__file__).resolve().parents[2] / "nnkf_weights" / "vel_rate.npz"
     _retrain(shipped, weights, 1.0)
-    args = ["filter=nnkf", "model=rigid", f"filter.options.weights={weights}", *TINY, f"hydra.run.dir={run}"]
+    args = ["filter=nnkf", "model=rigid", f"filter.options.weights={weights}", *TINY,
+            f"hydra.run.dir={run}"]
 
     def final_errors():
         real = pd.read_parquet(run / results.REALISATIONS_FILE)
