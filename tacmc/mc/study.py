@@ -48,10 +48,9 @@ def resolved(s: Study) -> Study:
       no attitude channel (the attitude row carries the master's attitude error, which the
       model lacks: beside the increment row it makes μ and θ 13–21× overconfident; without
       the velocity row, rate_sf, the increment row leaves μ, θ 1.7–5.9× overconfident where
-      the nominal row has them right), the master is a
-      strapdown INS and the filter carries P and the noise cross-covariance with the linear
-      model and no latency state (kf, fmkf); else ``nominal``, with ``master_bias_states``
-      as given.
+      the nominal row has them right), the master is a strapdown INS and the filter carries
+      P and the noise cross-covariance with the linear model and no latency state (kf,
+      fmkf); else ``nominal``, with ``master_bias_states`` as given.
 
     The increment conditions are those under which :func:`validate_study` accepts the form,
     so a resolved study is validated like any other. Other values pass through unchanged."""
