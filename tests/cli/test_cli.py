@@ -229,7 +229,7 @@ def test_sigint_says_what_was_kept_and_how_to_resume(tmp_path):
     from tacmc import results
 
     sweep = tmp_path / "sweep"
-    p = subprocess.Popen([sys.executable, "-m", "tacmc", "-m", "chain.duration_s=4,60",
+    p = subprocess.Popen([sys.executable, "-m", "tacmc", "-m", "chain.duration_s=4,600",
                           "filter.chunk_s=2", "mc.n_realisations=2", f"hydra.sweep.dir={sweep}"],
                          cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 300
