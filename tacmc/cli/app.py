@@ -450,6 +450,8 @@ def _bad(msg: str):
 def main(cfg) -> None:
     import tacmc
 
+    if INTERRUPTED:  # a Ctrl-C that Hydra's code between two cells did not let through
+        raise KeyboardInterrupt
     tacmc.setup_process()  # no-op where the job's callback or the entry point did it
     logging.getLogger("jax").setLevel(logging.WARNING)  # not the TPU-probe chatter
     try:
@@ -962,6 +964,19 @@ def preflight(argv: list, warn=None) -> int:
     return len(cells)
 
 
+INTERRUPTED = False  # set by entry()'s SIGINT handler: the command was interrupted
+
+
+def _interrupt(signum, frame):
+    """SIGINT: remember it, then raise KeyboardInterrupt as Python's own handler does. A
+    Ctrl-C that lands in Hydra's code between two cells can be turned into another error
+    (a config-composition error) or lost there; the flag makes the next cell stop and the
+    command end as interrupted all the same."""
+    global INTERRUPTED
+    INTERRUPTED = True
+    raise KeyboardInterrupt
+
+
 class Terminated(BaseException):
     """A termination signal (name, exit status 128 + its number), raised in the main thread
     so the cell's atomic writes unwind like on Ctrl-C. A BaseException: Hydra lets it by."""
@@ -1014,20 +1029,28 @@ def entry(argv: list | None = None) -> None:
 
         for sig in (signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, _terminated)
+        signal.signal(signal.SIGINT, _interrupt)
+        interrupted = ("tacmc: interrupted: complete cells are kept (each with its "
+                       "manifest.json); the cell that was running wrote no partial table; run "
+                       "the same command again to finish")
         try:
             main()
+            if INTERRUPTED:
+                print(interrupted, file=sys.stderr)
+                sys.exit(130)
         except Terminated as t:
             print(f"tacmc: stopped by {t.args[0]}: complete cells are kept (each with its "
                   "manifest.json); the cell that was running wrote no partial table; run the "
                   "same command again to finish", file=sys.stderr)
             sys.exit(t.args[1])
         except Exception as e:  # noqa: BLE001
+            if INTERRUPTED:  # the Ctrl-C, wrapped by the code it landed in
+                print(interrupted, file=sys.stderr)
+                sys.exit(130)
             if full:
                 raise
             print(failure_line(e), file=sys.stderr)
             sys.exit(1)
         except KeyboardInterrupt:
-            print("tacmc: interrupted: complete cells are kept (each with its manifest.json); "
-                  "the cell that was running wrote no partial table; run the same command "
-                  "again to finish", file=sys.stderr)
+            print(interrupted, file=sys.stderr)
             sys.exit(130)
