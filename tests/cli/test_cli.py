@@ -233,9 +233,11 @@ def test_sigint_says_what_was_kept_and_how_to_resume(tmp_path):
                           "filter.chunk_s=2", "mc.n_realisations=2", f"hydra.sweep.dir={sweep}"],
                          cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 300
-    while not results.is_complete(sweep / "0"):
+    # cell 0 complete and cell 1 started (Hydra has made its folder): the Ctrl-C lands in it
+    while not (results.is_complete(sweep / "0") and (sweep / "1").is_dir()):
         assert p.poll() is None and time.monotonic() < deadline
         time.sleep(0.1)
+    time.sleep(1.0)
     p.send_signal(signal.SIGINT)
     out, err = p.communicate(timeout=120)
     assert p.returncode == 130, err[-2000:]
