@@ -162,6 +162,11 @@ class FilterConfig:
     # scale of the initial σ (1 = the tuning's P₀; 0.1 = a P₀ 100× too small, for studies of
     # a wrong prior)
     p0_sigma_scale: float = 1.0
+    # scale of the installation misalignment μ's prior σ (1 = the tuning's: physical takes
+    # |μ| + its spread, the paper 1°). A fixed μ is one unknown value, not a draw from the
+    # prior: a prior as wide as μ itself shrinks the estimate towards zero by P/P₀ and
+    # leaves a conditional bias; a wider prior removes it (docs/filter.md)
+    mu_prior_scale: float = 1.0
     # error model: small (the linear model) | large (φ composed as a rotation in the process
     # and the attitude channel: large misalignment; filters with large_misalignment only)
     misalignment: str = "small"

@@ -127,13 +127,24 @@ def check(app) -> list:
     # the specific-force row measures ∇ directly, and the lever-arm accelerations it leaves
     # out vary with the flexure's correlation time while R takes them as white noise: with
     # bias states the filter then takes ∇ as known 25–75× better than it is (NEES ~10⁴ in the
-    # paper's case, docs/filter.md)
-    if f.bias_states and "specific_force" in _scheme_channels(f):
-        warnings.append(
-            f"filter.matching={f.matching!r} with filter.bias_states=true: the specific-force "
-            "row with accelerometer-bias states is grossly inconsistent in the paper's case "
-            "(mean NEES ~10⁴, ∇ RMS/σ 25–75; docs/filter.md): do not trust its σ; velocity "
-            "or velocity + rate matching estimate the biases consistently")
+    # paper's case, docs/filter.md); without them the fixed bias sits in z_f, counted as
+    # white noise too (NEES 7.6× its dof, and 10× with μ and flexure of 1–4′: it is not the
+    # first-order misalignment)
+    if "specific_force" in _scheme_channels(f):
+        if f.bias_states:
+            warnings.append(
+                f"filter.matching={f.matching!r} with filter.bias_states=true: the "
+                "specific-force row with accelerometer-bias states is grossly inconsistent in "
+                "the paper's case (mean NEES ~10⁴, ∇ RMS/σ 25–75; docs/filter.md): do not "
+                "trust its σ; velocity or velocity + rate matching estimate the biases "
+                "consistently")
+        else:
+            warnings.append(
+                f"filter.matching={f.matching!r}: the specific-force row is inconsistent in "
+                "the paper's case (final NEES 7.6× its dof, φ RMS/σ 2.3–3.3, and no better at "
+                "small misalignment: the fixed accelerometer bias and the flexure lever-arm "
+                "acceleration in z_f are counted as white noise; docs/filter.md): do not trust "
+                "its σ; velocity or velocity + rate matching are consistent")
 
     m = ch.motion
     if ch.motion.sway == "sinusoid" and max(abs(float(a)) for a in m.sway_amp_deg) > WARN_SWAY_DEG:

@@ -107,9 +107,15 @@ def att_error_var(cfg) -> np.ndarray:
     return a**2 / 3.0 if cfg.slave_att_error_dist == "uniform" else a**2
 
 
+def mu_prior_scale2(filt) -> float:
+    """(σ₀ of μ × ``filter.mu_prior_scale``)²: the μ prior's variance factor (1 without a
+    filter configuration)."""
+    return 1.0 if filt is None else float(filt.mu_prior_scale) ** 2
+
+
 def paper(lay: Layout, cfg, dt: float, filt=None) -> Tuning:
     p0 = [np.full(3, 0.1**2), np.maximum(np.full(3, DEG**2), att_error_var(cfg)),
-          np.full(3, DEG**2), np.full(3, DEG**2),
+          np.full(3, DEG**2) * mu_prior_scale2(filt), np.full(3, DEG**2),
           np.full(3, (10 * ARCSEC) ** 2)]
     if lay.has("eps"):
         g, a = _bias_p0(lay, sensors.preset(cfg.sensors.slave_imu))
@@ -134,8 +140,8 @@ def physical(lay: Layout, cfg, dt: float, filt=None) -> Tuning:
     integrated = filt is not None and filt.model == "integrated"
     s_spec = sensors.preset(cfg.sensors.slave_imu)
     m_spec = sensors.preset(cfg.sensors.master_imu)
-    mu_var = (np.asarray(ec.mu_arcmin) * ARCMIN) ** 2 + (np.asarray(ec.mu_sigma_arcmin)
-                                                         * ARCMIN) ** 2
+    mu_var = ((np.asarray(ec.mu_arcmin) * ARCMIN) ** 2
+              + (np.asarray(ec.mu_sigma_arcmin) * ARCMIN) ** 2) * mu_prior_scale2(filt)
     sig = np.asarray(ec.flexure_sigma_arcmin) * ARCMIN
     tau = np.asarray(ec.flexure_tau_s, dtype=float)
     beta = flexure.BETA_TAU / tau

@@ -99,7 +99,8 @@ def validate_study(s: Study) -> Study:
                 "master_bias_states"):
         if not isinstance(getattr(f, key), bool):
             raise ConfigError(f"filter.{key}={getattr(f, key)!r}: must be true or false")
-    for key in ("store_every_s", "chunk_s", "converged_arcmin", "p0_sigma_scale"):
+    for key in ("store_every_s", "chunk_s", "converged_arcmin", "p0_sigma_scale",
+                "mu_prior_scale"):
         _positive(key, getattr(f, key))
     dt = 1.0 / s.chain.filter_rate_hz
     for key in ("store_every_s", "chunk_s"):

@@ -107,4 +107,9 @@ def test_specific_force_with_bias_states_is_flagged(tmp_path):
     app.preflight(["model=rigid_bias", "matching=vel_rate", f"hydra.run.dir={tmp_path / 'r'}"],
                   warn=said.append)
     assert said == []
+    for argv in (["matching=rate_sf"], ["model=rigid", "matching=vel_sf"]):  # no bias states
+        said.clear()
+        app.preflight(argv + [f"hydra.run.dir={tmp_path / 'r'}"], warn=said.append)
+        assert len(said) == 1 and "specific-force row is inconsistent" in said[0], said
+        assert said[0].startswith(f"filter.matching={argv[-1].split('=')[1]!r}: ")
 

@@ -395,3 +395,44 @@ def test_every_model_runs_with_each_tuning(model):
         s.filter.model, s.filter.tuning = model, tun
         r = engine.run(s, 2, seed=0, progress=False)
         assert np.isfinite(r["err"]).all() and not r["diverged"].any()
+
+
+@pytest.mark.parametrize("preset", ["physical", "paper"])
+def test_mu_prior_scale_widens_only_mu_and_its_phi_correlation(preset):
+    """``filter.mu_prior_scale`` k: the μ block of P₀ is k² times the tuning's (physical:
+    (|μ| + spread)² per axis, in rad²; the paper: (1°)²), the φ–μ cross-covariance k² times,
+    φ's own variance grows by exactly Ĉ(k² − 1)P_μĈᵀ (φ₀ = Ĉ(μ + θ₀) + …), and nothing else
+    moves; k = 1 is the tuning bit for bit."""
+    from tacmc.filters import tuning
+
+    s = engine.Study()
+    s.filter.tuning, s.filter.model, s.filter.bias_states = preset, "rigid", True
+    lay = error_model.layout_of(s.filter)
+    c_s_n = euler_to_dcm(jnp.array([0.02, -0.01, 1.0]))
+
+    def p0(k):
+        s.filter.mu_prior_scale = k
+        t = tuning.PRESETS[preset](lay, s.chain, 0.1, s.filter)
+        return np.asarray(tuning.initial_covariance(lay, t, c_s_n)), np.asarray(t.p0_diag)
+
+    (p1, d1), (p3, d3) = p0(1.0), p0(3.0)
+    mu, phi = lay.sl("mu"), lay.sl("phi")
+    want = (np.array([20.0, 40.0, 10.0]) * ARCMIN) ** 2 if preset == "physical" \
+        else np.full(3, DEG**2)
+    np.testing.assert_allclose(np.diag(p1[mu, mu]), want + (1e-3 * ARCMIN / 60) ** 2 *
+                               (preset == "physical"), rtol=1e-12)
+    np.testing.assert_allclose(p3[mu, mu], 9.0 * p1[mu, mu], rtol=1e-6)
+    np.testing.assert_allclose(d3[mu], 9.0 * d1[mu], rtol=1e-6)
+    if preset == "physical":  # the paper's P₀ has no φ–μ correlation
+        np.testing.assert_allclose(p3[phi, mu], 9.0 * p1[phi, mu], rtol=1e-6)
+        c = np.asarray(c_s_n)
+        np.testing.assert_allclose(p3[phi, phi] - p1[phi, phi], c @ (8.0 * p1[mu, mu]) @ c.T,
+                                   rtol=1e-6, atol=1e-18)
+    rest = np.ones(lay.n, bool)
+    rest[mu] = rest[phi] = False
+    np.testing.assert_array_equal(p3[np.ix_(rest, rest)], p1[np.ix_(rest, rest)])
+    with pytest.raises(ConfigError, match=r"filter.mu_prior_scale"):
+        s.filter.mu_prior_scale = 0.0
+        from tacmc.mc.study import validate_study
+
+        validate_study(s)
