@@ -221,18 +221,39 @@ def test_earth_local_terms_and_their_derivatives_against_ad():
             assert _rel(a, b) < 1e-12
 
 
+def _ulps(a, ref):
+    ref = np.asarray(ref)
+    return np.max(np.abs(np.asarray(a) - ref) / np.spacing(np.maximum(np.abs(ref), 1e-300)))
+
+
 def test_sincos_is_sin_and_cos_and_differentiable():
     from tacmc.frames.sincos import sincos
 
     x = jnp.linspace(-40.0, 40.0, 37)
     s, c = jax.jit(sincos)(x)
-    np.testing.assert_array_equal(s, jnp.sin(x))
-    np.testing.assert_array_equal(c, jnp.cos(x))
+    # against NumPy's (the C library's) sin and cos: within 2 units in the last place
+    assert _ulps(s, np.sin(np.asarray(x))) <= 2 and _ulps(c, np.cos(np.asarray(x))) <= 2
     (s, c), (ds, dc) = jax.jvp(sincos, (x,), (jnp.ones_like(x),))
-    np.testing.assert_allclose(ds, jnp.cos(x), rtol=0, atol=1e-15)
-    np.testing.assert_allclose(dc, -jnp.sin(x), rtol=0, atol=1e-15)
-    s, c = jax.vmap(sincos)(x.reshape(37, 1))
-    np.testing.assert_array_equal(s[:, 0], jnp.sin(x))
+    np.testing.assert_allclose(ds, np.cos(np.asarray(x)), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(dc, -np.sin(np.asarray(x)), rtol=0, atol=1e-15)
+    s2, _ = jax.vmap(sincos)(x.reshape(37, 1))
+    np.testing.assert_array_equal(s2[:, 0], s)  # batching does not change a value
+
+
+@pytest.mark.parametrize("scale", [1e-6, 0.7, 5.0, 1e3, 1.5e6])
+def test_polynomial_sincos_is_within_two_ulp_of_the_c_library(scale):
+    """The vectorisable sin/cos of the truth generator against NumPy's over |x| ≤ scale
+    (rad; the sway phases of a day-long run reach ~1e5), multiples of π/2 (where the
+    reduction decides the quadrant) and signed zero included."""
+    from tacmc.frames.sincos import polynomial_sincos
+
+    rng = np.random.default_rng(int(scale * 10) % 2**32)
+    x = np.concatenate([rng.uniform(-scale, scale, 50000),
+                        np.arange(-8, 9) * (np.pi / 2), [0.0, -0.0]])
+    s, c = jax.jit(polynomial_sincos)(jnp.asarray(x))
+    assert _ulps(s, np.sin(x)) <= 2 and _ulps(c, np.cos(x)) <= 2
+    assert np.all(np.abs(np.asarray(s)) <= 1.0) and np.all(np.abs(np.asarray(c)) <= 1.0)
+    np.testing.assert_allclose(np.asarray(s) ** 2 + np.asarray(c) ** 2, 1.0, rtol=0, atol=5e-16)
 
 
 def _sailing_cfg():
