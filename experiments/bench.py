@@ -597,8 +597,13 @@ def machine_info() -> dict:
 
     import tacmc
 
-    # the tacmc that ran (a clean export of a commit, or this checkout)
-    info["tacmc_path"] = str(Path(tacmc.__file__).resolve().parent)
+    # the tacmc that ran (a clean export of a commit, or this checkout), relative to the
+    # working directory where it lies below it: a result file holds no machine's path
+    here = Path(tacmc.__file__).resolve().parent
+    try:
+        info["tacmc_path"] = str(here.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        info["tacmc_path"] = here.name
     info.update({"jax": jax.__version__, "jaxlib": jaxlib.__version__,
                  "backend": jax.default_backend(), "device_count": jax.device_count(),
                  "x64": bool(jax.config.jax_enable_x64),
