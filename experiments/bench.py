@@ -226,22 +226,6 @@ def worker_stages(a: dict) -> dict:
     return {"stages": out, "devices": len(devices), "peak_rss_mb": _peak_rss_mb()}
 
 
-class _StampedStderr:
-    """stderr that records the time of every engine progress line (one per chunk)."""
-
-    def __init__(self, inner):
-        self.inner, self.stamps, self.cpu = inner, [], []
-
-    def write(self, s):
-        if "[tacmc]" in s:
-            self.stamps.append(time.perf_counter())
-            self.cpu.append(time.process_time())
-        return self.inner.write(s)
-
-    def flush(self):
-        return self.inner.flush()
-
-
 def _final_rms_arcmin(r: dict) -> dict:
     """RMS over the realisations of the final μ and θ errors (arcmin, per axis) of an
     ``engine.run(histories=False)`` result: the figures the peer reports beside its time."""
@@ -268,25 +252,17 @@ def worker_study(a: dict) -> dict:
     study.filter.chunk_s = a["chunk_s"]
     runs = []
     for _ in range(a["repeats"]):
-        err = _StampedStderr(sys.stderr)
-        sys.stderr = err
-        t0, c0 = time.perf_counter(), time.process_time()
-        try:
-            r = engine.run(study, a["n"], seed=a.get("seed", 0), progress=True,
-                           histories=False)
-        finally:
-            sys.stderr = err.inner
-        stamps, cpus = [t0] + err.stamps, [c0] + err.cpu
-        chunks = [b - c for b, c in zip(stamps[1:], stamps[:-1], strict=False)]
-        chunks_cpu = [b - c for b, c in zip(cpus[1:], cpus[:-1], strict=False)]
+        r = engine.run(study, a["n"], seed=a.get("seed", 0), progress=True, histories=False)
+        chunks, chunks_cpu = r["chunk_wall_s"], r["chunk_cpu_s"]
         rest = chunks[1:]
         typical_cpu = statistics.median(chunks_cpu[1:]) if rest else float("nan")
-        # compile (with tracing and build) ≈ first chunk − a typical later chunk; the run
-        # is every chunk at that typical time (needs ≥ 2 chunks)
+        # compile ≈ the set-up (tracing, the initialisation program) + the first chunk − a
+        # typical later chunk; the run is every chunk at that typical time (needs ≥ 2 chunks)
         typical = statistics.median(rest) if rest else float("nan")
         runs.append({"wall_s": r["wall_s"], "first_chunk_s": r["first_chunk_s"],
                      **_final_rms_arcmin(r),
-                     "chunk_s_wall": chunks, "compile_s": chunks[0] - typical,
+                     "setup_s": r["setup_s"], "chunk_s_wall": chunks,
+                     "compile_s": r["setup_s"] + chunks[0] - typical,
                      "run_s": sum(rest) + typical,
                      "chunk_cpu_s": chunks_cpu,
                      "run_cpu_s": sum(chunks_cpu[1:]) + typical_cpu,
@@ -770,7 +746,10 @@ def _case_b1(a, rows, report, peer, peer_rows):
         rate = (n * t * 10 if k.startswith("filter") else steps) / v if v > 0 else float("nan")
         unit = "filter epochs/s" if k.startswith("filter") else "realisation-steps/s"
         print(f"    {k:32s} {v:8.2f} s  {rate / 1e6:8.3f} M {unit}")
-    print(f"  B1 target ≤ 10 s (run, excl. compile): {sd['run_s']:.1f} s", flush=True)
+    scale = 600.0 / t  # B1 is 1000 × 600 s: a shorter run is scaled in T, not in N
+    print(f"  B1 target ≤ 10 s (1000 × 600 s, run, excl. compile): {sd['run_s']:.1f} s for "
+          f"{n} × {t:g} s" + (f", ≈ {sd['run_s'] * scale:.0f} s at 600 s" if scale != 1 else ""),
+          flush=True)
 
 
 def case_b2(a, rows, report):

@@ -108,7 +108,7 @@ def att_error_var(cfg) -> np.ndarray:
 
 
 def mu_prior_scale2(filt) -> float:
-    """(σ₀ of μ × ``filter.mu_prior_scale``)²: the μ prior's variance factor (1 without a
+    """``filter.mu_prior_scale``²: the factor on the variance of μ's prior (1 without a
     filter configuration)."""
     return 1.0 if filt is None else float(filt.mu_prior_scale) ** 2
 

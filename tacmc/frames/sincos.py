@@ -29,9 +29,9 @@ import jax.numpy as jnp
 import numpy as np
 
 
-# π/2 in three parts of 33, 33 and 53 significant bits: k·C1 and k·C2 are exact for
+# π/2 in three parts of 33, 32 and 53 significant bits: k·C1 and k·C2 are exact for
 # |k| < 2²⁰, so the reduced argument r = x − k·π/2 is accurate to an ulp of r for
-# |x| < 2²⁰·π/2 ≈ 1.6e6 rad (beyond, the error grows as k·ulp(C2), still far below ulp(x))
+# |x| < 2²⁰·π/2 ≈ 1.6e6 rad (a sway phase reaches that after days); beyond, k·C1 rounds
 _PIO2 = Decimal("1.570796326794896619231321691639751442098584699687552910487")
 _C1 = float(round(_PIO2 * 2**32) / Decimal(2**32))
 _C2 = float(round((_PIO2 - Decimal(_C1)) * 2**65) / Decimal(2**65))
@@ -51,8 +51,8 @@ def _horner(z, coefs):
 def polynomial_sincos(x):
     """(sin x, cos x) by reduction to |r| ≤ π/4 and polynomials: arithmetic and selects
     only, which XLA's CPU code vectorises (glibc's sin and cos are called one element at a
-    time). x in rad; within 2 units in the last place of the C library's sin and cos for
-    |x| < 1.6e6 rad and beyond (tests/truth/test_truth_closed_form.py)."""
+    time). x in rad; within 2 units in the last place of the C library's sin and cos
+    (tested for |x| ≤ 1.5e6 rad: tests/truth/test_truth_closed_form.py)."""
     k = jnp.round(x * (2.0 / np.pi))
     r = ((x - k * _C1) - k * _C2) - k * _C3
     z = r * r

@@ -383,7 +383,10 @@ def device_programs(eng: Engine, n_store: int, n_work: int = 1):
 def run(study: Study, n_realisations: int, seed: int = 0, progress: bool | str = True,
         histories: bool = True, work: int = WORK_BLOCKS) -> dict:
     """Run a study; return NumPy arrays: t_s (T_s,), err/sigma (N, T_s, n), nees (N, T_s),
-    diverged (N,), realisation (N,), plus quantities, compile/run wall times.
+    diverged (N,), realisation (N,), plus quantities and the timings: ``setup_s`` (programs
+    traced, carries initialised), ``chunk_wall_s`` / ``chunk_cpu_s`` (wall and process CPU
+    seconds of each chunk; the first includes its compilation), ``first_chunk_s``,
+    ``wall_s``.
 
     ``histories=False``: the per-realisation histories are not kept; each chunk is reduced
     as it arrives (:class:`tacmc.results.StreamingSummary`), so memory is bounded by one
@@ -442,6 +445,7 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool | str =
         n_realisations, quantities, eng.layout.n,
         converged_threshold(quantities, fc.converged_arcmin))
     compile_s = None
+    chunk_wall, chunk_cpu = [], []  # per chunk: wall and process CPU seconds
     # simulated seconds, with the rate of realisation-steps (IMU steps × realisations) per
     # wall second; tqdm is silent when stderr is not a terminal (disable=None)
     steps_per_chunk = n_realisations * chunk_epochs * eng.chain.steps_per_epoch
@@ -449,8 +453,9 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool | str =
                desc="[tacmc] simulated", file=sys.stderr, disable=_bar_disabled(progress),
                bar_format="{desc} {n:.0f}/{total:.0f} s |{bar}| {elapsed}<{remaining}"
                           "{postfix}", dynamic_ncols=True)
+    setup_s = time.perf_counter() - t_start  # programs traced, carries initialised
     for k in range(n_chunks):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         j0 = jnp.asarray(k * chunk_epochs, dtype=jnp.int64)
         # ends a run the CPU runtime froze (a GPU computes while the host waits idle: no watch)
         with watchdog.guard(f"chunk {k + 1}/{n_chunks}", stall_s=None if on_cpu else 0):
@@ -466,6 +471,8 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool | str =
             summary.add((k * n_store + np.arange(1, n_store + 1)) * store_dt, h.err, h.sigma,
                         h.nees, h.diverged)
         dt_chunk = time.perf_counter() - t0
+        chunk_wall.append(dt_chunk)
+        chunk_cpu.append(time.process_time() - c0)
         if compile_s is None:
             compile_s = dt_chunk
         bar.set_postfix_str(f"{steps_per_chunk / dt_chunk / 1e6:.2f} M realisation-steps/s"
@@ -475,6 +482,7 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool | str =
     wall = time.perf_counter() - t_start
     common = {"realisation": idx, "quantities": quantities, "dof": eng.layout.n,
               "wall_s": wall, "first_chunk_s": compile_s, "n_blocks": len(ids_np),
+              "setup_s": setup_s, "chunk_wall_s": chunk_wall, "chunk_cpu_s": chunk_cpu,
               "work_blocks": n_work,
               "devices": ndev,
               # the chunk program came from an earlier cell and was not compiled again
