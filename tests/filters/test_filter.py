@@ -360,6 +360,11 @@ def test_streamed_statistics_equal_those_of_the_full_histories():
     thr = engine.converged_threshold(full["quantities"], s.filter.converged_arcmin)
     np.testing.assert_array_equal(sm["convergence_time_s"],
                                   results.convergence_time(full["t_s"], full["err"], thr))
+    # the timings the benchmark reads: one per chunk (6 s in 2 s chunks), within the run
+    for r in (full, streamed):
+        assert len(r["chunk_wall_s"]) == len(r["chunk_cpu_s"]) == 3
+        assert r["chunk_wall_s"][0] == r["first_chunk_s"]
+        assert 0 <= r["setup_s"] and r["setup_s"] + sum(r["chunk_wall_s"]) <= r["wall_s"]
 
 
 def test_fading_memory_kf_is_the_kf_at_factor_one_and_recovers_a_too_small_p0():
