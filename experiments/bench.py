@@ -255,10 +255,10 @@ def worker_study(a: dict) -> dict:
         r = engine.run(study, a["n"], seed=a.get("seed", 0), progress=True, histories=False)
         chunks, chunks_cpu = r["chunk_wall_s"], r["chunk_cpu_s"]
         rest = chunks[1:]
-        typical_cpu = statistics.median(chunks_cpu[1:]) if rest else float("nan")
         # compile ≈ the set-up (tracing, the initialisation program) + the first chunk − a
         # typical later chunk; the run is every chunk at that typical time (needs ≥ 2 chunks)
-        typical = statistics.median(rest) if rest else float("nan")
+        typical, typical_cpu = (engine.typical_chunk_s(r), engine.typical_chunk_s(
+            r, "chunk_cpu_s")) if rest else (float("nan"), float("nan"))
         runs.append({"wall_s": r["wall_s"], "first_chunk_s": r["first_chunk_s"],
                      **_final_rms_arcmin(r),
                      "setup_s": r["setup_s"], "chunk_s_wall": chunks,

@@ -25,7 +25,7 @@ r = engine.run(st, n, seed=0, progress=False, work=work)
 digest = hashlib.sha256(np.concatenate([r["err"].ravel(), r["sigma"].ravel()]).tobytes())
 print(json.dumps({"work": work, "work_blocks": r["work_blocks"], "wall_s": r["wall_s"],
                   "first_chunk_s": r["first_chunk_s"],
-                  "steady_per_chunk_s": float(np.median(r["chunk_wall_s"][1:])),
+                  "steady_per_chunk_s": engine.typical_chunk_s(r),
                   "digest": digest.hexdigest()[:16]}))
 """
 

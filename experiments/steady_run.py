@@ -7,9 +7,9 @@
 Runs ``python -m tacmc model=rigid`` (the paper's 15-state filter model, as B1 of
 ``make bench``; any ``OVERRIDE`` after it) for ``--n`` realisations
 over ``--duration`` s in 10 s chunks, without histories, and prints the set-up (tracing),
-the wall time of the first chunk (compilation, or a cache read) and the median of the others. ``perf record -D``
-starts sampling after the delay (ms), so a warm compilation cache keeps the start-up out of
-the profile.
+the wall time of the first chunk (compilation, or a cache read) and the median of the
+others. ``perf record -D`` starts sampling after the delay (ms), so a warm compilation cache
+keeps the start-up out of the profile.
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ from __future__ import annotations
 # isort: off
 import tacmc
 import argparse
-import statistics
 
 from tacmc.api import compose
 from tacmc.mc import engine
@@ -35,10 +34,9 @@ def main(argv=None):
     _, study = compose(["model=rigid", f"chain.duration_s={a.duration}", "filter.chunk_s=10",
                         *a.override])
     r = engine.run(study, a.n, seed=1, progress=False, histories=False)
-    later = r["chunk_wall_s"][1:] or r["chunk_wall_s"]
     print(f"{a.n} realisations × {a.duration:g} s on {r['devices']} device(s): set-up "
           f"{r['setup_s']:.2f} s, first chunk {r['first_chunk_s']:.2f} s, then "
-          f"{statistics.median(later):.3f} s per 10 s chunk (median of {len(later)})")
+          f"{engine.typical_chunk_s(r):.3f} s per 10 s chunk (median of the others)")
 
 
 if __name__ == "__main__":

@@ -28,7 +28,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-
 # π/2 in three parts of 33, 32 and 53 significant bits: k·C1 and k·C2 are exact for
 # |k| < 2²⁰, so the reduced argument r = x − k·π/2 is accurate to an ulp of r for
 # |x| < 2²⁰·π/2 ≈ 1.6e6 rad (a sway phase reaches that after days); beyond, k·C1 rounds
@@ -76,14 +75,10 @@ def _sincos_loop(x):
     return s, c
 
 
-def _sincos_plain(x):
-    return polynomial_sincos(x)
-
-
 @jax.custom_jvp
 def sincos(x):
     """(sin x, cos x) of an array x (rad), each evaluated once per element."""
-    return jax.lax.platform_dependent(x, cpu=_sincos_loop, default=_sincos_plain)
+    return jax.lax.platform_dependent(x, cpu=_sincos_loop, default=polynomial_sincos)
 
 
 @sincos.defjvp

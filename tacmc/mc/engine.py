@@ -380,6 +380,14 @@ def device_programs(eng: Engine, n_store: int, n_work: int = 1):
     return init_all, chunk
 
 
+def typical_chunk_s(result: dict, key: str = "chunk_wall_s") -> float:
+    """Median seconds of the chunks after the first (whose time holds its compilation or
+    cache read) of a :func:`run` result; ``key`` ``chunk_wall_s`` or ``chunk_cpu_s``. With a
+    single chunk, that chunk's."""
+    times = result[key]
+    return float(np.median(times[1:] if len(times) > 1 else times))
+
+
 def run(study: Study, n_realisations: int, seed: int = 0, progress: bool | str = True,
         histories: bool = True, work: int = WORK_BLOCKS) -> dict:
     """Run a study; return NumPy arrays: t_s (T_s,), err/sigma (N, T_s, n), nees (N, T_s),
@@ -444,7 +452,6 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool | str =
     summary = None if histories else results.StreamingSummary(
         n_realisations, quantities, eng.layout.n,
         converged_threshold(quantities, fc.converged_arcmin))
-    compile_s = None
     chunk_wall, chunk_cpu = [], []  # per chunk: wall and process CPU seconds
     # simulated seconds, with the rate of realisation-steps (IMU steps × realisations) per
     # wall second; tqdm is silent when stderr is not a terminal (disable=None)
@@ -473,15 +480,13 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool | str =
         dt_chunk = time.perf_counter() - t0
         chunk_wall.append(dt_chunk)
         chunk_cpu.append(time.process_time() - c0)
-        if compile_s is None:
-            compile_s = dt_chunk
         bar.set_postfix_str(f"{steps_per_chunk / dt_chunk / 1e6:.2f} M realisation-steps/s"
                             + (" (incl. compile)" if k == 0 else ""), refresh=False)
         bar.update(chunk_epochs * eng.dt)
     bar.close()
     wall = time.perf_counter() - t_start
     common = {"realisation": idx, "quantities": quantities, "dof": eng.layout.n,
-              "wall_s": wall, "first_chunk_s": compile_s, "n_blocks": len(ids_np),
+              "wall_s": wall, "first_chunk_s": chunk_wall[0], "n_blocks": len(ids_np),
               "setup_s": setup_s, "chunk_wall_s": chunk_wall, "chunk_cpu_s": chunk_cpu,
               "work_blocks": n_work,
               "devices": ndev,
