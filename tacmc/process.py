@@ -91,7 +91,10 @@ def setup_process(host_devices: int | None = None, cache: bool = True) -> dict:
     * A persistent compilation cache per machine (``~/.cache/tacmc/jax/<host>-<cpu hash>``,
       thresholds 0 so small programs are cached too; a CPU cache is never shared between
       machines); ``TACMC_COMPILATION_CACHE=0`` turns it off, any other value is the
-      directory. A cache folder that cannot be written is left out, said in one line.
+      directory. A cache folder that cannot be written is left out, said in one line. Its
+      entries are keyed without the host device, so each program is compiled once for all
+      the devices the host is split into (:func:`_one_key_for_all_devices`; without the
+      cache every device compiles its own).
 
     Idempotent; returns what it did (also :func:`state`). A malformed ``TACMC_*`` variable
     raises :class:`tacmc.schema.ConfigError` naming it."""
@@ -113,6 +116,7 @@ def setup_process(host_devices: int | None = None, cache: bool = True) -> dict:
         _jax.config.update("jax_compilation_cache_dir", cache_dir)
         _jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
         _jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    shared = bool(cache_dir) and _jax.default_backend() == "cpu" and _one_key_for_all_devices()
     applied = True
     if host_devices > 1 and _jax.default_backend() == "cpu":
         have = _jax.local_device_count()
@@ -122,10 +126,41 @@ def setup_process(host_devices: int | None = None, cache: bool = True) -> dict:
                           f"split into {host_devices} devices; running on {have} "
                           "(call it before any JAX computation)", stacklevel=2)
     PROCESS = {"host_devices": host_devices, "xla_flags": flags, "applied": applied,
-               "compilation_cache": cache_dir}
+               "compilation_cache": cache_dir, "one_compilation_for_all_devices": shared}
     return PROCESS
 
 
+def _one_key_for_all_devices() -> bool:
+    """Key the persistent compilation cache without the device a program is assigned to,
+    so that a program compiled for one host CPU device is loaded, not compiled again, for
+    the others. True if done (or done before).
+
+    The engine runs the same single-device program on every device the host is split into;
+    JAX's cache key holds the device assignment, so each device compiled its own copy —
+    the same machine code, twice the compilation (the default study's two programs: ≈ 40 s
+    cold on 2 cores, half of it for the second device). JAX keys GPU programs without it
+    (one binary serves every GPU; the assignment is applied when the executable is loaded);
+    this applies the same rule to the host CPU, whose devices are one machine. The first
+    device compiles and writes the entry, the next read it and load it with their own
+    assignment. Results are the same bits (same code; ``tests/mc/test_compile_once.py``).
+    Reaches into ``jax._src.cache_key`` (jax is pinned); if that function is not there, the
+    cache keeps one entry per device and nothing else changes."""
+    try:
+        from jax._src import cache_key
+    except ImportError:  # pragma: no cover - a jax without this module
+        return False
+    original = getattr(cache_key, "_hash_serialized_compile_options", None)
+    if original is None:  # pragma: no cover - a jax that renamed it
+        return False
+    if getattr(original, "_tacmc_device_free", False):
+        return True
+
+    def device_free(hash_obj, compile_options_obj, strip_device_assignment=False):
+        return original(hash_obj, compile_options_obj, strip_device_assignment=True)
+
+    device_free._tacmc_device_free = True
+    cache_key._hash_serialized_compile_options = device_free
+    return True
 
 
 def state() -> dict | None:
