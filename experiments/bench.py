@@ -16,9 +16,9 @@ Cases (every timed case runs in its own spawned Python process, so that its peak
   the delay line), and the whole study through ``engine.run(histories=False)``. Stage
   figures are differences: strapdowns = chain − (truth + sensors), filter = study − chain.
   Compile time is separate: the stage programs are compiled ahead of time
-  (``lower().compile()``, timed); for the study, ``engine.run`` reports no per-chunk times,
-  so the time of each chunk is taken from its progress line (a timestamped stderr) and the
-  compile time is the first chunk less the median of the others.
+  (``lower().compile()``, timed); for the study, the time of each chunk is the one
+  ``engine.run`` returns (``chunk_wall_s``), and the compile time is the first chunk less
+  the median of the others.
 * **peer** — an independent hand-written implementation of the same chain (one Numba
   kernel, ``numba_chain.py``), given by ``--peer PATH`` or the environment variable
   ``TACMC_PEER`` (skipped, saying so, when neither is; it needs ``numba``: ``pip install -e
