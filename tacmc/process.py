@@ -5,11 +5,28 @@ Set by the entry points (``python -m tacmc``, its job processes, :func:`tacmc.ru
 """
 
 import os as _os
+import threading as _threading
 
 import jax as _jax
 
 # what setup_process did in this process (None: not called)
 PROCESS: dict | None = None
+
+# set when the command was asked to stop (Ctrl-C): the engine stops at its next chunk
+_STOP = _threading.Event()
+
+
+def request_stop() -> None:
+    """Ask a running :func:`tacmc.mc.engine.run` to stop: it raises ``KeyboardInterrupt``
+    before its next chunk. The command line's Ctrl-C handler calls it, so that an interrupt
+    Python drops (one landing in a garbage-collection callback or a finaliser is reported
+    as "Exception ignored" and not raised) still ends the run, one chunk later at most."""
+    _STOP.set()
+
+
+def stop_requested() -> bool:
+    """Whether :func:`request_stop` was called in this process."""
+    return _STOP.is_set()
 
 
 def _host_cpus() -> int:

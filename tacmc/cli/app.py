@@ -37,6 +37,7 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from tacmc import process
 from tacmc.mc.study import resolved, validate_study
 from tacmc.schema import AppConfig, ConfigError, McConfig, Study, resolve_file
 
@@ -974,7 +975,17 @@ def _interrupt(signum, frame):
     command end as interrupted all the same."""
     global INTERRUPTED
     INTERRUPTED = True
+    process.request_stop()  # the engine stops at its next chunk if this one is dropped
     raise KeyboardInterrupt
+
+
+def _unraisable(hook_args):
+    """``sys.unraisablehook`` of the command: a Ctrl-C raised where Python cannot raise it
+    (a garbage-collection callback, a finaliser) is dropped silently — the engine stops at
+    its next chunk instead (:func:`_interrupt`); anything else is reported as usual."""
+    if INTERRUPTED and issubclass(hook_args.exc_type, KeyboardInterrupt):
+        return
+    sys.__unraisablehook__(hook_args)
 
 
 class Terminated(BaseException):
@@ -1030,6 +1041,7 @@ def entry(argv: list | None = None) -> None:
         for sig in (signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, _terminated)
         signal.signal(signal.SIGINT, _interrupt)
+        sys.unraisablehook = _unraisable
         interrupted = ("tacmc: interrupted: complete cells are kept (each with its "
                        "manifest.json); the cell that was running wrote no partial table; run "
                        "the same command again to finish")

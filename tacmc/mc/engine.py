@@ -31,7 +31,7 @@ import jax.scipy.linalg
 import numpy as np
 from tqdm.auto import tqdm
 
-from tacmc import chain, filters, matching, results
+from tacmc import chain, filters, matching, process, results
 from tacmc.filters import base, error_model, kalman, linalg, tuning
 from tacmc.frames import earth
 from tacmc.frames.rotation import (
@@ -462,6 +462,8 @@ def run(study: Study, n_realisations: int, seed: int = 0, progress: bool | str =
                           "{postfix}", dynamic_ncols=True)
     setup_s = time.perf_counter() - t_start  # programs traced, carries initialised
     for k in range(n_chunks):
+        if process.stop_requested():  # a Ctrl-C that Python dropped (tacmc.process)
+            raise KeyboardInterrupt
         t0, c0 = time.perf_counter(), time.process_time()
         j0 = jnp.asarray(k * chunk_epochs, dtype=jnp.int64)
         # ends a run the CPU runtime froze (a GPU computes while the host waits idle: no watch)

@@ -299,3 +299,38 @@ def test_sigterm_says_what_was_kept_and_how_to_resume(tmp_path):
     assert again.returncode == 0, again.stderr[-2000:]
     assert results.is_complete(sweep / "1")
     assert (sweep / "0" / results.MANIFEST_FILE).stat().st_mtime_ns == kept
+
+
+def test_a_dropped_ctrl_c_still_stops_the_run_at_the_next_chunk(monkeypatch):
+    """A Ctrl-C that lands in a garbage-collection callback is dropped by Python ("Exception
+    ignored"); the handler's stop request ends the engine's run before its next chunk, and
+    the command's unraisable hook keeps the dropped one off stderr (nothing else)."""
+    import types
+
+    from tacmc import process
+    from tacmc.cli import app
+    from tacmc.mc import engine
+    from tacmc.schema import ChainConfig, FilterConfig, Study
+
+    monkeypatch.setattr(app, "INTERRUPTED", False)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            app._interrupt(2, None)  # the handler: flag, stop request, raise
+        assert app.INTERRUPTED and process.stop_requested()
+        with pytest.raises(KeyboardInterrupt):  # as if the raise above had been dropped
+            engine.run(Study(ChainConfig(duration_s=2.0), FilterConfig(chunk_s=1.0)), 16,
+                       progress=False)
+    finally:
+        process._STOP.clear()
+
+    def args(exc):
+        return types.SimpleNamespace(exc_type=type(exc), exc_value=exc, exc_traceback=None,
+                                     err_msg=None, object=None)
+
+    reported = []
+    monkeypatch.setattr(sys, "__unraisablehook__", reported.append)  # Python's reporter
+    monkeypatch.setattr(app, "INTERRUPTED", True)
+    app._unraisable(args(KeyboardInterrupt()))
+    assert reported == []
+    app._unraisable(other := args(ValueError("not a Ctrl-C")))
+    assert reported == [other]
