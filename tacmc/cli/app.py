@@ -340,7 +340,7 @@ def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None,
 
     import numpy as np
 
-    from tacmc import process, report, results
+    from tacmc import report, results
     from tacmc.mc import engine
 
     inputs = input_digests(app) if inputs is None else inputs
@@ -376,6 +376,8 @@ def run(app: AppConfig, study: Study, out_dir: Path, swept: dict | None = None,
         "jax_env": {"xla_flags": os.environ.get("XLA_FLAGS", ""),
                     "compilation_cache": jax.config.jax_compilation_cache_dir,
                     "host_devices_applied": (process.state() or {}).get("applied"),
+                    "one_compilation_for_all_devices":
+                        (process.state() or {}).get("one_compilation_for_all_devices"),
                     "pid": os.getpid()}})
     results.write_run(out_dir, real_df, ts_df, prov)
     table = report.comparison_table(real_df, by=None)

@@ -97,6 +97,7 @@ def test_submitit_local_sweep_runs_each_cell_in_its_own_jax_process(local):
         assert prov["device_count"] == len(os.sched_getaffinity(0))
         assert env["host_devices_applied"] is True  # the split reached the job process
         assert env["compilation_cache"], "job process without the persistent compilation cache"
+        assert env["one_compilation_for_all_devices"] is True  # one compile for its devices
         pids.add(env["pid"])
     assert len(pids) == 2 and os.getpid() not in pids  # one process per job
     assert list((local["dir"] / ".submitit").rglob("*_log.out"))
