@@ -453,7 +453,7 @@ def _bad(msg: str):
 def main(cfg) -> None:
     import tacmc
 
-    if INTERRUPTED:  # a Ctrl-C that Hydra's code between two cells did not let through
+    if process.stop_requested():  # a Ctrl-C that Hydra's code between two cells did not let through
         raise KeyboardInterrupt
     tacmc.setup_process()  # no-op where the job's callback or the entry point did it
     logging.getLogger("jax").setLevel(logging.WARNING)  # not the TPU-probe chatter
@@ -967,17 +967,14 @@ def preflight(argv: list, warn=None) -> int:
     return len(cells)
 
 
-INTERRUPTED = False  # set by entry()'s SIGINT handler: the command was interrupted
-
-
 def _interrupt(signum, frame):
-    """SIGINT: remember it, then raise KeyboardInterrupt as Python's own handler does. A
-    Ctrl-C that lands in Hydra's code between two cells can be turned into another error
-    (a config-composition error) or lost there; the flag makes the next cell stop and the
-    command end as interrupted all the same."""
-    global INTERRUPTED
-    INTERRUPTED = True
-    process.request_stop()  # the engine stops at its next chunk if this one is dropped
+    """SIGINT: remember it (:func:`tacmc.process.request_stop`), then raise
+    KeyboardInterrupt as Python's own handler does. A Ctrl-C that lands in Hydra's code
+    between two cells can be turned into another error (a config-composition error) or lost
+    there, and one that lands in a garbage-collection callback or a finaliser is dropped by
+    Python: the request makes the engine stop before its next chunk, the next cell stop, and
+    the command end as interrupted all the same."""
+    process.request_stop()
     raise KeyboardInterrupt
 
 
@@ -985,7 +982,7 @@ def _unraisable(hook_args):
     """``sys.unraisablehook`` of the command: a Ctrl-C raised where Python cannot raise it
     (a garbage-collection callback, a finaliser) is dropped silently — the engine stops at
     its next chunk instead (:func:`_interrupt`); anything else is reported as usual."""
-    if INTERRUPTED and issubclass(hook_args.exc_type, KeyboardInterrupt):
+    if process.stop_requested() and issubclass(hook_args.exc_type, KeyboardInterrupt):
         return
     sys.__unraisablehook__(hook_args)
 
@@ -1049,7 +1046,7 @@ def entry(argv: list | None = None) -> None:
                        "the same command again to finish")
         try:
             main()
-            if INTERRUPTED:
+            if process.stop_requested():
                 print(interrupted, file=sys.stderr)
                 sys.exit(130)
         except Terminated as t:
@@ -1058,7 +1055,7 @@ def entry(argv: list | None = None) -> None:
                   "same command again to finish", file=sys.stderr)
             sys.exit(t.args[1])
         except Exception as e:  # noqa: BLE001
-            if INTERRUPTED:  # the Ctrl-C, wrapped by the code it landed in
+            if process.stop_requested():  # the Ctrl-C, wrapped by the code it landed in
                 print(interrupted, file=sys.stderr)
                 sys.exit(130)
             if full:

@@ -312,11 +312,11 @@ def test_a_dropped_ctrl_c_still_stops_the_run_at_the_next_chunk(monkeypatch):
     from tacmc.mc import engine
     from tacmc.schema import ChainConfig, FilterConfig, Study
 
-    monkeypatch.setattr(app, "INTERRUPTED", False)
+    assert not process.stop_requested()
     try:
         with pytest.raises(KeyboardInterrupt):
-            app._interrupt(2, None)  # the handler: flag, stop request, raise
-        assert app.INTERRUPTED and process.stop_requested()
+            app._interrupt(2, None)  # the handler: the stop request, then the raise
+        assert process.stop_requested()
         with pytest.raises(KeyboardInterrupt):  # as if the raise above had been dropped
             engine.run(Study(ChainConfig(duration_s=2.0), FilterConfig(chunk_s=1.0)), 16,
                        progress=False)
@@ -329,8 +329,11 @@ def test_a_dropped_ctrl_c_still_stops_the_run_at_the_next_chunk(monkeypatch):
 
     reported = []
     monkeypatch.setattr(sys, "__unraisablehook__", reported.append)  # Python's reporter
-    monkeypatch.setattr(app, "INTERRUPTED", True)
-    app._unraisable(args(KeyboardInterrupt()))
-    assert reported == []
-    app._unraisable(other := args(ValueError("not a Ctrl-C")))
-    assert reported == [other]
+    process.request_stop()
+    try:
+        app._unraisable(args(KeyboardInterrupt()))
+        assert reported == []
+        app._unraisable(other := args(ValueError("not a Ctrl-C")))
+        assert reported == [other]
+    finally:
+        process._STOP.clear()
