@@ -253,19 +253,11 @@ def worker_study(a: dict) -> dict:
     runs = []
     for _ in range(a["repeats"]):
         r = engine.run(study, a["n"], seed=a.get("seed", 0), progress=True, histories=False)
-        chunks, chunks_cpu = r["chunk_wall_s"], r["chunk_cpu_s"]
-        rest = chunks[1:]
-        # compile ≈ the set-up (tracing, the initialisation program) + the first chunk − a
-        # typical later chunk; the run is every chunk at that typical time (needs ≥ 2 chunks)
-        typical, typical_cpu = (engine.typical_chunk_s(r), engine.typical_chunk_s(
-            r, "chunk_cpu_s")) if rest else (float("nan"), float("nan"))
         runs.append({"wall_s": r["wall_s"], "first_chunk_s": r["first_chunk_s"],
                      **_final_rms_arcmin(r),
-                     "setup_s": r["setup_s"], "chunk_s_wall": chunks,
-                     "compile_s": r["setup_s"] + chunks[0] - typical,
-                     "run_s": sum(rest) + typical,
-                     "chunk_cpu_s": chunks_cpu,
-                     "run_cpu_s": sum(chunks_cpu[1:]) + typical_cpu,
+                     "setup_s": r["setup_s"], "chunk_s_wall": r["chunk_wall_s"],
+                     "chunk_cpu_s": r["chunk_cpu_s"],
+                     **engine.split_timings(r),  # compile_s, run_s, run_cpu_s
                      "diverged": int(r["diverged"].sum()), "devices": r["devices"],
                      "n_blocks": r["n_blocks"]})
     return {"runs": runs, "run_s": statistics.median(x["run_s"] for x in runs),

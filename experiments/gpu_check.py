@@ -17,7 +17,7 @@ imports none of Hydra's packages. Three steps, each printed as it ends and writt
    chunk, realisation-steps per second, memory, and the time the full duration would take.
 3. **B1 at full size.** N × ``--duration`` s (600 s: the study), run only if the pilot's
    projection fits in ``--budget`` seconds; wall time excluding compilation (the first
-   chunk's compilation taken out as in the pilot), final μ RMS.
+   chunk's compilation taken out as in the pilot), final μ and θ RMS.
 
 On the 2-core CPU the same command (``--n 1000 --duration 60``) is a smoke test of the
 script; its figures are not the GPU's.
@@ -39,7 +39,9 @@ import numpy as np
 
 from tacmc.mc import engine
 from tacmc.schema import ChainConfig, FilterConfig, Study
-from tacmc.units import ARCMIN
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import bench  # noqa: E402  (the bench's final-RMS figures)
 # isort: on
 
 REFERENCE = r"""
@@ -86,24 +88,18 @@ def compare(n: int, duration_s: float, tol: float) -> dict:
 
 
 def timed(n: int, duration_s: float, chunk_s: float) -> dict:
-    """One B1 run without histories: its timings and final μ RMS."""
+    """One B1 run without histories: its timings (``engine.split_timings``) and final μ, θ
+    RMS (the bench's figures)."""
     st = study(duration_s, chunk_s)
     r = engine.run(st, n, seed=0, progress=False, histories=False)
-    times = r["chunk_wall_s"]
     steady = engine.typical_chunk_s(r)
-    out = {"n": n, "duration_s": duration_s, "chunk_s": chunk_s, "chunks": len(times),
-           "setup_s": r["setup_s"], "first_chunk_s": times[0], "steady_chunk_s": steady,
-           # the first chunk less a steady one: its compilation (or cache read)
-           "compile_s": max(times[0] - steady, 0.0) if len(times) > 1 else None,
-           "run_excl_compile_s": (sum(times[1:]) + steady) if len(times) > 1 else times[0],
-           "realisation_steps_per_s": n * chunk_s * st.chain.sensors.imu_rate_hz / steady,
-           "devices": r["devices"], "wall_s": r["wall_s"],
-           "diverged": int(np.sum(r["diverged"]))}
-    q = list(r["quantities"])
-    ok = ~np.asarray(r["diverged"])
-    final = np.sqrt(np.mean(r["summary"]["final_error"][ok] ** 2, axis=0))
-    out["final_mu_rms_arcmin"] = [float(final[q.index(f"mu_{a}")] / ARCMIN) for a in "xyz"]
-    return out
+    return {"n": n, "duration_s": duration_s, "chunk_s": chunk_s,
+            "chunks": len(r["chunk_wall_s"]), "setup_s": r["setup_s"],
+            "first_chunk_s": r["first_chunk_s"], "steady_chunk_s": steady,
+            **engine.split_timings(r),  # compile_s, run_s (excl. compilation), run_cpu_s
+            "realisation_steps_per_s": n * chunk_s * st.chain.sensors.imu_rate_hz / steady,
+            "devices": r["devices"], "wall_s": r["wall_s"],
+            "diverged": int(np.sum(r["diverged"])), **bench._final_rms_arcmin(r)}
 
 
 def memory() -> dict:

@@ -388,6 +388,19 @@ def typical_chunk_s(result: dict, key: str = "chunk_wall_s") -> float:
     return float(np.median(times[1:] if len(times) > 1 else times))
 
 
+def split_timings(result: dict) -> dict:
+    """Compilation and run of a :func:`run` result (s): ``compile_s`` = the set-up (tracing,
+    the initialisation program) + the first chunk − a typical later chunk; ``run_s`` /
+    ``run_cpu_s`` = every chunk at that typical time, wall / process CPU. NaN with a single
+    chunk (no later chunk to tell the compilation from the run)."""
+    wall, cpu = result["chunk_wall_s"], result["chunk_cpu_s"]
+    if len(wall) < 2:
+        return {"compile_s": float("nan"), "run_s": float("nan"), "run_cpu_s": float("nan")}
+    typical, typical_cpu = typical_chunk_s(result), typical_chunk_s(result, "chunk_cpu_s")
+    return {"compile_s": result["setup_s"] + wall[0] - typical,
+            "run_s": sum(wall[1:]) + typical, "run_cpu_s": sum(cpu[1:]) + typical_cpu}
+
+
 def run(study: Study, n_realisations: int, seed: int = 0, progress: bool | str = True,
         histories: bool = True, work: int = WORK_BLOCKS) -> dict:
     """Run a study; return NumPy arrays: t_s (T_s,), err/sigma (N, T_s, n), nees (N, T_s),
