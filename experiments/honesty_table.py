@@ -2,6 +2,7 @@
 
     python experiments/honesty_table.py [--n 256] [--model honest|rigid|...]
         [--out experiments_out/honesty] [--doc docs/results/honesty.md] [--skip-run]
+        [--schemes vel_sf,rate_sf]
 
 Runs the paper's §7 case (moored, 600 s, physical tuning, the filter model ``--model``:
 default ``honest``, the command line's default; ``rigid`` is the paper's 15 states) through the
@@ -11,6 +12,11 @@ nnkf × vel_rate (the only scheme with shipped weights), then writes
 (the rule printed under the table), the final RMS/σ range of each of the μ, θ, φ groups,
 the share of stored times from 20 s on at which the mean NEES lies inside / above its
 χ² 95 % band, and the final mean NEES over its degrees of freedom.
+
+``--schemes S,…``: run only those schemes' cells (into ``--out``/cells-S…) and replace their
+rows in the existing ``--doc``, keeping the others, with a note under the table naming the
+command; for a change that touches only those cells (the others' results are then the same
+bits).
 """
 
 from __future__ import annotations
@@ -25,11 +31,12 @@ from tacmc.report import honesty
 
 SCHEMES = "vel,vel_rate,vel_att,vel_rate_att,vel_sf,rate_sf"
 MODELS = {"rigid": ": the paper's 15 states, rigid lever arm, nominal rate row",
-          "honest": (", chosen per cell: the slave's biases as states unless the scheme has "
-                     "a specific-force row, the integrated model where it has a velocity row, "
+          "honest": (", chosen per cell: the slave's biases as states, and the master's "
+                     "specific-force error where the scheme has a specific-force row, the "
+                     "integrated model where it has a velocity or a specific-force row, "
                      "the increment rate row with the master's gyro bias where it has velocity "
                      "and rate rows and no attitude row and the filter carries the "
-                     "cross-covariance (kf, fmkf); 15–24 states")}
+                     "cross-covariance (kf, fmkf); 21–24 states")}
 
 
 def sweep(out: Path, n: int, extra: list) -> None:
@@ -64,6 +71,32 @@ def table(paths) -> str:
     return "\n".join(rows)
 
 
+def merge_rows(old_table: str, new_table: str) -> str:
+    """``old_table`` with the rows of ``new_table`` (keyed by filter and matching) in place of
+    its own; raises ValueError for a row it lacks."""
+    def key(line):
+        return tuple(c.strip() for c in line.strip().strip("|").split("|")[:2])
+
+    new = {key(line): line for line in new_table.splitlines()[2:]}
+    old = old_table.splitlines()
+    missing = set(new) - {key(line) for line in old[2:]}
+    if missing:
+        raise ValueError(f"rows not in the table: {sorted(missing)}")
+    return "\n".join(old[:2] + [new.get(key(line), line) for line in old[2:]])
+
+
+def document(n: int, model: str, table_md: str, note: str = "") -> str:
+    return "\n".join([
+        "# Is the filter honest? Every filter × matching cell of the paper's case", "",
+        f"{n} realisations per cell, the paper's §7 case (moored, 600 s, physical "
+        f"tuning, filter model `model={model}`{MODELS.get(model, '')}). "
+        "RMS/σ: final ensemble RMS error over the RMS of the filter's own σ, the range over "
+        "the group's three axes. NEES inside / above: share of the stored times from 20 s "
+        "on at which the mean NEES lies inside / above its χ² 95 % band. Made by "
+        f"`python experiments/honesty_table.py --n {n} --model {model}`.", "",
+        table_md, "", *([note, ""] if note else []), "Rule: " + honesty.VERDICT_RULE, ""])
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=256)
@@ -71,23 +104,30 @@ def main(argv=None) -> int:
     ap.add_argument("--doc", default="docs/results/honesty.md")
     ap.add_argument("--model", default="honest", help="the model group (conf/model)")
     ap.add_argument("--skip-run", action="store_true", help="only rebuild the table")
+    ap.add_argument("--schemes", help="re-run only these schemes and replace their rows")
     a = ap.parse_args(argv)
-    out = Path(a.out)
+    out, doc = Path(a.out), Path(a.doc)
+    if a.schemes:
+        cells = out / ("cells-" + a.schemes.replace(",", "-"))
+        if not a.skip_run:
+            sweep(cells, a.n, ["filter=kf,fmkf,ukf,ssukf", f"matching={a.schemes}",
+                               f"model={a.model}"])
+        old = "\n".join(line for line in doc.read_text().splitlines()
+                        if line.startswith("|"))
+        cmd = (f"python experiments/honesty_table.py --n {a.n} --model {a.model} "
+               f"--schemes {a.schemes}")
+        note = (f"The {', '.join(a.schemes.split(','))} rows were re-run by `{cmd}` after a "
+                "change to their rows only; the other cells' results are the same bits.")
+        doc.write_text(document(a.n, a.model, merge_rows(old, table([cells])), note))
+        print(doc)
+        return 0
     if not a.skip_run:
         sweep(out / "family", a.n, ["filter=kf,fmkf,ukf,ssukf", f"matching={SCHEMES}",
                                     f"model={a.model}"])
         if a.model == "rigid":  # the only model with shipped weights
             sweep(out / "nnkf", a.n, ["filter=nnkf", "matching=vel_rate", "model=rigid"])
-    md = ["# Is the filter honest? Every filter × matching cell of the paper's case", "",
-          f"{a.n} realisations per cell, the paper's §7 case (moored, 600 s, physical "
-          f"tuning, filter model `model={a.model}`{MODELS.get(a.model, '')}). "
-          "RMS/σ: final ensemble RMS error over the RMS of the filter's own σ, the range over "
-          "the group's three axes. NEES inside / above: share of the stored times from 20 s "
-          "on at which the mean NEES lies inside / above its χ² 95 % band. Made by "
-          f"`python experiments/honesty_table.py --n {a.n} --model {a.model}`.", "",
-          table([out]), "", "Rule: " + honesty.VERDICT_RULE, ""]
-    Path(a.doc).write_text("\n".join(md))
-    print(a.doc)
+    doc.write_text(document(a.n, a.model, table([out])))
+    print(doc)
     return 0
 
 

@@ -141,8 +141,8 @@ class FilterConfig:
     # rigid | integrated (flexure-induced lever arm in the velocity row) | auto (integrated
     # where the scheme has a velocity row, else rigid)
     model: str = "rigid"
-    # add slave gyro and accelerometer biases (21 states); auto: true unless the scheme has a
-    # specific-force row (tacmc.mc.study.resolved)
+    # add slave gyro and accelerometer biases (21 states); auto: true, and where the scheme
+    # has a specific-force row the master's specific-force error too (tacmc.mc.study.resolved)
     bias_states: Any = False
     lever_arm_states: bool = False  # add the lever-arm error δr (3, master axes, m)
     # add the master-data latency (1, s): the filter reads its slave data Δ̂ late and
@@ -151,6 +151,9 @@ class FilterConfig:
     # add the master's gyro bias (3, master axes, rad/s): the rate row's reference drifts with
     # it (the increment row pins the slave's attitude to the master's to arcseconds)
     master_bias_states: bool = False
+    # add the master's specific-force error (3, master axes, m/s²): the specific-force row's
+    # reference carries its accelerometers' bias, scale factor and misalignment
+    master_accel_bias_states: bool = False
     feedback: str = "closed"  # closed (δv, φ fed back into the slave INS) | open
     tuning: str = "physical"  # physical | paper
     # carry the cross-covariance of the state noise with the rate / specific-force

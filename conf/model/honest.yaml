@@ -1,9 +1,10 @@
 # @package filter
 # the default: the most honest set-up the matching scheme and the filter allow
 # (docs/filter.md, "How honest is each set-up"), chosen per cell by tacmc.mc.study.resolved:
-# bias_states=auto: the slave's gyro and accelerometer biases as states unless the scheme
-# has a specific-force row; model=auto: the integrated flexure + lever-arm model where the
-# scheme has a velocity row, else rigid; rate_h=auto: the rate row in increment form with
+# bias_states=auto: the slave's gyro and accelerometer biases as states, and where the
+# scheme has a specific-force row the master's specific-force error too; model=auto: the
+# integrated flexure + lever-arm model where the scheme has a velocity or a specific-force
+# row, else rigid; rate_h=auto: the rate row in increment form with
 # the master's gyro bias as states where the scheme has a rate and a velocity row and no
 # attitude row and the filter carries the noise cross-covariance (kf, fmkf), else the nominal row. With the
 # paper's vel_rate and the KF: 24 states (= model=integrated_bias_master). The paper's own

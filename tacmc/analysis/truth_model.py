@@ -231,6 +231,7 @@ def _check(study: Study):
     checks = [(f.rate_h == "increment", "filter.rate_h='increment'", "nominal or paper"),
               (f.delay_state, "filter.delay_state=true", "false"),
               (f.master_bias_states, "filter.master_bias_states=true", "false"),
+              (f.master_accel_bias_states, "filter.master_accel_bias_states=true", "false"),
               (f.misalignment != "small", f"filter.misalignment={f.misalignment!r}", "small"),
               (cfg.master.type != "strapdown", f"chain.master.type={cfg.master.type!r}",
                "strapdown"),
@@ -458,11 +459,11 @@ def filter_epoch(su: Setup, k: Kin, prm: Params) -> FilterEpoch:
         chan = matching.CHANNELS[name]
         rows = chan.measure(ctx)
         hs.append(rows.h)
-        rs.append(rows.r)
+        rs.append(rows.r if rows.r.ndim == 2 else jnp.diag(rows.r))
         if su.with_cross:
             cs.append(chan.noise_cross(ctx) if chan.noise_cross is not None
                       else jnp.zeros((lay.n, 3)))
-    return FilterEpoch(phi, qd, jnp.concatenate(hs), jnp.diag(jnp.concatenate(rs)),
+    return FilterEpoch(phi, qd, jnp.concatenate(hs), jax.scipy.linalg.block_diag(*rs),
                        jnp.concatenate(cs, axis=1) if su.with_cross else None)
 
 

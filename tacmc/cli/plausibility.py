@@ -124,27 +124,29 @@ def check(app) -> list:
             "max_delay_s a little above chain.errors.delay_s + 4σ jitter, well below the "
             "duration")
 
-    # the specific-force row measures ∇ directly, and the lever-arm accelerations it leaves
-    # out vary with the flexure's correlation time while R takes them as white noise: with
-    # bias states the filter then takes ∇ as known 25–75× better than it is (NEES ~10⁴ in the
-    # paper's case, docs/filter.md); without them the fixed bias sits in z_f, counted as
-    # white noise too (NEES 7.6× its dof, and 10× with μ and flexure of 1–4′: it is not the
-    # first-order misalignment)
+    # the specific-force row measures the slave's accelerometer bias against the master's
+    # specific-force error, and the flexure-induced arm's acceleration: consistent with all
+    # three in the model (the default, model=honest), not with any left out (measured, KF,
+    # the paper's case, 256 × 600 s, docs/filter.md "Specific-force row")
     if "specific_force" in _scheme_channels(f):
-        if f.bias_states:
+        missing = []
+        if f.model != "integrated":
+            missing.append("filter.model=integrated (the flexure-induced lever arm's "
+                           "acceleration: with the rigid model and the bias states the final "
+                           "NEES is 491× its dof for vel_sf)")
+        if not f.bias_states:
+            missing.append("filter.bias_states=true (the slave's fixed accelerometer bias "
+                           "then sits in z_f as white noise: final NEES 9.3× its dof, φ RMS/σ "
+                           "1.8–3.2 for vel_sf)")
+        elif not f.master_accel_bias_states:
+            missing.append("filter.master_accel_bias_states=true (the master's specific-force "
+                           "error is in the reference: ∇_z RMS/σ 2.8, final NEES 1.6× its dof "
+                           "for vel_sf)")
+        if missing:
             warnings.append(
-                f"filter.matching={f.matching!r} with filter.bias_states=true: the "
-                "specific-force row with accelerometer-bias states is grossly inconsistent in "
-                "the paper's case (mean NEES ~10⁴, ∇ RMS/σ 25–75; docs/filter.md): do not "
-                "trust its σ; velocity or velocity + rate matching estimate the biases "
-                "consistently")
-        else:
-            warnings.append(
-                f"filter.matching={f.matching!r}: the specific-force row is inconsistent in "
-                "the paper's case (final NEES 7.6× its dof, φ RMS/σ 2.3–3.3, and no better at "
-                "small misalignment: the fixed accelerometer bias and the flexure lever-arm "
-                "acceleration in z_f are counted as white noise; docs/filter.md): do not trust "
-                "its σ; velocity or velocity + rate matching are consistent")
+                f"filter.matching={f.matching!r}: the specific-force row is consistent only "
+                "with the model of model=honest; this set-up lacks " + "; ".join(missing)
+                + ": do not trust its σ")
 
     m = ch.motion
     if ch.motion.sway == "sinusoid" and max(abs(float(a)) for a in m.sway_amp_deg) > WARN_SWAY_DEG:

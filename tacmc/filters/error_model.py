@@ -2,7 +2,8 @@
 
 State (rad, m/s, SI), in this order; optional blocks by config:
 
-    X = [δv (3), φ (3), μ (3), θ (3), θ̇ (3) | ε (3), ∇ (3) | δr (3) | δΔ (1) | ε_m (3)]
+    X = [δv (3), φ (3), μ (3), θ (3), θ̇ (3) | ε (3), ∇ (3) | δr (3) | δΔ (1) | ε_m (3)
+         | ∇_m (3)]
 
 * δv = v̂_s − v_s: slave INS velocity error, ENU (m/s);
 * φ: slave INS attitude error, ENU, Ĉ_s^n = (I − [φ×]) C_s^n (docs/conventions.md §3);
@@ -16,13 +17,19 @@ State (rad, m/s, SI), in this order; optional blocks by config:
   residual stays small (fed back into Δ̂ like φ into the attitude);
 * ε_m (optional ``master_bias_states``): the master's gyro bias (rad/s, master body axes),
   a random constant, seen by the rate row only (its attitude drifts by −Ĉ_m^n ε_m against
-  the slave's).
+  the slave's);
+* ∇_m (optional ``master_accel_bias_states``): the master's specific-force error (m/s²,
+  master body axes), its accelerometers' bias and bias instability plus their scale factor
+  and misalignment times its specific force, (A − I) f^m + b (:mod:`tacmc.sensors.imu`),
+  seen by the specific-force row only (−C_m^{s0} ∇_m); on a ship f^m ≈ g up, so a random
+  constant up to the bias instability's wander, which drives it (Q_d = 2σ²/τ T per axis).
+  The master's navigation output is aided, so the velocity row does not see it.
 
 Continuous dynamics (Ĉ = Ĉ_s^n, f^n the slave specific force in ENU):
 
     δv̇ = [f^n×] φ + Ĉ ∇ + Ĉ w_a          φ̇ = −[ω_in^n×] φ − Ĉ ε − Ĉ w_g
     μ̇ = 0        θ̈ = −β² θ − 2β θ̇ + η    ε̇ = 0        ∇̇ = 0        δṙ = 0    δΔ̇ = 0
-    ε̇_m = 0
+    ε̇_m = 0      ∇̇_m = w_m
 
 (Coriolis and transport terms of δv and the earth-rate part of δω_in are O(Ω) and are
 dropped, as in the paper's model.) Discretisation over a filter interval T:
@@ -45,6 +52,7 @@ BIAS_GROUPS = ("eps", "nabla")
 LEVER_ARM_GROUP = "dr"  # lever-arm error, master axes (m)
 DELAY_GROUP = "delay"  # residual master-data latency (s), one state
 MASTER_BIAS_GROUP = "eps_m"  # the master's gyro bias, master body axes (rad/s)
+MASTER_ACCEL_GROUP = "nabla_m"  # the master's specific-force error, master body axes (m/s²)
 SIZES = {DELAY_GROUP: 1}  # every other group has 3 states
 
 
@@ -65,16 +73,18 @@ class Layout(NamedTuple):
 
 
 def layout(bias_states: bool, lever_arm_states: bool = False, delay_state: bool = False,
-           master_bias_states: bool = False) -> Layout:
+           master_bias_states: bool = False, master_accel_bias_states: bool = False) -> Layout:
     return Layout(BASE_GROUPS + (BIAS_GROUPS if bias_states else ())
                   + ((LEVER_ARM_GROUP,) if lever_arm_states else ())
                   + ((DELAY_GROUP,) if delay_state else ())
-                  + ((MASTER_BIAS_GROUP,) if master_bias_states else ()))
+                  + ((MASTER_BIAS_GROUP,) if master_bias_states else ())
+                  + ((MASTER_ACCEL_GROUP,) if master_accel_bias_states else ()))
 
 
 def layout_of(f) -> Layout:
     """The layout a filter configuration (:class:`tacmc.schema.FilterConfig`) asks for."""
-    return layout(f.bias_states, f.lever_arm_states, f.delay_state, f.master_bias_states)
+    return layout(f.bias_states, f.lever_arm_states, f.delay_state, f.master_bias_states,
+                  f.master_accel_bias_states)
 
 
 class NoiseDensities(NamedTuple):
@@ -83,6 +93,7 @@ class NoiseDensities(NamedTuple):
     accel: Array  # (m/s²)²/Hz = (m/s)²/s on δv
     gyro: Array  # rad²/s on φ
     flexure: flexure.FlexureParams  # q = 4β³σ² on θ̈
+    master_accel: Array | None = None  # (m/s²)²/s on ∇_m (None: a random constant)
 
 
 def transition(lay: Layout, f_n, w_in_n, c_s_n, flex_disc: flexure.FlexureDiscrete, dt):
@@ -143,6 +154,9 @@ def process_noise(lay: Layout, q: NoiseDensities, c_s_n, flex_disc: flexure.Flex
     fq = flexure.process_noise(flex_disc)  # (3, 2, 2)
     qd = qd.at[th, th].set(jnp.diag(fq[:, 0, 0])).at[th, thd].set(jnp.diag(fq[:, 0, 1]))
     qd = qd.at[thd, th].set(jnp.diag(fq[:, 1, 0])).at[thd, thd].set(jnp.diag(fq[:, 1, 1]))
+    if lay.has(MASTER_ACCEL_GROUP) and q.master_accel is not None:
+        m = lay.sl(MASTER_ACCEL_GROUP)
+        qd = qd.at[m, m].set(jnp.diag(q.master_accel) * dt)
     return qd
 
 

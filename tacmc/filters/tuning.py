@@ -72,8 +72,9 @@ def _bias_p0(lay: Layout, spec: sensors.ImuSpec):
 
 def _extra_p0(lay: Layout, cfg, filt) -> list:
     """P₀ of the lever-arm error states (the survey σ, with a 1 cm floor), of the latency
-    residual (the configured latency and its jitter, with a 1 ms floor; Δ̂ starts at 0) and
-    of the master's gyro bias (its grade's bias and bias instability, 1e-4 °/h floor)."""
+    residual (the configured latency and its jitter, with a 1 ms floor; Δ̂ starts at 0), of
+    the master's gyro bias (its grade's bias and bias instability, 1e-4 °/h floor) and of its
+    specific-force error (:func:`master_accel_p0`)."""
     ec = cfg.errors
     out = []
     if lay.has("dr"):
@@ -81,24 +82,50 @@ def _extra_p0(lay: Layout, cfg, filt) -> list:
         out.append(var)
     if lay.has("delay"):
         out.append(np.array([ec.delay_s**2 + ec.delay_jitter_s**2 + 1e-3**2]))
+    m = sensors.preset(cfg.sensors.master_imu)
     if lay.has("eps_m"):
-        m = sensors.preset(cfg.sensors.master_imu)
         out.append(np.asarray(m.gyro_bias, dtype=float) ** 2
                    + np.asarray(m.gyro_bias_instability, dtype=float) ** 2
                    + (1e-4 * DEG_PER_H) ** 2)
+    if lay.has("nabla_m"):
+        out.append(master_accel_p0(m))
     return out
 
 
 def _gyro_matrix_var(spec: sensors.ImuSpec) -> Array:
     """(3, 3) variances of a grade's gyro scale factor (diagonal) and misalignment (off the
     diagonal, the six terms of :func:`tacmc.sensors.imu.draw_errors`)."""
-    sf = np.broadcast_to(np.asarray(spec.gyro_scale_factor, dtype=float), (3,))
-    mis = np.asarray(spec.gyro_misalignment, dtype=float)
+    return jnp.asarray(_matrix_var(spec.gyro_scale_factor, spec.gyro_misalignment))
+
+
+def _matrix_var(scale_factor, misalignment) -> np.ndarray:
+    """(3, 3) variances of the entries of I + diag(sf) + M − I (dimensionless²)."""
+    sf = np.broadcast_to(np.asarray(scale_factor, dtype=float), (3,))
+    mis = np.asarray(misalignment, dtype=float)
     six = np.repeat(mis, 2) if mis.shape == (3,) else np.broadcast_to(mis, (6,))
     v = np.diag(sf**2)
     for (i, j), m in zip(((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1)), six, strict=True):
         v[i, j] = m**2
-    return jnp.asarray(v)
+    return v
+
+
+def master_accel_p0(m: sensors.ImuSpec) -> np.ndarray:
+    """(3,) (m/s²)²: P₀ of the master's specific-force error ∇_m = (A − I) f^m + b at
+    f^m = g up (a ship's master, level to its sway): bias, bias instability, and scale factor
+    and misalignment times g; 1e-6 g floor."""
+    v = _matrix_var(m.accel_scale_factor, m.accel_misalignment)
+    return (np.asarray(m.accel_bias, dtype=float) ** 2
+            + np.asarray(m.accel_bias_instability, dtype=float) ** 2
+            + v @ np.array([0.0, 0.0, G**2]) + (1e-6 * G) ** 2)
+
+
+def master_accel_q(m: sensors.ImuSpec) -> np.ndarray:
+    """(3,) (m/s²)²/s: the driving density 2σ²/τ of the master's accelerometer bias
+    instability (0 for τ = ∞ or σ = 0)."""
+    tau = np.broadcast_to(np.asarray(m.accel_bi_tau, dtype=float), (3,))
+    sig = np.broadcast_to(np.asarray(m.accel_bias_instability, dtype=float), (3,))
+    return np.where(np.isfinite(tau) & (tau > 0), 2 * sig**2 / np.where(tau > 0, tau, 1.0),
+                    0.0)
 
 
 def att_error_var(cfg) -> np.ndarray:
@@ -184,11 +211,14 @@ def physical(lay: Layout, cfg, dt: float, filt=None) -> Tuning:
         r_att = np.full(3, ARCSEC**2)
     q = NoiseDensities(jnp.asarray(q_acc), jnp.asarray(q_gyr),
                        flexure.FlexureParams(jnp.asarray(np.maximum(sig, 1e-3 * ARCSEC)),
-                                             jnp.asarray(tau)))
-    # sf: white accelerometer noise over T, plus the unmodelled flexure lever-arm
-    # acceleration β²σ|r₀| (≈ 4e-5 m/s² for the paper's case)
+                                             jnp.asarray(tau)),
+                       jnp.asarray(master_accel_q(m_spec)) if lay.has("nabla_m") else None)
+    # sf: white accelerometer noise over T, plus, where the model does not carry it
+    # (tacmc.matching.specific_force), the flexure lever-arm acceleration β²σ|r₀| (≈ 4e-5
+    # m/s² for the paper's case)
     vrw2 = np.asarray(s_spec.accel_vrw) ** 2 + np.asarray(m_spec.accel_vrw) ** 2
-    r_sf = vrw2 / dt + (beta**2 * sig * np.linalg.norm(ec.lever_arm_m)) ** 2 + (1e-6 * G) ** 2
+    flex_arm_a2 = 0.0 if integrated else (beta**2 * sig * np.linalg.norm(ec.lever_arm_m)) ** 2
+    r_sf = vrw2 / dt + flex_arm_a2 + (1e-6 * G) ** 2
     if not lay.has("nabla"):  # a bias that is not a state sits in z_f: count it as noise
         r_sf = r_sf + ab
     # the increment form's noise: the master's gyro over one interval (its attitude change)

@@ -32,6 +32,9 @@ class Context(NamedTuple):
     paper_h: bool  # the paper's rate-row H with a φ column (filter.rate_h=paper)
     large: bool  # the large-misalignment measurement function (filter.misalignment=large)
     tuning: object  # tacmc.filters.tuning.Tuning (R per channel, shared noise densities)
+    # (n,) the prior estimate x̂⁻ = Φ x̂⁺ of this epoch, where a channel that is nonlinear in
+    # the state linearises (None: at x = 0)
+    x_prior: Array | None = None
 
 
 class Rows(NamedTuple):
@@ -39,7 +42,7 @@ class Rows(NamedTuple):
 
     z: Array  # (3,) measurement, SI units
     h: Array  # (3, n) rows of H (the Jacobian of hx at x = 0)
-    r: Array  # (3,) measurement noise variances
+    r: Array  # (3,) measurement noise variances, or (3, 3) their covariance
     hx: Callable  # x ↦ h(x): H x, or the nonlinear function of a large-misalignment model
 
 

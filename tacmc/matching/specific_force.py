@@ -1,11 +1,33 @@
 """Specific-force matching (measured-parameter), slave axes, m/s², from velocity increments
-summed over the interval, the master's mapped through the nominal mounting and, with
-lever_arm_compensation, corrected by the rigid lever-arm acceleration over the interval,
-(Δω/T)×r₀ + ω̄×(ω̄×r₀) (Δω: change of the master rate over the interval, ω̄ = ΣΔθ_m/T):
+summed over the filter interval T (docs/filter.md, "Specific-force row"):
 
-    z_f = ΣΔv_s/T − C_m^{s0}(ΣΔv_m/T + [lever-arm term]) ≈ [f̄_s×](μ + θ) + ∇ + …
-    H_f = [0, 0, [f̄_s×], [f̄_s×], 0 | 0, I],   f̄_s = C_m^{s0} ΣΔv_m/T
-(the flexure-induced lever-arm acceleration and θ̈×r₀ are not modelled: they show as error).
+    z_f = ΣΔv_s/T − f̄_s,   f̄_s = C_m^{s0}(ΣΔv_m/T + a_r₀)
+        = (exp(−[α×]) − I) f̄_s + a_δr + ∇ − C_m^{s0} ∇_m + v,   α = μ + θ
+        ≈ [f̄_s×](μ + θ) + ∇ + …   (first order at x = 0)
+
+a_r₀ (with lever_arm_compensation, :func:`reference`): the rigid lever arm's acceleration over
+the interval and the gravitation's gradient over it. a_δr (with the integrated model): the
+flexure-induced arm δr = θ^m × r₀ = −[r₀×] C_{s0}^m θ (master axes,
+:mod:`tacmc.truth.lever_arm`), ω̇ × δr + ω × (ω × δr) + 2 ω × δṙ + δr̈ in slave axes:
+
+    θ columns  −C_m^{s0}([ω̇×] + [ω̄×]²)[r₀×]C_{s0}^m,   θ̇ columns  −2 C_m^{s0}[ω̄×][r₀×]C_{s0}^m,
+
+and δr̈ over the interval as the change of θ̇, B(θ̇_k − θ̇_{k−1})/T (B = −C_m^{s0}[r₀×]C_{s0}^m),
+θ̇_{k−1} written through the flexure block's inverse transition (:func:`flexure_previous_rate`):
+more θ, θ̇ columns, and a noise of the flexure's step noise that R adds
+(:func:`flexure_noise`). ∇_m (``master_accel_bias_states``): the master's specific-force error.
+
+The slave's true axes see the master's specific force through C_m^s = exp(−[θ×]) exp(−[μ×])
+C_m^{s0} (:mod:`tacmc.truth.mounting`). At the paper's 40′ mounting the second-order part,
+½ α × (α × f̄_s), is ≈ 6.6e-4 m/s² (½|α|²g), as large as a slave accelerometer bias:
+linearised at x = 0 the filter reads it as ∇. So the row takes the mounting as
+exp(−[α×]), exact but for the ½ μ × θ of exp(−[θ×]) exp(−[μ×]) (≈ 1e-4 m/s² at 40′ and 6′,
+zero-mean with θ), linearised at the epoch's prior estimate x̂⁻ (``Context.x_prior``) as an
+extended KF does: H = ∂h/∂x at x̂⁻, and the channel returns z' = z − h(x̂⁻) + H x̂⁻ with
+h'(x) = h(x) − h(x̂⁻) + H x̂⁻, so that a linear filter's innovation z' − H x̂⁻ is z − h(x̂⁻)
+and a sigma-point filter's z' − E[h'(x)] is z − E[h(x)]. (Linearised in μ and θ separately,
+their columns differ by the estimate's second order, information the row does not hold:
+measured, rate_sf with the rigid model, μ_z RMS/σ 5.1 against 1.04.)
 
 Shared noise: the slave accelerometer's white noise n_a (density q_a) is in z_f as
 (1/T)∫n_a and in w_δv = Ĉ∫n_a: C_δv = Ĉ diag(q_a). No latency row.
@@ -13,42 +35,123 @@ Shared noise: the slave accelerometer's white noise n_a (density q_a) is in z_f 
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
-from tacmc.frames.rotation import skew
+from tacmc.frames.rotation import exp_so3, quat_to_dcm, skew
 from tacmc.matching.base import Channel, Context, Rows
+from tacmc.truth import flexure, lever_arm
 
 
-def measure(lay, out, dt, c_s0_m, r0, master_rate, master_rate_prev, compensate: bool):
-    """(z (3,), H (3, n)) of one epoch; master rates now and one interval earlier (rad/s)."""
+def reference(out, dt, r0, master_rate, master_rate_prev, c_s0_m, compensate: bool):
+    """f̄_s (3,) m/s²: the master's specific force over the interval in slave nominal axes,
+    with the rigid lever arm's part removed where ``compensate``: its acceleration averaged
+    over the interval for a rate ω(t) linear in time, Δω/T × r₀ + ω̄ × (ω̄ × r₀)
+    + Δω × (Δω × r₀)/12 (the last ≈ 4e-4 m/s² in the paper's sway at 10 Hz, with a mean
+    along r₀), and the gravitation's gradient over the arm, −C_n^m Γ^n C_m^n r₀
+    (≈ 3e-6 s⁻² |r₀|, 5e-5 m/s² at 15 m; :mod:`tacmc.truth.lever_arm`); both are an
+    accelerometer bias's size."""
     f_m = out.master_dv / dt
     if compensate:
         w_bar = out.master_dtheta / dt
-        f_m = f_m + jnp.cross((master_rate - master_rate_prev) / dt, r0) + jnp.cross(
-            w_bar, jnp.cross(w_bar, r0))
-    f_ref = c_s0_m.T @ f_m
+        c_m_n = quat_to_dcm(out.master_q)
+        gamma = lever_arm.gravitation_gradient_n(out.slave_llh)
+        dw = master_rate - master_rate_prev
+        f_m = (f_m + jnp.cross(dw / dt, r0) + jnp.cross(w_bar, jnp.cross(w_bar, r0))
+               + jnp.cross(dw, jnp.cross(dw, r0)) / 12.0
+               - c_m_n.T @ (gamma @ (c_m_n @ r0)))
+    return c_s0_m.T @ f_m
+
+
+def mounting_term(f_ref, alpha):
+    """(exp(−[α×]) − I) f̄_s (3,) m/s², α = μ + θ: the mounting's part of z_f."""
+    return exp_so3(-alpha) @ f_ref - f_ref
+
+
+def measure(lay, out, dt, c_s0_m, r0, master_rate, master_rate_prev, compensate: bool,
+            integrated: bool = False, x_lin=None, flex=None):
+    """(z (3,), H (3, n), h) of one epoch, linearised at ``x_lin`` (n,) (None: at x = 0,
+    first order, h(x) = H x); master rates now and one interval earlier (rad/s). ``flex``:
+    the (p, s) of :func:`flexure_previous_rate` (None: θ̈ × r₀ not modelled)."""
+    f_ref = reference(out, dt, r0, master_rate, master_rate_prev, c_s0_m, compensate)
     z = out.slave_dv / dt - f_ref
-    k = skew(f_ref)
-    h = jnp.zeros((3, lay.n))
-    h = h.at[:, lay.sl("mu")].set(k).at[:, lay.sl("theta")].set(k)
+    w_bar = out.master_dtheta / dt
+    w_dot = (master_rate - master_rate_prev) / dt
+    rest = jnp.zeros((3, lay.n))  # the rows linear in x: all but the mounting's
+    if integrated:  # the flexure-induced arm δr = θ^m × r₀: ω̇×δr + ω×(ω×δr) + 2ω×δṙ
+        arm = c_s0_m.T @ (skew(w_dot) + skew(w_bar) @ skew(w_bar)) @ skew(r0) @ c_s0_m
+        rest = rest.at[:, lay.sl("theta")].set(-arm)
+        rest = rest.at[:, lay.sl("theta_dot")].set(
+            -2.0 * c_s0_m.T @ skew(w_bar) @ skew(r0) @ c_s0_m)
+    if integrated and flex is not None:  # θ̈^m × r₀ over the interval: B (θ̇_k − θ̇_{k−1})/T
+        p, s_ = flex
+        b = arm_rate_change(c_s0_m, r0, dt)
+        rest = rest.at[:, lay.sl("theta")].add(b * -p)
+        rest = rest.at[:, lay.sl("theta_dot")].add(b * (1.0 - s_))
     if lay.has("nabla"):
-        h = h.at[:, lay.sl("nabla")].set(jnp.eye(3))
+        rest = rest.at[:, lay.sl("nabla")].set(jnp.eye(3))
+    if lay.has("nabla_m"):  # the reference carries the master's specific-force error
+        rest = rest.at[:, lay.sl("nabla_m")].set(-c_s0_m.T)
     if lay.has("dr"):  # the lever-arm acceleration of δr, ω̇×δr + ω×(ω×δr)
-        w_bar = out.master_dtheta / dt
-        w_dot = (master_rate - master_rate_prev) / dt
-        h = h.at[:, lay.sl("dr")].set(c_s0_m.T @ (skew(w_dot) + skew(w_bar) @ skew(w_bar)))
-    return z, h
+        rest = rest.at[:, lay.sl("dr")].set(
+            c_s0_m.T @ (skew(w_dot) + skew(w_bar) @ skew(w_bar)))
+    mu, th = lay.sl("mu"), lay.sl("theta")
+    if x_lin is None:
+        k = skew(f_ref)
+        h = rest.at[:, mu].add(k).at[:, th].add(k)
+        return z, h, lambda x: h @ x
+
+    def h_of(x):
+        return mounting_term(f_ref, x[mu] + x[th]) + rest @ x
+
+    j = jax.jacfwd(mounting_term, argnums=1)(f_ref, x_lin[mu] + x_lin[th])
+    h = rest.at[:, mu].add(j).at[:, th].add(j)
+    offset = h @ x_lin - h_of(x_lin)
+    return z + offset, h, lambda x: h_of(x) + offset
+
+
+def arm_rate_change(c_s0_m, r0, dt):
+    """B/T (3×3, 1/s · m): the interval-mean acceleration θ̈^m × r₀ = −[r₀×]C_{s0}^m θ̈ in slave
+    nominal axes per change of θ̇ (slave axes, rad/s) over the interval T."""
+    return -(c_s0_m.T @ skew(r0) @ c_s0_m) / dt
+
+
+def flexure_previous_rate(tun, dt):
+    """(p (3,), s (3,)): θ̇_{k−1} = p θ_k + s θ̇_k − (p w_θ + s w_θ̇) per axis, the θ̇ row of the
+    flexure block's inverse transition (w: the step's noise, :mod:`tacmc.truth.flexure`)."""
+    ph = flexure.discretise(tun.q.flexure, dt).phi
+    det = ph[:, 0, 0] * ph[:, 1, 1] - ph[:, 0, 1] * ph[:, 1, 0]
+    return -ph[:, 1, 0] / det, ph[:, 0, 0] / det
+
+
+def flexure_noise(tun, dt, c_s0_m, r0):
+    """R (3×3, (m/s²)²) of the θ̈ × r₀ row's noise n = (B/T)(p w_θ + s w_θ̇), w the flexure
+    step's noise. n is correlated with the prior error's θ, θ̇ (it is their step noise); the
+    filter treats it as independent (measured: carrying E[w nᵀ], ``shared_noise=flexure``,
+    moves vel_sf's final NEES from 27.7 to 28.5 for 24 dof, and beside the rate row's own
+    flexure term it needs the two rows' joint noise, which R does not hold)."""
+    p, s_ = flexure_previous_rate(tun, dt)
+    q = flexure.process_noise(flexure.discretise(tun.q.flexure, dt))  # (3, 2, 2)
+    b = arm_rate_change(c_s0_m, r0, dt)
+    var = p**2 * q[:, 0, 0] + 2 * p * s_ * q[:, 0, 1] + s_**2 * q[:, 1, 1]
+    return b @ jnp.diag(var) @ b.T
 
 
 def noise_cross(lay, tun, c_s_n):
-    """C = E[e⁻ vᵀ] (n×3) of the prior error with the specific-force channel's noise."""
+    """C = E[e⁻ vᵀ] (n×3) of the prior error with the specific-force channel's noise: the
+    slave accelerometer's white noise, in δv and in z_f."""
     return jnp.zeros((lay.n, 3)).at[lay.sl("dv")].set(c_s_n @ jnp.diag(tun.shared_accel))
 
 
 def _rows(ctx: Context) -> Rows:
-    z, h = measure(ctx.lay, ctx.out, ctx.dt, ctx.c_s0_m, ctx.r0, ctx.master_rate,
-                   ctx.master_rate_prev, ctx.compensate)
-    return Rows(z, h, ctx.tuning.r["specific_force"], lambda x: h @ x)
+    flex = flexure_previous_rate(ctx.tuning, ctx.dt) if ctx.integrated else None
+    z, h, hx = measure(ctx.lay, ctx.out, ctx.dt, ctx.c_s0_m, ctx.r0, ctx.master_rate,
+                       ctx.master_rate_prev, ctx.compensate, ctx.integrated, ctx.x_prior,
+                       flex)
+    r = jnp.diag(ctx.tuning.r["specific_force"])
+    if ctx.integrated:
+        r = r + flexure_noise(ctx.tuning, ctx.dt, ctx.c_s0_m, ctx.r0)
+    return Rows(z, h, r, hx)
 
 
 CHANNEL = Channel("specific_force", _rows,

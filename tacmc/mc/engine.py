@@ -77,7 +77,8 @@ class Histories(NamedTuple):
     diverged: jax.Array  # (T_s,) bool
 
 
-def _truth_state(lay, real, c: chain.Carry, out: chain.EpochOutput, r_hat, delay_residual):
+def _truth_state(lay, real, c: chain.Carry, out: chain.EpochOutput, r_hat, delay_residual,
+                 dt):
     c_true = out.true_slave_c
     parts = {
         "dv": out.slave_v - out.true_slave_v,
@@ -88,6 +89,10 @@ def _truth_state(lay, real, c: chain.Carry, out: chain.EpochOutput, r_hat, delay
         "dr": real.lever_arm - r_hat,
         "delay": jnp.reshape(delay_residual, (1,)),
         "eps_m": real.master_errors.gyro_bias + c.master_imu.gyro_markov,
+        # the master's specific-force error over the interval, (A − I) f̄^m + b, with f̄^m
+        # its measured mean (its own error changes the product by < 1e-9 m/s²)
+        "nabla_m": ((real.master_errors.accel_matrix - jnp.eye(3)) @ (out.master_dv / dt)
+                    + real.master_errors.accel_bias + c.master_imu.accel_markov),
     }
     return jnp.concatenate([parts[g] for g in lay.groups])
 
@@ -179,11 +184,11 @@ def build(study: Study, record=None):
                                  slave_dv=out.slave_dv_delayed)
         else:
             out_m = out
+        x_prior = phi_m @ fcar.state.x
         ctx = matching.Context(lay, out_m, dt, c_s0_m, r0, master_rate, fcar.w_prev,
                                (v - fcar.v_prev) / dt, c_s_n, f_n, fc.lever_arm_compensation,
-                               fc.model == "integrated", paper_h, large, tun)
+                               fc.model == "integrated", paper_h, large, tun, x_prior)
         with_cross = fc.shared_noise != "none" or any(incr)
-        x_prior = phi_m @ fcar.state.x
         zs, hs, rs, cs, hfuns = [], [], [], [], []
         for chan, inc, prev in zip(channels, incr, fcar.prev, strict=True):
             if inc:  # the delayed-state row, as a row of the prior with correlated noise
@@ -201,7 +206,7 @@ def build(study: Study, record=None):
                 hfuns.append(lambda x, h=h: h @ x)
                 continue
             rows = chan.measure(ctx)
-            h, r = rows.h, jnp.diag(rows.r)
+            h, r = rows.h, rows.r if rows.r.ndim == 2 else jnp.diag(rows.r)
             if lay.has("delay"):
                 a = chan.delay_row(ctx)
                 h = h.at[:, lay.sl("delay")].set(a[:, None])
@@ -287,7 +292,7 @@ def build(study: Study, record=None):
                      if inc else None
                      for chan, inc in zip(channels, incr, strict=True))
         err = s.x - _truth_state(lay, real, c, out, r_surveyed,
-                                 delay_s - delay_hat)
+                                 delay_s - delay_hat, dt)
         sigma = jnp.sqrt(jnp.diag(s.p))
         # the KF's factor of its final P (the update's, or the hold-off check's), or the
         # factor a state carries of its P
@@ -300,7 +305,7 @@ def build(study: Study, record=None):
             # the true error state the epoch's rows measured (before the feedback), and
             # the one the next epoch propagates (after it): x̂ after the reset less e
             truth_meas = _truth_state(lay, real, c_meas, e_out, r_surveyed,
-                                      delay_s - fcar.delay_hat)
+                                      delay_s - fcar.delay_hat, dt)
             aux = record(e, gain, truth_meas, s.x - err, err)
         return (FilterCarry(s, ins.v, master_rate, delay_hat, prev), c, err, sigma, ne, aux)
 

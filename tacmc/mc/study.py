@@ -39,10 +39,12 @@ def resolved(s: Study) -> Study:
     (``model=honest``, the command line's default; docs/filter.md, "How honest is each
     set-up"):
 
-    * ``model=auto``: ``integrated`` (the flexure-induced lever arm in the velocity row)
-      where the scheme has a velocity channel, else ``rigid``;
-    * ``bias_states=auto``: true unless the scheme has a specific-force channel (that row
-      with bias states is grossly inconsistent in the paper's case);
+    * ``model=auto``: ``integrated`` (the flexure-induced lever arm in the velocity and
+      specific-force rows) where the scheme has either channel, else ``rigid``;
+    * ``bias_states=auto``: true; where the scheme has a specific-force channel also the
+      master's specific-force error (``master_accel_bias_states=true``): that row measures
+      the slave's accelerometer bias against the master's, and with the slave's alone it
+      is 5× overconfident in the vertical (docs/filter.md);
     * ``rate_h=auto``: ``increment`` with the master's gyro-bias states
       (``master_bias_states=true``) where the scheme has a rate and a velocity channel and
       no attitude channel (the attitude row carries the master's attitude error, which the
@@ -60,9 +62,11 @@ def resolved(s: Study) -> Study:
     names = set(matching.scheme_channels(f))
     changes = {}
     if f.model == "auto":
-        changes["model"] = "integrated" if "velocity" in names else "rigid"
+        changes["model"] = "integrated" if {"velocity", "specific_force"} & names else "rigid"
     if f.bias_states == "auto":
-        changes["bias_states"] = "specific_force" not in names
+        changes["bias_states"] = True
+        if "specific_force" in names and s.chain.master.type == "strapdown":
+            changes["master_accel_bias_states"] = True
     if f.rate_h == "auto":
         plugin = filters.FILTERS.get(f.name)
         fits = (plugin is not None and plugin.cross_covariance and plugin.covariance
@@ -96,7 +100,7 @@ def validate_study(s: Study) -> Study:
             raise ConfigError(f"filter.{key}={getattr(f, key)!r}: must be one of "
                               f"{sorted(values)}")
     for key in ("lever_arm_compensation", "bias_states", "lever_arm_states", "delay_state",
-                "master_bias_states"):
+                "master_bias_states", "master_accel_bias_states"):
         if not isinstance(getattr(f, key), bool):
             raise ConfigError(f"filter.{key}={getattr(f, key)!r}: must be true or false")
     for key in ("store_every_s", "chunk_s", "converged_arcmin", "p0_sigma_scale",
@@ -142,15 +146,20 @@ def validate_study(s: Study) -> Study:
             why = "its row has no latency column: needs filter.delay_state=false"
         if why:
             raise ConfigError(f"filter.rate_h='increment': {why}; use filter.rate_h=nominal")
-    if f.model == "integrated" and "velocity" not in names:
+    if f.model == "integrated" and not {"velocity", "specific_force"} & set(names):
         raise ConfigError(f"filter.model='integrated': the integrated flexure + lever-arm model "
-                          f"acts on the velocity row, which filter.matching={f.matching!r} does "
-                          f"not have; use model=rigid or a matching with vel")
+                          f"acts on the velocity and specific-force rows, neither of which "
+                          f"filter.matching={f.matching!r} has; use model=rigid or a matching "
+                          f"with vel or sf")
     if f.master_bias_states and (s.chain.master.type == "platform"
                                  or not any(c == "rate" for c in matching.scheme_channels(f))):
         raise ConfigError("filter.master_bias_states=true: the master's gyro bias is seen by "
                           "the rate row of a strapdown master only; needs a matching with "
                           "rate and chain.master.type=strapdown, or false")
+    if f.master_accel_bias_states and "specific_force" not in names:
+        raise ConfigError("filter.master_accel_bias_states=true: the master's specific-force "
+                          "error is seen by the specific-force row only; needs a matching "
+                          f"with sf (filter.matching={f.matching!r} has {names}), or false")
     if f.lever_arm_states and not f.lever_arm_compensation:
         raise ConfigError("filter.lever_arm_states=true: the states estimate the survey error "
                           "of the compensated arm; needs filter.lever_arm_compensation=true")

@@ -23,8 +23,9 @@ def test_every_cell_of_the_default_model_is_valid_and_chosen_by_the_rules(name, 
     f = s.filter
     velocity, rate = scheme.startswith("vel"), "rate" in scheme
     specific_force, attitude = scheme.endswith("sf"), scheme.endswith("att")
-    assert f.bias_states is (not specific_force)
-    assert f.model == ("integrated" if velocity else "rigid")
+    assert f.bias_states is True
+    assert f.master_accel_bias_states is specific_force
+    assert f.model == ("integrated" if velocity or specific_force else "rigid")
     increment = rate and velocity and not attitude and name in CROSS
     assert f.rate_h == ("increment" if increment else "nominal")
     assert f.master_bias_states == increment

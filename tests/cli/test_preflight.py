@@ -97,19 +97,25 @@ def test_warnings_are_printed_on_stderr_by_the_command(tmp_path, capsys):
                    "longer than any ship (500 m)"]
 
 
-def test_specific_force_with_bias_states_is_flagged(tmp_path):
+def test_a_specific_force_row_without_its_states_is_flagged(tmp_path):
     said = []
-    app.preflight(["model=rigid_bias", "matching=vel_sf", f"hydra.run.dir={tmp_path / 'r'}"],
-                  warn=said.append)
-    assert len(said) == 1 and "grossly inconsistent" in said[0], said
-    assert said[0].startswith("filter.matching='vel_sf' with filter.bias_states=true")
-    said.clear()
-    app.preflight(["model=rigid_bias", "matching=vel_rate", f"hydra.run.dir={tmp_path / 'r'}"],
-                  warn=said.append)
-    assert said == []
-    for argv in (["matching=rate_sf"], ["model=rigid", "matching=vel_sf"]):  # no bias states
+    run_dir = f"hydra.run.dir={tmp_path / 'r'}"
+    for argv in (["matching=vel_sf"], ["matching=rate_sf"],
+                 ["model=rigid_bias", "matching=vel_rate"]):
         said.clear()
-        app.preflight(argv + [f"hydra.run.dir={tmp_path / 'r'}"], warn=said.append)
-        assert len(said) == 1 and "specific-force row is inconsistent" in said[0], said
-        assert said[0].startswith(f"filter.matching={argv[-1].split('=')[1]!r}: ")
-
+        app.preflight(argv + [run_dir], warn=said.append)  # model=honest: all three
+        assert said == [], (argv, said)
+    cases = {("model=rigid_bias", "matching=vel_sf"): ["filter.model=integrated",
+                                                      "master_accel_bias_states"],
+             ("model=rigid", "matching=rate_sf"): ["filter.model=integrated",
+                                                   "filter.bias_states=true"],
+             ("model=integrated_bias", "matching=vel_sf"): ["master_accel_bias_states"]}
+    for argv, lacks in cases.items():
+        said.clear()
+        app.preflight([*argv, run_dir], warn=said.append)
+        assert len(said) == 1, (argv, said)
+        assert said[0].startswith(f"filter.matching={argv[-1].split('=')[1]!r}: the "
+                                  "specific-force row is consistent only with"), said
+        for key in lacks:
+            assert key in said[0], (argv, key, said)
+        assert said[0].endswith("do not trust its σ")

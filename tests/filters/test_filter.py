@@ -333,15 +333,106 @@ def test_specific_force_row_sign_matches_mounting_convention():
     t = 0.1
     fields = {f: jnp.zeros(3) for f in chain_mod.EpochOutput._fields}
     out = chain_mod.EpochOutput(**{**fields, "slave_dv": f_s * t, "master_dv": f_m * t})
-    z, h = specific_force.measure(lay, out, t, mount.c_s0_m, jnp.zeros(3), jnp.zeros(3),
-                                  jnp.zeros(3), False)
+    z, h, _ = specific_force.measure(lay, out, t, mount.c_s0_m, jnp.zeros(3), jnp.zeros(3),
+                                     jnp.zeros(3), False)
     x = (jnp.zeros(lay.n).at[lay.sl("mu")].set(mount.mu).at[lay.sl("theta")].set(theta)
          .at[lay.sl("nabla")].set(nabla))
     alpha = float(jnp.linalg.norm(mount.mu + theta))
-    # equal up to the second-order mounting term ½|α|² g — which is why this linear channel
-    # needs small misalignments (docs/filter.md)
+    # equal up to the second-order mounting term ½|α|² g, which the row linearised at the
+    # estimate removes (next test)
     np.testing.assert_allclose(z, h @ x, rtol=0, atol=alpha**2 * 9.8)
     assert float(jnp.linalg.norm(z)) > 20 * alpha**2 * 9.8
+
+
+def _sf_epoch(mu, theta, theta_dot, nabla, r0, w, w_prev, t=0.1):
+    """One epoch's increments of a slave at r₀ + θ^m × r₀ (master axes, θ held over the
+    interval) on a level ship at 34° N whose rate goes linearly from ω_prev to ω over it, from
+    the truth's own mounting, lever-arm and gravitation functions (tacmc.truth, averaged over
+    the interval numerically), and the true error state x."""
+    from tacmc import chain as chain_mod
+    from tacmc.frames import earth
+    from tacmc.truth import lever_arm, mounting
+
+    lay = error_model.layout(True)
+    mount = mounting.Mounting(mounting.nominal(jnp.array([0.0, 0.0, 60 * DEG])), mu)
+    llh = jnp.array([34.0 * DEG, 120.0 * DEG, 10.0])
+    w_dot = (w - w_prev) / t
+    f_m = jnp.array([0.3, -0.2, 9.8])
+    th_m, thd_m = mounting.flexure_in_master(mount, theta), mounting.flexure_in_master(
+        mount, theta_dot)
+    r, r_dot = lever_arm.offset(r0, th_m), lever_arm.offset_rate(r0, thd_m)
+    tau = (jnp.arange(2000) + 0.5) / 2000  # midpoints over the interval
+    arm = jnp.mean(jnp.stack([lever_arm.acceleration(w_prev + (w - w_prev) * a, w_dot, r,
+                                                     r_dot) for a in tau]), axis=0)
+    # the gravitation's difference over the arm (C_m^n = I: master axes are ENU)
+    d_g = earth.c_n_e(llh).T @ (lever_arm.gravitation_e(lever_arm.slave_position(
+        llh, jnp.eye(3), r)) - lever_arm.gravitation_e(llh))
+    f_s = mounting.c_s_m(mount, theta).T @ (f_m + arm - d_g) + nabla
+    fields = {f: jnp.zeros(3) for f in chain_mod.EpochOutput._fields}
+    out = chain_mod.EpochOutput(**{**fields, "slave_dv": f_s * t, "master_dv": f_m * t,
+                                   "master_dtheta": 0.5 * (w + w_prev) * t,
+                                   "master_q": jnp.array([1.0, 0.0, 0.0, 0.0]),
+                                   "slave_llh": llh})
+    x = (jnp.zeros(lay.n).at[lay.sl("mu")].set(mu).at[lay.sl("theta")].set(theta)
+         .at[lay.sl("theta_dot")].set(theta_dot).at[lay.sl("nabla")].set(nabla))
+    return lay, out, mount.c_s0_m, x, t
+
+
+def test_specific_force_row_is_exact_in_a_40_arcmin_mounting_linearised_at_the_estimate():
+    """At the paper's 40′ the second-order mounting term is ~6e-4 m/s²: the row linearised at
+    an estimate near the truth predicts z to its flexure-arm linearisation only, and its
+    innovation is z − h(x̂) (the extended KF's)."""
+    mu = jnp.array([20.0, 40.0, 10.0]) * ARCMIN
+    theta = jnp.array([3.0, -5.0, 2.0]) * ARCMIN
+    theta_dot = jnp.array([2e-5, -1e-5, 3e-5])
+    nabla = jnp.array([1e-3, -2e-3, 5e-4])
+    r0 = jnp.array([10.0, 10.0, 5.0])
+    w, w_prev = jnp.array([0.03, -0.02, 0.01]), jnp.array([0.028, -0.021, 0.012])
+    lay, out, c_s0_m, x, t = _sf_epoch(mu, theta, theta_dot, nabla, r0, w, w_prev)
+    args = (lay, out, t, c_s0_m, r0, w, w_prev, True, True)
+    x_hat = x * 0.9
+    z1, h1, hx1 = specific_force.measure(*args, x_lin=x_hat)
+    z0, h0, _ = specific_force.measure(*args)
+    # the rigid arm is compensated and the mounting exact; what is left is second order in
+    # the flexure arm: the mounting α times its acceleration, |α|(|ω̇| + |ω|² + 2|ω||θ̇|/|θ|)
+    # |θ| r₀ (a bound, ≈ 1e-5 m/s² here; the residual is ≈ 6e-7)
+    alpha = float(jnp.linalg.norm(mu + theta))
+    arm2 = alpha * float(jnp.linalg.norm(theta)) * float(jnp.linalg.norm(r0)) * (
+        float(jnp.linalg.norm((w - w_prev) / t)) + float(w @ w)
+        + 2 * float(jnp.linalg.norm(w)) * float(jnp.linalg.norm(theta_dot))
+        / float(jnp.linalg.norm(theta)))
+    # and the ½ μ × θ by which exp(−[(μ + θ)×]) differs from exp(−[θ×]) exp(−[μ×])
+    bch = 0.5 * float(jnp.linalg.norm(jnp.cross(mu, theta))) * 9.8
+    np.testing.assert_allclose(hx1(x) - z1, 0.0, atol=arm2 + bch)
+    assert arm2 + bch < 1.5e-4  # against the ½|α|²g ≈ 7e-4 at zero
+    # the first-order row at zero misses ½ α×(α×f) ≈ 6e-4 m/s²
+    assert float(jnp.max(jnp.abs(h0 @ x - z0))) > 3e-4
+    # the linearisation: innovation z' − H x̂ = z − h(x̂), h'(x̂) = H x̂, H = ∂h/∂x
+    np.testing.assert_allclose(z1 - h1 @ x_hat, z0 - hx1(x_hat) + (z1 - z0), atol=1e-15)
+    np.testing.assert_allclose(hx1(x_hat), h1 @ x_hat, atol=1e-15)
+    d = jnp.zeros(lay.n).at[lay.sl("mu")].set(jnp.array([1e-6, -2e-6, 1e-6]))
+    np.testing.assert_allclose((hx1(x_hat + d) - hx1(x_hat - d)) / 2, h1 @ d, atol=1e-13)
+
+
+def test_specific_force_row_without_the_integrated_model_misses_the_flexure_arm():
+    """The rigid model's row has no θ̇ column; the flexure-induced arm of a 15 m lever arm at
+    sway rates shows as a residual the integrated model's row explains."""
+    mu = jnp.array([2.0, 4.0, 1.0]) * ARCMIN
+    theta = jnp.array([10.0, -10.0, 5.0]) * ARCMIN
+    theta_dot = jnp.array([3e-4, -2e-4, 3e-4])
+    r0 = jnp.array([10.0, 10.0, 5.0])
+    w, w_prev = jnp.array([0.1, -0.08, 0.05]), jnp.array([0.095, -0.07, 0.052])
+    lay, out, c_s0_m, x, t = _sf_epoch(mu, theta, theta_dot, jnp.zeros(3), r0, w, w_prev)
+    z_i, _, hx_i = specific_force.measure(lay, out, t, c_s0_m, r0, w, w_prev, True, True,
+                                          x_lin=x)
+    z_r, _, hx_r = specific_force.measure(lay, out, t, c_s0_m, r0, w, w_prev, True, False,
+                                          x_lin=x)
+    miss_i = float(jnp.max(jnp.abs(hx_i(x) - z_i)))
+    miss_r = float(jnp.max(jnp.abs(hx_r(x) - z_r)))
+    # the integrated row leaves only the second order: α and |θ| times the arm's terms, and
+    # the ½ μ × θ of the mounting (tacmc.matching.specific_force)
+    left = 2e-6 + 0.5 * float(jnp.linalg.norm(jnp.cross(mu, theta))) * 9.8
+    assert miss_i < left and miss_r > 50 * left, (miss_i, left, miss_r)
 
 
 def test_streamed_statistics_equal_those_of_the_full_histories():

@@ -4,8 +4,8 @@ registered.
 * inverse pair: with ideal sensors, no flexure-induced lever arm and a known slave attitude
   error, the channel's measurement is explained by its rows and the true error state,
   z ≈ H x_true, to first order (the residual is the second-order part, ~|μ + θ| ≈ 1 % here);
-* its measurement function hx has H as its Jacobian at x → 0 (forward-mode AD, at 1e-9),
-  also in the large-misalignment form;
+* its measurement function hx has H as its Jacobian where the rows linearise, at the prior
+  estimate (forward-mode AD); the large-misalignment attitude function at x → 0;
 * R > 0, the shapes of z, H and of its cross-covariance and latency rows where it has them.
 """
 
@@ -37,17 +37,20 @@ def _study(name, filt="kf", misalignment="small"):
     return Study(ch, f)
 
 
-def _epochs(study, n=12):
+def _epochs(study, n=12, at_prior=True):
     eng = engine.build(study)
     key = jax.random.fold_in(jax.random.key(3), 0)
     real = eng.chain.draw(key)
     c = eng.chain.init(real)
     f = eng.filter_init(c)
     step = jax.jit(lambda c, j, d: eng.chain.epoch(real, c, j, d))
-    def model(f, out):  # z, H, R and the Jacobian of hx near x = 0
+    def model(f, out):  # z, H, R and the Jacobian of hx where H is taken
         e = eng.epoch_model(real, f, out)[0]
-        # (a rotation-vector log/exp has no derivative exactly at 0 in floating point)
-        return e.z, e.h, e.r, jax.jacfwd(e.hx)(jnp.full(eng.layout.n, 1e-9))
+        # H is the Jacobian where the rows linearise: at the prior estimate Φx̂ (x = 0 for
+        # the rows linear in x), or at x → 0 for the large-misalignment attitude function.
+        # (A rotation-vector log/exp has no derivative exactly at 0 in floating point.)
+        at = e.phi @ f.state.x + 1e-12 if at_prior else jnp.full(eng.layout.n, 1e-9)
+        return e.z, e.h, e.r, jax.jacfwd(e.hx)(at)
 
     model = jax.jit(model)
     filt = jax.jit(lambda f, c, out: eng.filter_epoch(real, f, c, out))
@@ -56,7 +59,8 @@ def _epochs(study, n=12):
     for j in range(n):
         c, out = step(c, j, f.delay_hat)
         e = model(f, out)
-        x_true = engine._truth_state(eng.layout, real, c, out, r_hat, jnp.zeros(()))
+        x_true = engine._truth_state(eng.layout, real, c, out, r_hat, jnp.zeros(()),
+                                        eng.dt)
         rows.append((e, x_true))
         f, c, *_ = filt(f, c, out)
     return eng, rows
@@ -89,7 +93,7 @@ def test_rows_shapes_noise_and_jacobian(name):
 
 def test_large_misalignment_attitude_function_has_h_as_jacobian():
     study = _study("attitude", filt="ukf", misalignment="large")
-    eng, rows = _epochs(study, 3)
+    eng, rows = _epochs(study, 3, at_prior=False)
     (z, h, r, jac), _ = rows[-1]
     assert np.max(np.abs(np.asarray(z))) > 1e-3  # a degree-sized attitude error
     # second order at x = 1e-9: ~1e-9
