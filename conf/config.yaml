@@ -9,6 +9,7 @@ defaults:
   - scenario: moored
   - sensors: paper
   - master: strapdown
+  - installation: paper
   - filter: kf
   - matching: vel_rate
   - model: honest

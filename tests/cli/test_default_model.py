@@ -35,6 +35,7 @@ def test_every_cell_of_the_default_model_is_valid_and_chosen_by_the_rules(name, 
 def test_a_platform_master_gets_the_nominal_row():
     _, s = compose(["master=platform", "matching=vel_att"])
     assert (s.filter.rate_h, s.filter.master_bias_states) == ("nominal", False)
+    assert s.filter.master_accel_bias_states is False
 
 
 def test_explicit_values_pass_through_and_auto_is_refused_unresolved():
@@ -52,3 +53,31 @@ def test_the_nnkf_weights_say_which_model_they_were_trained_for():
     with pytest.raises(ConfigError, match=r"allowed: model=rigid"):
         compose(["filter=nnkf"])
     assert compose(["filter=nnkf", "model=rigid"])[1].filter.model == "rigid"
+
+
+def test_installation_paper_is_one_mounting_and_fleet_draws_it_from_the_prior():
+    """installation=paper (the default): the paper's μ in every realisation; installation=
+    fleet: μ ~ N(0, σ²) per realisation with σ the paper's magnitudes, which is the prior the
+    physical tuning gives the filter (P₀ of μ), checked on 4000 draws."""
+    import jax
+    import numpy as np
+
+    from tacmc.filters import tuning
+    from tacmc.mc import engine
+    from tacmc.units import ARCMIN
+
+    paper = np.array([20.0, 40.0, 10.0]) * ARCMIN
+    for inst in ("paper", "fleet"):
+        _, s = compose([f"installation={inst}"])
+        eng = engine.build(s)
+        keys = jax.random.split(jax.random.key(5), 4000)
+        mu = np.asarray(jax.jit(jax.vmap(lambda k: eng.chain.draw(k).mount.mu))(keys))
+        lay = engine.layout_of(s.filter)
+        p0 = np.asarray(tuning.physical(lay, s.chain, 0.1, s.filter).p0_diag)[lay.sl("mu")]
+        np.testing.assert_allclose(p0, paper**2, rtol=1e-9)  # the same prior either way
+        if inst == "paper":
+            np.testing.assert_array_equal(mu, np.broadcast_to(paper, mu.shape))
+        else:
+            # σ within 6 % (3 standard errors of a std from 4000 draws), mean within 3 σ/√N
+            np.testing.assert_allclose(mu.std(axis=0), paper, rtol=0.06)
+            assert np.all(np.abs(mu.mean(axis=0)) < 3 * paper / np.sqrt(len(mu)))
