@@ -63,3 +63,27 @@ def test_the_nees_after_the_reset_is_the_one_of_the_reset_p():
         assert not bool(f.state.diverged)
         np.testing.assert_array_equal(sigma, np.sqrt(np.diag(f.state.p)))
         np.testing.assert_array_equal(ne, nees(err, f.state.p))
+
+
+def test_the_default_specific_force_cell_is_consistent_axis_by_axis():
+    """vel_sf with the default model (24 states: the slave's biases and the master's
+    specific-force error, the integrated row linearised at the estimate): every φ, μ, θ, ∇
+    RMS/σ near 1 (measured 0.98–1.20 here) and the final mean NEES 1.10× its dof — where the
+    row at first order with the 15 rigid states is 7.6× (docs/filter.md, "Specific-force
+    row")."""
+    t = 120.0
+    _, s = compose(["matching=vel_sf", f"chain.duration_s={t}", f"filter.chunk_s={t}"])
+    assert s.filter.master_accel_bias_states and s.filter.bias_states
+    r = engine.run(s, N, 0, progress=False)
+    assert not r["diverged"].any()
+    e, sg = r["err"][:, -1], r["sigma"][:, -1]
+    ratio = np.sqrt(np.mean(e**2, axis=0) / np.mean(sg**2, axis=0))
+    q = list(r["quantities"])
+    checked = {n: float(ratio[q.index(n)]) for n in q
+               if n.rsplit("_", 1)[0] in ("phi", "mu", "theta", "nabla")}
+    assert len(checked) == 12
+    # the ratio's standard error is ≈ 6 % at N = 128
+    for name, v in checked.items():
+        assert 0.75 <= v <= 1.35, (name, v, checked)
+    ns = results.nees_summary(r["nees"], ~r["diverged"], dof=r["dof"])
+    assert ns["mean"][-1] / r["dof"] < 1.25, (ns["mean"][-1], r["dof"])
