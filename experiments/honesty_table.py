@@ -93,7 +93,9 @@ def document(n: int, model: str, table_md: str, note: str = "") -> str:
         "RMS/σ: final ensemble RMS error over the RMS of the filter's own σ, the range over "
         "the group's three axes. NEES inside / above: share of the stored times from 20 s "
         "on at which the mean NEES lies inside / above its χ² 95 % band. Made by "
-        f"`python experiments/honesty_table.py --n {n} --model {model}`.", "",
+        f"`python experiments/honesty_table.py --n {n} --model {model}`."
+        + (" The default model, `model=honest`: [honesty_default.md](honesty_default.md)."
+           if model == "rigid" else ""), "",
         table_md, "", *([note, ""] if note else []), "Rule: " + honesty.VERDICT_RULE, ""])
 
 
@@ -112,13 +114,19 @@ def main(argv=None) -> int:
         if not a.skip_run:
             sweep(cells, a.n, ["filter=kf,fmkf,ukf,ssukf", f"matching={a.schemes}",
                                f"model={a.model}"])
-        old = "\n".join(line for line in doc.read_text().splitlines()
-                        if line.startswith("|"))
+        lines = doc.read_text().splitlines()
+        old = "\n".join(line for line in lines if line.startswith("|"))
+        # the prose between the table and the rule, less an earlier re-run note
+        end = max(i for i, line in enumerate(lines) if line.startswith("|"))
+        rule = next(i for i, line in enumerate(lines) if line.startswith("Rule: "))
+        prose = "\n".join(line for line in lines[end + 1:rule]
+                          if " rows were re-run by `" not in line).strip()
         cmd = (f"python experiments/honesty_table.py --n {a.n} --model {a.model} "
                f"--schemes {a.schemes}")
         note = (f"The {', '.join(a.schemes.split(','))} rows were re-run by `{cmd}` after a "
                 "change to their rows only; the other cells' results are the same bits.")
-        doc.write_text(document(a.n, a.model, merge_rows(old, table([cells])), note))
+        doc.write_text(document(a.n, a.model, merge_rows(old, table([cells])),
+                                "\n\n".join(p for p in (prose, note) if p)))
         print(doc)
         return 0
     if not a.skip_run:
