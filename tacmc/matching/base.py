@@ -35,6 +35,9 @@ class Context(NamedTuple):
     # (n,) the prior estimate x̂⁻ = Φ x̂⁺ of this epoch, where a channel that is nonlinear in
     # the state linearises (None: at x = 0)
     x_prior: Array | None = None
+    # the filter's flexure discretisation over T (tacmc.truth.flexure.FlexureDiscrete), made
+    # once per study (None: a channel discretises tuning.q.flexure itself)
+    flex_disc: object = None
 
 
 class Rows(NamedTuple):

@@ -116,22 +116,23 @@ def arm_rate_change(c_s0_m, r0, dt):
     return -(c_s0_m.T @ skew(r0) @ c_s0_m) / dt
 
 
-def flexure_previous_rate(tun, dt):
+def flexure_previous_rate(disc):
     """(p (3,), s (3,)): θ̇_{k−1} = p θ_k + s θ̇_k − (p w_θ + s w_θ̇) per axis, the θ̇ row of the
-    flexure block's inverse transition (w: the step's noise, :mod:`tacmc.truth.flexure`)."""
-    ph = flexure.discretise(tun.q.flexure, dt).phi
+    inverse of the flexure block's transition ``disc`` (a
+    :class:`tacmc.truth.flexure.FlexureDiscrete`; w: the step's noise)."""
+    ph = disc.phi
     det = ph[:, 0, 0] * ph[:, 1, 1] - ph[:, 0, 1] * ph[:, 1, 0]
     return -ph[:, 1, 0] / det, ph[:, 0, 0] / det
 
 
-def flexure_noise(tun, dt, c_s0_m, r0):
+def flexure_noise(disc, dt, c_s0_m, r0):
     """R (3×3, (m/s²)²) of the θ̈ × r₀ row's noise n = (B/T)(p w_θ + s w_θ̇), w the flexure
     step's noise. n is correlated with the prior error's θ, θ̇ (it is their step noise); the
     filter treats it as independent (measured: carrying E[w nᵀ], ``shared_noise=flexure``,
     moves vel_sf's final NEES from 27.7 to 28.5 for 24 dof, and beside the rate row's own
     flexure term it needs the two rows' joint noise, which R does not hold)."""
-    p, s_ = flexure_previous_rate(tun, dt)
-    q = flexure.process_noise(flexure.discretise(tun.q.flexure, dt))  # (3, 2, 2)
+    p, s_ = flexure_previous_rate(disc)
+    q = flexure.process_noise(disc)  # (3, 2, 2)
     b = arm_rate_change(c_s0_m, r0, dt)
     var = p**2 * q[:, 0, 0] + 2 * p * s_ * q[:, 0, 1] + s_**2 * q[:, 1, 1]
     return b @ jnp.diag(var) @ b.T
@@ -144,13 +145,16 @@ def noise_cross(lay, tun, c_s_n):
 
 
 def _rows(ctx: Context) -> Rows:
-    flex = flexure_previous_rate(ctx.tuning, ctx.dt) if ctx.integrated else None
+    r = jnp.diag(ctx.tuning.r["specific_force"])
+    flex = None
+    if ctx.integrated:
+        disc = ctx.flex_disc if ctx.flex_disc is not None else flexure.discretise(
+            ctx.tuning.q.flexure, ctx.dt)
+        flex = flexure_previous_rate(disc)
+        r = r + flexure_noise(disc, ctx.dt, ctx.c_s0_m, ctx.r0)
     z, h, hx = measure(ctx.lay, ctx.out, ctx.dt, ctx.c_s0_m, ctx.r0, ctx.master_rate,
                        ctx.master_rate_prev, ctx.compensate, ctx.integrated, ctx.x_prior,
                        flex)
-    r = jnp.diag(ctx.tuning.r["specific_force"])
-    if ctx.integrated:
-        r = r + flexure_noise(ctx.tuning, ctx.dt, ctx.c_s0_m, ctx.r0)
     return Rows(z, h, r, hx)
 
 

@@ -187,7 +187,8 @@ def build(study: Study, record=None):
         x_prior = phi_m @ fcar.state.x
         ctx = matching.Context(lay, out_m, dt, c_s0_m, r0, master_rate, fcar.w_prev,
                                (v - fcar.v_prev) / dt, c_s_n, f_n, fc.lever_arm_compensation,
-                               fc.model == "integrated", paper_h, large, tun, x_prior)
+                               fc.model == "integrated", paper_h, large, tun, x_prior,
+                               flex_disc)
         with_cross = fc.shared_noise != "none" or any(incr)
         zs, hs, rs, cs, hfuns = [], [], [], [], []
         for chan, inc, prev in zip(channels, incr, fcar.prev, strict=True):
