@@ -9,9 +9,10 @@ the paper's case (``--setup paper``): final mean NEES (with its 95 % χ² interv
 ensemble mean), the fraction of stored times inside it, and the final RMS and σ of φ_z, μ
 (arcmin). Writes ``docs/results/fmkf_p0_SETUP.md``.
 
-``large``: reads the sweep of ``python -m tacmc -m scenario=moored_large_heading
-filter=kf,ukf,ssukf filter.feedback=open,closed mc.n_realisations=1000 chain.duration_s=300
-hydra.sweep.dir=SWEEP_DIR`` and writes ``docs/results/large_heading.md``: final RMS and σ of
+``large``: reads the sweep of ``python -m tacmc -m installation=paper model=rigid
+scenario=moored_large_heading filter=kf,ukf,ssukf filter.feedback=open,closed
+mc.n_realisations=1000 chain.duration_s=300 hydra.sweep.dir=SWEEP_DIR`` and writes
+``docs/results/large_heading.md``: final RMS and σ of
 φ and μ (arcmin), mean NEES, median convergence time of φ_z per filter and feedback.
 """
 
@@ -120,7 +121,8 @@ def large_study(sweep: Path) -> str:
         rows.append(row)
     df = pd.DataFrame(rows)
     text = ("# Large heading misalignment (±30°): kf, ukf, ssukf, open and closed loop\n\n"
-            "```\npython -m tacmc -m scenario=moored_large_heading filter=kf,ukf,ssukf "
+            "```\npython -m tacmc -m installation=paper model=rigid scenario=moored_large_heading "
+            "filter=kf,ukf,ssukf "
             "filter.feedback=open,closed mc.n_realisations=1000 chain.duration_s=300 "
             f"hydra.sweep.dir={sweep}\npython experiments/filter_family.py large {sweep}\n```"
             "\n\nFinal RMS error and RMS filter σ (arcmin) at 300 s; conv. = median time "

@@ -1,11 +1,13 @@
 """Is the filter honest? The verdict of every filter × matching cell of the paper's case.
 
     python experiments/honesty_table.py [--n 256] [--model honest|rigid|...]
+        [--installation paper|fleet]
         [--out experiments_out/honesty] [--doc docs/results/honesty.md] [--skip-run]
         [--schemes vel_sf,rate_sf]
 
 Runs the paper's §7 case (moored, 600 s, physical tuning, the filter model ``--model``:
-default ``honest``, the command line's default; ``rigid`` is the paper's 15 states) through the
+default ``honest``, the command line's default; ``rigid`` is the paper's 15 states; the
+installation ``--installation``: default ``paper``, its one μ, or ``fleet``) through the
 CLI for kf, fmkf, ukf, ssukf × vel, vel_rate, vel_att, vel_rate_att, vel_sf, rate_sf, and
 nnkf × vel_rate (the only scheme with shipped weights), then writes
 ``docs/results/honesty.md``: per cell the verdict of :func:`tacmc.report.honesty_verdict`
@@ -85,15 +87,22 @@ def merge_rows(old_table: str, new_table: str) -> str:
     return "\n".join(old[:2] + [new.get(key(line), line) for line in old[2:]])
 
 
-def document(n: int, model: str, table_md: str, note: str = "") -> str:
+def document(n: int, model: str, table_md: str, note: str = "",
+             installation: str = "paper") -> str:
+    fleet = installation != "paper"
+    opt = f" --installation {installation}" if fleet else ""
     return "\n".join([
-        "# Is the filter honest? Every filter × matching cell of the paper's case", "",
+        "# Is the filter honest? Every filter × matching cell of the paper's case"
+        + (f" over a fleet of installations (`installation={installation}`)" if fleet else ""),
+        "",
         f"{n} realisations per cell, the paper's §7 case (moored, 600 s, physical "
-        f"tuning, filter model `model={model}`{MODELS.get(model, '')}). "
+        f"tuning, filter model `model={model}`{MODELS.get(model, '')}"
+        + (f"; the mounting misalignment μ drawn per realisation, `installation={installation}`"
+           if fleet else "") + "). "
         "RMS/σ: final ensemble RMS error over the RMS of the filter's own σ, the range over "
         "the group's three axes. NEES inside / above: share of the stored times from 20 s "
         "on at which the mean NEES lies inside / above its χ² 95 % band. Made by "
-        f"`python experiments/honesty_table.py --n {n} --model {model}`."
+        f"`python experiments/honesty_table.py --n {n} --model {model}{opt}`."
         + (" The default model, `model=honest`: [honesty_default.md](honesty_default.md)."
            if model == "rigid" else ""), "",
         table_md, "", *([note, ""] if note else []), "Rule: " + honesty.VERDICT_RULE, ""])
@@ -105,6 +114,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="experiments_out/honesty")
     ap.add_argument("--doc", default="docs/results/honesty.md")
     ap.add_argument("--model", default="honest", help="the model group (conf/model)")
+    ap.add_argument("--installation", default="paper",
+                    help="the installation group (conf/installation): paper, the paper's one "
+                         "μ (its case, and these tables), or fleet, μ drawn per realisation")
     ap.add_argument("--skip-run", action="store_true", help="only rebuild the table")
     ap.add_argument("--schemes", help="re-run only these schemes and replace their rows")
     a = ap.parse_args(argv)
@@ -112,8 +124,8 @@ def main(argv=None) -> int:
     if a.schemes:
         cells = out / ("cells-" + a.schemes.replace(",", "-"))
         if not a.skip_run:
-            sweep(cells, a.n, ["filter=kf,fmkf,ukf,ssukf", f"matching={a.schemes}",
-                               f"model={a.model}"])
+            sweep(cells, a.n, [f"installation={a.installation}", "filter=kf,fmkf,ukf,ssukf",
+                               f"matching={a.schemes}", f"model={a.model}"])
         lines = doc.read_text().splitlines()
         old = "\n".join(line for line in lines if line.startswith("|"))
         # the prose between the table and the rule, less an earlier re-run note
@@ -122,19 +134,21 @@ def main(argv=None) -> int:
         prose = "\n".join(line for line in lines[end + 1:rule]
                           if " rows were re-run by `" not in line).strip()
         cmd = (f"python experiments/honesty_table.py --n {a.n} --model {a.model} "
-               f"--schemes {a.schemes}")
+               + (f"--installation {a.installation} " if a.installation != "paper" else "")
+               + f"--schemes {a.schemes}")
         note = (f"The {', '.join(a.schemes.split(','))} rows were re-run by `{cmd}` after a "
                 "change to their rows only; the other cells' results are the same bits.")
         doc.write_text(document(a.n, a.model, merge_rows(old, table([cells])),
-                                "\n\n".join(p for p in (prose, note) if p)))
+                                "\n\n".join(p for p in (prose, note) if p), a.installation))
         print(doc)
         return 0
     if not a.skip_run:
-        sweep(out / "family", a.n, ["filter=kf,fmkf,ukf,ssukf", f"matching={SCHEMES}",
+        inst = f"installation={a.installation}"
+        sweep(out / "family", a.n, [inst, "filter=kf,fmkf,ukf,ssukf", f"matching={SCHEMES}",
                                     f"model={a.model}"])
         if a.model == "rigid":  # the only model with shipped weights
-            sweep(out / "nnkf", a.n, ["filter=nnkf", "matching=vel_rate", "model=rigid"])
-    doc.write_text(document(a.n, a.model, table([out])))
+            sweep(out / "nnkf", a.n, [inst, "filter=nnkf", "matching=vel_rate", "model=rigid"])
+    doc.write_text(document(a.n, a.model, table([out]), installation=a.installation))
     print(doc)
     return 0
 

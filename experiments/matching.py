@@ -65,7 +65,7 @@ def main(argv=None) -> int:
     paths = a.runs
     if not paths:
         cmd = [sys.executable, "-m", "tacmc", "-m", f"mc.n_realisations={a.n}",
-               "model=rigid", "matching=vel_rate,vel_att",
+               "installation=paper", "model=rigid", "matching=vel_rate,vel_att",
                "filter.lever_arm_compensation=true,false",
                f"hydra.sweep.dir={out}"]
         print(" ".join(cmd), flush=True)

@@ -4,8 +4,8 @@
         python experiments/steady_run.py --n 256 --duration 200
     perf report -i perf.data --sort dso,sym --stdio
 
-Runs ``python -m tacmc model=rigid`` (the paper's 15-state filter model, as B1 of
-``make bench``; any ``OVERRIDE`` after it) for ``--n`` realisations
+Runs ``python -m tacmc installation=paper model=rigid`` (the paper's one installation and
+15-state filter model, as B1 of ``make bench``; any ``OVERRIDE`` after it) for ``--n`` realisations
 over ``--duration`` s in 10 s chunks, without histories, and prints the set-up (tracing),
 the wall time of the first chunk (compilation, or a cache read) and the median of the
 others. ``perf record -D`` starts sampling after the delay (ms), so a warm compilation cache
@@ -31,7 +31,8 @@ def main(argv=None):
     ap.add_argument("--duration", type=float, default=200.0)
     ap.add_argument("override", nargs="*")
     a = ap.parse_args(argv)
-    _, study = compose(["model=rigid", f"chain.duration_s={a.duration}", "filter.chunk_s=10",
+    _, study = compose(["installation=paper", "model=rigid", f"chain.duration_s={a.duration}",
+                        "filter.chunk_s=10",
                         *a.override])
     r = engine.run(study, a.n, seed=1, progress=False, histories=False)
     print(f"{a.n} realisations × {a.duration:g} s on {r['devices']} device(s): set-up "

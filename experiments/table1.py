@@ -41,9 +41,11 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     out = Path(a.out)
     if not a.skip_run:
-        sweep(out / "rigid", a.n, ["model=rigid", "filter.lever_arm_compensation=true,false",
+        sweep(out / "rigid", a.n, ["installation=paper", "model=rigid",
+                                   "filter.lever_arm_compensation=true,false",
                                    "filter.rate_h=nominal,paper", "tuning=paper,physical"])
-        sweep(out / "integrated", a.n, ["filter.lever_arm_compensation=true,false",
+        sweep(out / "integrated", a.n, ["installation=paper",
+                                        "filter.lever_arm_compensation=true,false",
                                         "model=integrated", "tuning=physical"])
     real, _ = report.load([out])
     by = ["model", "rate_h", "tuning", "lever_arm_compensation"]

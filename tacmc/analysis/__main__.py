@@ -7,8 +7,9 @@ with ``--analysis COMMAND`` that analysis, of the filter with ``--scale NAME=FAC
 tuning factors: :mod:`tacmc.analysis.tuned`). The
 overrides are those of ``python -m tacmc`` (composed by Hydra from conf/, validated by the
 same checks; ``-m`` sweeps, ``hydra.run.dir=DIR`` puts the tables beside a Monte Carlo
-run's), with ``model=rigid`` (the paper's 15 states) unless they name a model: the command
-line's default ``model=honest`` is outside the truth model. ``--samples``: ship-motion
+run's), with ``model=rigid`` (the paper's 15 states) and ``installation=paper`` (its one
+μ) unless they name those groups: the command line's default ``model=honest`` is outside the
+truth model. ``--samples``: ship-motion
 phase samples averaged (default 16; 8 for sensitivity);
 ``--seed``: their draw (sway frequencies of a spectrum); ``--mode forward|reverse``: how
 ``sensitivity`` differentiates (default forward, ``jax.jvp``; reverse: ``jax.jacrev``).
@@ -186,12 +187,18 @@ def _parse(argv: list) -> list:
     return rest + ["~hydra.callbacks.tacmc"]
 
 
+PAPER_CASE = ("model=rigid", "installation=paper")
+
+
 def with_model(overrides: list) -> list:
-    """``overrides`` with ``model=rigid`` added unless they name a model: the analysis
-    covers the paper's filter models, not the command line's default ``model=honest``
-    (its increment rate row and master-bias states are outside the truth model)."""
-    named = any(o.partition("=")[0].lstrip("+~") == "model" for o in overrides)
-    return list(overrides) if named else [*overrides, "model=rigid"]
+    """``overrides`` with the paper's case added where they name neither group:
+    ``model=rigid``, since the analysis covers the paper's filter models, not the command
+    line's default ``model=honest`` (its increment rate row and master-bias states are
+    outside the truth model); ``installation=paper``, the paper's one μ, whose figures
+    docs/analysis.md publishes (``installation=fleet`` is analysed too: μ's spread enters
+    as its initial covariance)."""
+    named = {o.partition("=")[0].lstrip("+~") for o in overrides}
+    return [*overrides, *(d for d in PAPER_CASE if d.partition("=")[0] not in named)]
 
 
 def main(argv=None) -> None:

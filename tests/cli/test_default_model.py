@@ -56,9 +56,9 @@ def test_the_nnkf_weights_say_which_model_they_were_trained_for():
 
 
 def test_installation_paper_is_one_mounting_and_fleet_draws_it_from_the_prior():
-    """installation=paper (the default): the paper's μ in every realisation; installation=
-    fleet: μ ~ N(0, σ²) per realisation with σ the paper's magnitudes, which is the prior the
-    physical tuning gives the filter (P₀ of μ), checked on 4000 draws."""
+    """installation=paper: the paper's μ in every realisation; installation=fleet (the
+    default): μ ~ N(0, σ²) per realisation with σ the paper's magnitudes, which is the prior
+    the physical tuning gives the filter (P₀ of μ), checked on 4000 draws."""
     import jax
     import numpy as np
 
@@ -67,6 +67,9 @@ def test_installation_paper_is_one_mounting_and_fleet_draws_it_from_the_prior():
     from tacmc.units import ARCMIN
 
     paper = np.array([20.0, 40.0, 10.0]) * ARCMIN
+    default, fleet = compose([])[1].chain.errors, compose(["installation=fleet"])[1].chain.errors
+    assert (default.mu_arcmin, default.mu_sigma_arcmin) == (fleet.mu_arcmin,
+                                                          fleet.mu_sigma_arcmin)
     for inst in ("paper", "fleet"):
         _, s = compose([f"installation={inst}"])
         eng = engine.build(s)
