@@ -74,7 +74,7 @@ def test_installation_paper_is_one_mounting_and_fleet_draws_it_from_the_prior():
         _, s = compose([f"installation={inst}"])
         eng = engine.build(s)
         keys = jax.random.split(jax.random.key(5), 4000)
-        mu = np.asarray(jax.jit(jax.vmap(lambda k: eng.chain.draw(k).mount.mu))(keys))
+        mu = np.asarray(jax.jit(jax.vmap(lambda k, e=eng: e.chain.draw(k).mount.mu))(keys))
         lay = engine.layout_of(s.filter)
         p0 = np.asarray(tuning.physical(lay, s.chain, 0.1, s.filter).p0_diag)[lay.sl("mu")]
         np.testing.assert_allclose(p0, paper**2, rtol=1e-9)  # the same prior either way
