@@ -33,6 +33,11 @@ from tacmc.sensors import imu as sensors
 from tacmc.truth import flexure, imu_truth, lever_arm, motion, mounting
 from tacmc.units import ARCMIN, DEG, MRAD
 
+# The master's body-rate output at an epoch, ω(t_k) ≈ (3Δθ_k − Δθ_{k−1})/(2h), has from a gyro
+# white noise of density q (Δθ noise of variance q h per step, independent) the variance
+# (3² + 1²)/4 · q/h: RATE_NOISE_GAIN · q / h ((rad/s)², per axis).
+RATE_NOISE_GAIN = 2.5
+
 # Stream tags for fold_in: fixed forever, so adding a stream never changes the others.
 _TAG_MOTION, _TAG_MU, _TAG_FLEX, _TAG_IMU, _TAG_PLATFORM, _TAG_NOISE, _TAG_ARM, _TAG_ATT = \
     range(8)
@@ -262,6 +267,7 @@ def build(cfg: ChainConfig, slave_delay_line: bool = False) -> Chain:
             plat = c.platform
             cum = c.cum_m + jnp.concatenate([dth_m, dv_m])
             rate = (3.0 * dth_m - c.master_ins.dtheta_prev) / (2.0 * h)  # ω at t_k, O(h²)
+            # (its white-noise variance: RATE_NOISE_GAIN q/h for Δθ noise of variance q h)
             sample = jnp.concatenate([master_ins.q, master_ins.v, cum[:3], rate, cum[3:]])
             master_llh = master_ins.llh
         dth_s, dv_s, slave_imu = sensors.measure(slave_spec, real.slave_errors, c.slave_imu,

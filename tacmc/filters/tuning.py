@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from tacmc.chain import RATE_NOISE_GAIN
 from tacmc.filters.error_model import Layout, NoiseDensities
 from tacmc.frames import earth
 from tacmc.frames.rotation import skew
@@ -62,6 +63,11 @@ class Tuning(NamedTuple):
     # (off-diagonal) errors, dimensionless²: the increment rate row counts their share of the
     # master's attitude change, C_m^n diag(V Δθ_m²) C_n^m, as noise (None: not counted)
     master_gyro_var: Array | None = None
+    # (3,) (rad/s)²: variance of the master's body-rate output at an epoch from its gyro's
+    # white noise (tacmc.chain.RATE_NOISE_GAIN q/h). The specific-force row's rigid lever-arm
+    # acceleration (ω_k − ω_{k−1})/T × r₀ carries it twice (tacmc.matching.specific_force);
+    # None: not counted
+    master_rate_var: Array | None = None
 
 
 def _bias_p0(lay: Layout, spec: sensors.ImuSpec):
@@ -226,10 +232,13 @@ def physical(lay: Layout, cfg, dt: float, filt=None) -> Tuning:
     r = {"velocity": jnp.asarray(r_vel), "rate": jnp.asarray(r_rate),
          "rate_increment": jnp.asarray(r_inc),
          "attitude": jnp.asarray(r_att), "specific_force": jnp.asarray(r_sf)}
+    rate_var = RATE_NOISE_GAIN * np.asarray(m_spec.gyro_arw, dtype=float) ** 2 \
+        * cfg.sensors.imu_rate_hz
     return Tuning(jnp.asarray(np.concatenate(p0)), True, q, r,
                   jnp.asarray(np.asarray(s_spec.gyro_arw, dtype=float) ** 2),
                   jnp.asarray(np.asarray(s_spec.accel_vrw, dtype=float) ** 2), True,
-                  p0_second_order=fine, master_gyro_var=_gyro_matrix_var(m_spec) if fine else None)
+                  p0_second_order=fine, master_gyro_var=_gyro_matrix_var(m_spec) if fine else None,
+                  master_rate_var=jnp.asarray(rate_var))
 
 
 PRESETS = {"paper": paper, "physical": physical}

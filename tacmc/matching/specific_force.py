@@ -138,6 +138,18 @@ def flexure_noise(disc, dt, c_s0_m, r0):
     return b @ jnp.diag(var) @ b.T
 
 
+def arm_rate_noise(rate_var, dt, c_s0_m, r0):
+    """R (3×3, (m/s²)²) of the rigid arm's angular-acceleration term (ω_k − ω_{k−1})/T × r₀
+    of :func:`reference` from the noise of the master's body-rate outputs (variance
+    ``rate_var`` (3,) (rad/s)² each, master axes, independent epoch to epoch): in slave
+    nominal axes C_m^{s0}[r₀×] diag(2 var) [r₀×]ᵀ C_{s0}^m / T². ≈ 1.4e-3 m/s² with the
+    navigation-grade master and the paper's 15 m arm, as large as the slave accelerometer's
+    noise in R. Successive epochs share ω_{k−1}, so the term is a moving average (lag-one
+    correlation −½ of its variance) that R counts as white."""
+    a = c_s0_m.T @ skew(r0)
+    return (a * (2.0 * rate_var)) @ a.T / dt**2
+
+
 def noise_cross(lay, tun, c_s_n):
     """C = E[e⁻ vᵀ] (n×3) of the prior error with the specific-force channel's noise: the
     slave accelerometer's white noise, in δv and in z_f."""
@@ -152,6 +164,8 @@ def _rows(ctx: Context) -> Rows:
             ctx.tuning.q.flexure, ctx.dt)
         flex = flexure_previous_rate(disc)
         r = r + flexure_noise(disc, ctx.dt, ctx.c_s0_m, ctx.r0)
+    if ctx.compensate and ctx.tuning.master_rate_var is not None:
+        r = r + arm_rate_noise(ctx.tuning.master_rate_var, ctx.dt, ctx.c_s0_m, ctx.r0)
     z, h, hx = measure(ctx.lay, ctx.out, ctx.dt, ctx.c_s0_m, ctx.r0, ctx.master_rate,
                        ctx.master_rate_prev, ctx.compensate, ctx.integrated, ctx.x_prior,
                        flex)

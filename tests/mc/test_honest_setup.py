@@ -1,8 +1,9 @@
 """The default study, ``python -m tacmc`` (``model=honest``, with vel_rate and the KF: the
 integrated model with the slave's and the master's gyro biases as states and the increment
-rate row, 24 states): its σ is the error's, checked on a short Monte Carlo (docs/filter.md,
-"How honest is each set-up"). With the paper's 15-state model (``model=rigid``) the same
-check fails by far (φ RMS/σ 1.7–3.1)."""
+rate row, 24 states; ``installation=fleet``, μ drawn per realisation from the filter's
+prior): its σ is the error's, checked on a short Monte Carlo (docs/filter.md, "How honest is
+each set-up"). With the paper's 15-state model (``model=rigid``) the same check fails by far
+(φ RMS/σ 1.7–3.1)."""
 
 from __future__ import annotations
 
@@ -15,8 +16,9 @@ from tacmc.mc import engine
 N, T = 128, 60.0  # the ratio's standard error ≈ 1/√(2N) = 6 %: the band is ±3σ wide
 
 
-def test_the_default_study_is_honest_in_the_papers_case():
+def test_the_default_study_is_honest():
     _, s = compose([f"chain.duration_s={T}", f"filter.chunk_s={T}"])
+    assert s.chain.errors.mu_sigma_arcmin == [20.0, 40.0, 10.0]  # a fleet of installations
     assert s.filter.master_bias_states and s.filter.rate_h == "increment"
     assert s.filter.model == "integrated" and s.filter.bias_states
     # the default is the explicit honest set-up, value for value

@@ -1,0 +1,61 @@
+"""The specific-force row's R against the noise its residual actually has.
+
+At the true error state x (the engine's record hook gives it per epoch) the residual
+z − h(x) of the vel_sf rows is the measurement noise alone, so its variance per axis must be
+the diagonal of R (SI units: m/s² for the specific-force rows). With the paper's 15 m lever
+arm compensated, that noise has three parts: the accelerometers' white noise, the flexure
+arm's θ̈ over the interval (integrated model) and the master body-rate outputs' noise in the
+arm's angular acceleration (ω_k − ω_{k−1})/T × r₀ (``specific_force.arm_rate_noise``, ≈ 1.4e-3
+m/s², which R lacked: the residual's variance was 1.8× R on the y and z axes). A differenced
+noise has lag-one correlation −½ of its variance; the test checks that too, as the
+signature of where the term comes from.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tacmc.api import compose
+from tacmc.mc import batch, engine
+
+N, T = 32, 30.0
+
+
+def _residuals(overrides):
+    _, s = compose(["installation=paper", "matching=vel_sf", f"chain.duration_s={T}",
+                    f"filter.chunk_s={T}", *overrides])
+
+    def record(e, gain, x_meas, x_next, err):
+        return e.z - e.hx(x_meas), jnp.diag(e.r)
+
+    eng = engine.build(s, record=record)
+    n_store = eng.chain.n_epochs // eng.store_every
+    keys = jax.vmap(lambda i: batch.realisation_key(jax.random.key(3), i))(jnp.arange(N))
+    carry = jax.jit(jax.vmap(eng.init_one))(keys)
+    step = jax.jit(jax.vmap(lambda c, j0: eng.advance_one(c, j0, n_store), in_axes=(0, None)))
+    _, (_, aux) = step(carry, jnp.asarray(0, dtype=jnp.int64))
+    res, r_diag = (np.asarray(a).reshape((N, -1, a.shape[-1]))[:, 10:, 3:] for a in aux)
+    return res, r_diag
+
+
+def test_the_specific_force_residual_at_the_truth_has_the_variance_r_gives_it():
+    res, r_diag = _residuals([])
+    ratio = (res**2).mean(axis=(0, 1)) / r_diag.mean(axis=(0, 1))
+    print("residual variance / R:", ratio)
+    # ~9000 samples per axis: the ratio's standard error is ≈ 2 %
+    np.testing.assert_allclose(ratio, 1.0, atol=0.08)
+    assert np.all(np.abs(res.mean(axis=(0, 1))) < 1e-4)  # no systematic part (m/s²)
+
+
+def test_without_the_lever_arm_the_residual_is_white():
+    """No arm, no arm terms: what is left is the accelerometers' white noise, uncorrelated
+    from one epoch to the next; with the arm, the lag-one correlation of the differenced
+    rate noise shows (−0.1 to −0.2 on the axes across r₀)."""
+    res, _ = _residuals(["chain.errors.lever_arm_m=[0,0,0]"])
+    lag1 = (res[:, 1:] * res[:, :-1]).mean(axis=(0, 1)) / (res**2).mean(axis=(0, 1))
+    assert np.all(np.abs(lag1) < 0.05), lag1
+    res, _ = _residuals([])
+    lag1 = (res[:, 1:] * res[:, :-1]).mean(axis=(0, 1)) / (res**2).mean(axis=(0, 1))
+    assert lag1.min() < -0.08, lag1
