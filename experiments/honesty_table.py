@@ -1,7 +1,7 @@
 """Is the filter honest? The verdict of every filter × matching cell of the paper's case.
 
     python experiments/honesty_table.py [--n 256] [--model honest|rigid|...]
-        [--installation paper|fleet]
+        [--installation paper|fleet] [--filters kf,fmkf,ukf,ssukf] [--resume]
         [--out experiments_out/honesty] [--doc docs/results/honesty.md] [--skip-run]
         [--schemes vel_sf,rate_sf]
 
@@ -18,7 +18,8 @@ the share of stored times from 20 s on at which the mean NEES lies inside / abov
 ``--schemes S,…``: run only those schemes' cells (into ``--out``/cells-S…) and replace their
 rows in the existing ``--doc``, keeping the others, with a note under the table naming the
 command; for a change that touches only those cells (the others' results are then the same
-bits).
+bits). A sweep directory that already holds complete cells is refused (the sweep would keep
+them, whatever code made them) unless ``--resume`` says to finish that run.
 """
 
 from __future__ import annotations
@@ -41,7 +42,15 @@ MODELS = {"rigid": ": the paper's 15 states, rigid lever arm, nominal rate row",
                      "cross-covariance (kf, fmkf); 21–24 states")}
 
 
-def sweep(out: Path, n: int, extra: list) -> None:
+def sweep(out: Path, n: int, extra: list, resume: bool = False) -> None:
+    """``python -m tacmc -m`` into ``out``. Its resume keeps complete cells, whose identity is
+    their configuration, not the code: cells of an earlier run are refused unless ``resume``
+    (after a code change they would be stale)."""
+    done = sorted(out.glob("*/manifest.json")) if out.exists() else []
+    if done and not resume:
+        raise SystemExit(f"honesty_table: {out} holds {len(done)} complete cell(s) of an earlier "
+                         "run, which the sweep would keep as they are: remove it to recompute "
+                         "them, or pass --resume to finish that run")
     cmd = [sys.executable, "-m", "tacmc", "-m", f"mc.n_realisations={n}",
            f"hydra.sweep.dir={out}", *extra]
     print(" ".join(cmd), flush=True)
@@ -87,10 +96,14 @@ def merge_rows(old_table: str, new_table: str) -> str:
     return "\n".join(old[:2] + [new.get(key(line), line) for line in old[2:]])
 
 
+FILTERS = "kf,fmkf,ukf,ssukf"
+
+
 def document(n: int, model: str, table_md: str, note: str = "",
-             installation: str = "paper") -> str:
+             installation: str = "paper", filters: str = FILTERS) -> str:
     fleet = installation != "paper"
-    opt = f" --installation {installation}" if fleet else ""
+    opt = (f" --installation {installation}" if fleet else "") + (
+        f" --filters {filters}" if filters != FILTERS else "")
     return "\n".join([
         "# Is the filter honest? Every filter × matching cell of the paper's case"
         + (f" over a fleet of installations (`installation={installation}`)" if fleet else ""),
@@ -119,13 +132,17 @@ def main(argv=None) -> int:
                          "μ (its case, and these tables), or fleet, μ drawn per realisation")
     ap.add_argument("--skip-run", action="store_true", help="only rebuild the table")
     ap.add_argument("--schemes", help="re-run only these schemes and replace their rows")
+    ap.add_argument("--filters", default=FILTERS,
+                    help="the filters' cells to run (nnkf × vel_rate is added with --model rigid)")
+    ap.add_argument("--resume", action="store_true",
+                    help="finish an interrupted run in --out (keeps its complete cells)")
     a = ap.parse_args(argv)
     out, doc = Path(a.out), Path(a.doc)
     if a.schemes:
         cells = out / ("cells-" + a.schemes.replace(",", "-"))
         if not a.skip_run:
-            sweep(cells, a.n, [f"installation={a.installation}", "filter=kf,fmkf,ukf,ssukf",
-                               f"matching={a.schemes}", f"model={a.model}"])
+            sweep(cells, a.n, [f"installation={a.installation}", f"filter={a.filters}",
+                               f"matching={a.schemes}", f"model={a.model}"], a.resume)
         lines = doc.read_text().splitlines()
         old = "\n".join(line for line in lines if line.startswith("|"))
         # the prose between the table and the rule, less an earlier re-run note
@@ -135,20 +152,24 @@ def main(argv=None) -> int:
                           if " rows were re-run by `" not in line).strip()
         cmd = (f"python experiments/honesty_table.py --n {a.n} --model {a.model} "
                + (f"--installation {a.installation} " if a.installation != "paper" else "")
+               + (f"--filters {a.filters} " if a.filters != FILTERS else "")
                + f"--schemes {a.schemes}")
         note = (f"The {', '.join(a.schemes.split(','))} rows were re-run by `{cmd}` after a "
                 "change to their rows only; the other cells' results are the same bits.")
         doc.write_text(document(a.n, a.model, merge_rows(old, table([cells])),
-                                "\n\n".join(p for p in (prose, note) if p), a.installation))
+                                "\n\n".join(p for p in (prose, note) if p), a.installation,
+                                a.filters))
         print(doc)
         return 0
     if not a.skip_run:
         inst = f"installation={a.installation}"
-        sweep(out / "family", a.n, [inst, "filter=kf,fmkf,ukf,ssukf", f"matching={SCHEMES}",
-                                    f"model={a.model}"])
-        if a.model == "rigid":  # the only model with shipped weights
-            sweep(out / "nnkf", a.n, [inst, "filter=nnkf", "matching=vel_rate", "model=rigid"])
-    doc.write_text(document(a.n, a.model, table([out]), installation=a.installation))
+        sweep(out / "family", a.n, [inst, f"filter={a.filters}", f"matching={SCHEMES}",
+                                    f"model={a.model}"], a.resume)
+        if a.model == "rigid" and "nnkf" not in a.filters:  # the only model with weights
+            sweep(out / "nnkf", a.n, [inst, "filter=nnkf", "matching=vel_rate", "model=rigid"],
+                  a.resume)
+    doc.write_text(document(a.n, a.model, table([out]), installation=a.installation,
+                            filters=a.filters))
     print(doc)
     return 0
 
