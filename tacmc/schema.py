@@ -149,11 +149,13 @@ class FilterConfig:
     # estimates the residual (channels with a latency row: velocity, rate)
     delay_state: bool = False
     # add the master's gyro bias (3, master axes, rad/s): the rate row's reference drifts with
-    # it (the increment row pins the slave's attitude to the master's to arcseconds)
-    master_bias_states: bool = False
+    # it (the increment row pins the slave's attitude to the master's to arcseconds); auto:
+    # true with the increment rate row (tacmc.mc.study.resolved)
+    master_bias_states: Any = False
     # add the master's specific-force error (3, master axes, m/s²): the specific-force row's
-    # reference carries its accelerometers' bias, scale factor and misalignment
-    master_accel_bias_states: bool = False
+    # reference carries its accelerometers' bias, scale factor and misalignment; auto: true
+    # with the slave's bias states and a specific-force row (tacmc.mc.study.resolved)
+    master_accel_bias_states: Any = False
     feedback: str = "closed"  # closed (δv, φ fed back into the slave INS) | open
     tuning: str = "physical"  # physical | paper
     # carry the cross-covariance of the state noise with the rate / specific-force

@@ -12,3 +12,5 @@
 model: auto
 bias_states: auto
 rate_h: auto
+master_bias_states: auto
+master_accel_bias_states: auto

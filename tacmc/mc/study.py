@@ -41,10 +41,11 @@ def resolved(s: Study) -> Study:
 
     * ``model=auto``: ``integrated`` (the flexure-induced lever arm in the velocity and
       specific-force rows) where the scheme has either channel, else ``rigid``;
-    * ``bias_states=auto``: true; where the scheme has a specific-force channel also the
-      master's specific-force error (``master_accel_bias_states=true``): that row measures
-      the slave's accelerometer bias against the master's, and with the slave's alone it
-      is 5× overconfident in the vertical (docs/filter.md);
+    * ``bias_states=auto``: true;
+    * ``master_accel_bias_states=auto``: true where the slave's biases are states, the scheme
+      has a specific-force channel and the master is a strapdown INS: that row measures the
+      slave's accelerometer bias against the master's specific-force error, and with the
+      slave's alone it is 5× overconfident in the vertical (docs/filter.md); else false;
     * ``rate_h=auto``: ``increment`` with the master's gyro-bias states
       (``master_bias_states=true``) where the scheme has a rate and a velocity channel and
       no attitude channel (the attitude row carries the master's attitude error, which the
@@ -52,31 +53,40 @@ def resolved(s: Study) -> Study:
       the velocity row, rate_sf, the increment row leaves μ, θ 1.7–5.9× overconfident where
       the nominal row has them right), the master is a strapdown INS and the filter carries
       P and the noise cross-covariance with the linear model and no latency state (kf,
-      fmkf); else ``nominal``, with ``master_bias_states`` as given.
+      fmkf); else ``nominal``;
+    * ``master_bias_states=auto``: true where the rate row is in increment form, else false.
 
     The increment conditions are those under which :func:`validate_study` accepts the form,
-    so a resolved study is validated like any other. Other values pass through unchanged."""
+    so a resolved study is validated like any other. Other values, an explicit true or false
+    included, pass through unchanged."""
     f = s.filter
-    if "auto" not in (f.model, f.rate_h, f.bias_states):
+    keys = ("model", "rate_h", "bias_states", "master_bias_states", "master_accel_bias_states")
+    if not any(_auto(getattr(f, k)) for k in keys):
         return s
     names = set(matching.scheme_channels(f))
     changes = {}
     if f.model == "auto":
         changes["model"] = "integrated" if {"velocity", "specific_force"} & names else "rigid"
-    if f.bias_states == "auto":
+    if _auto(f.bias_states):
         changes["bias_states"] = True
-        if "specific_force" in names and s.chain.master.type == "strapdown":
-            changes["master_accel_bias_states"] = True
-    if f.rate_h == "auto":
+    if _auto(f.master_accel_bias_states):
+        changes["master_accel_bias_states"] = (
+            changes.get("bias_states", f.bias_states) is True
+            and "specific_force" in names and s.chain.master.type == "strapdown")
+    if _auto(f.rate_h):
         plugin = filters.FILTERS.get(f.name)
         fits = (plugin is not None and plugin.cross_covariance and plugin.covariance
                 and {"rate", "velocity"} <= names and "attitude" not in names
                 and s.chain.master.type == "strapdown"
                 and f.misalignment == "small" and not f.delay_state)
         changes["rate_h"] = "increment" if fits else "nominal"
-        if fits:
-            changes["master_bias_states"] = True
+    if _auto(f.master_bias_states):
+        changes["master_bias_states"] = changes.get("rate_h", f.rate_h) == "increment"
     return dataclasses.replace(s, filter=dataclasses.replace(f, **changes))
+
+
+def _auto(v) -> bool:
+    return isinstance(v, str) and v == "auto"
 
 
 def validate_study(s: Study) -> Study:
@@ -90,8 +100,9 @@ def validate_study(s: Study) -> Study:
                "rate_h": {"nominal", "paper", "increment"}, "model": {"rigid", "integrated"},
                "feedback": {"closed", "open"},
                "tuning": set(tuning.PRESETS), "shared_noise": {"none", "flexure", "all"}}
-    for key in ("model", "rate_h", "bias_states"):
-        if isinstance(getattr(f, key), str) and getattr(f, key) == "auto":
+    for key in ("model", "rate_h", "bias_states", "master_bias_states",
+                "master_accel_bias_states"):
+        if _auto(getattr(f, key)):
             raise ConfigError(f"filter.{key}='auto': is chosen by tacmc.mc.study.resolved(study) "
                               "(the command line and tacmc.run call it); resolve the study "
                               "first or name the value")

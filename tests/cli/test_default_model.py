@@ -49,6 +49,23 @@ def test_explicit_values_pass_through_and_auto_is_refused_unresolved():
     assert resolved(raw).filter.model == "integrated"
 
 
+@pytest.mark.parametrize("key", ["master_accel_bias_states", "master_bias_states"])
+def test_an_explicit_master_state_choice_beside_the_default_model_is_kept(key):
+    """model=honest chooses the master's states by the rules; a user's explicit true or
+    false is what runs (it was once overwritten by the rules when the slave's bias states
+    or the rate row were chosen)."""
+    scheme = "vel_sf" if key == "master_accel_bias_states" else "vel_rate"
+    chosen = getattr(compose([f"matching={scheme}"])[1].filter, key)
+    assert chosen is True  # the rule's choice for this scheme
+    _, s = compose([f"matching={scheme}", f"filter.{key}=false"])
+    assert getattr(s.filter, key) is False
+    assert s.filter.bias_states is True and s.filter.model == "integrated"  # the rest: chosen
+    raw = Study()
+    raw = dataclasses.replace(raw, filter=dataclasses.replace(raw.filter, **{key: "auto"}))
+    with pytest.raises(ConfigError, match=rf"filter.{key}='auto'.*resolved"):
+        validate_study(raw)
+
+
 def test_the_nnkf_weights_say_which_model_they_were_trained_for():
     with pytest.raises(ConfigError, match=r"allowed: model=rigid"):
         compose(["filter=nnkf"])
