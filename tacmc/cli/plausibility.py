@@ -133,14 +133,14 @@ def check(app) -> list:
         if f.model != "integrated":
             missing.append("filter.model=integrated (the flexure-induced lever arm's "
                            "acceleration: with the rigid model and the bias states the final "
-                           "NEES is 491× its dof for vel_sf)")
+                           "NEES is 357× its dof for vel_sf)")
         if not f.bias_states:
             missing.append("filter.bias_states=true (the slave's fixed accelerometer bias "
-                           "then sits in z_f as white noise: final NEES 9.3× its dof, φ RMS/σ "
-                           "1.8–3.2 for vel_sf)")
+                           "then sits in z_f as white noise: final NEES 8.8× its dof, φ RMS/σ "
+                           "1.7–3.2 for vel_sf)")
         elif not f.master_accel_bias_states:
             missing.append("filter.master_accel_bias_states=true (the master's specific-force "
-                           "error is in the reference: ∇_z RMS/σ 2.8, final NEES 1.6× its dof "
+                           "error is in the reference: ∇_z RMS/σ 2.3, final NEES 1.35× its dof "
                            "for vel_sf)")
         if missing:
             warnings.append(
