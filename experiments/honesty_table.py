@@ -99,11 +99,16 @@ def merge_rows(old_table: str, new_table: str) -> str:
 FILTERS = "kf,fmkf,ukf,ssukf"
 
 
+def options(installation: str = "paper", filters: str = FILTERS) -> str:
+    """The command-line options (leading space each) that differ from the defaults."""
+    return ((f" --installation {installation}" if installation != "paper" else "")
+            + (f" --filters {filters}" if filters != FILTERS else ""))
+
+
 def document(n: int, model: str, table_md: str, note: str = "",
              installation: str = "paper", filters: str = FILTERS) -> str:
     fleet = installation != "paper"
-    opt = (f" --installation {installation}" if fleet else "") + (
-        f" --filters {filters}" if filters != FILTERS else "")
+    opt = options(installation, filters)
     return "\n".join([
         "# Is the filter honest? Every filter × matching cell of the paper's case"
         + (f" over a fleet of installations (`installation={installation}`)" if fleet else ""),
@@ -150,10 +155,8 @@ def main(argv=None) -> int:
         rule = next(i for i, line in enumerate(lines) if line.startswith("Rule: "))
         prose = "\n".join(line for line in lines[end + 1:rule]
                           if " rows were re-run by `" not in line).strip()
-        cmd = (f"python experiments/honesty_table.py --n {a.n} --model {a.model} "
-               + (f"--installation {a.installation} " if a.installation != "paper" else "")
-               + (f"--filters {a.filters} " if a.filters != FILTERS else "")
-               + f"--schemes {a.schemes}")
+        cmd = (f"python experiments/honesty_table.py --n {a.n} --model {a.model}"
+               f"{options(a.installation, a.filters)} --schemes {a.schemes}")
         note = (f"The {', '.join(a.schemes.split(','))} rows were re-run by `{cmd}` after a "
                 "change to their rows only; the other cells' results are the same bits.")
         doc.write_text(document(a.n, a.model, merge_rows(old, table([cells])),

@@ -65,7 +65,7 @@ def resolved(s: Study) -> Study:
         return s
     names = set(matching.scheme_channels(f))
     changes = {}
-    if f.model == "auto":
+    if _auto(f.model):
         changes["model"] = "integrated" if {"velocity", "specific_force"} & names else "rigid"
     if _auto(f.bias_states):
         changes["bias_states"] = True
