@@ -121,6 +121,7 @@ class Chain(NamedTuple):
     init: Callable
     epoch: Callable
     run: Callable
+    imu_step: Callable  # (Realisation, Carry, normals (n_step,)) -> Carry: one IMU interval
 
 
 def _vec(x, unit=1.0):
@@ -350,5 +351,5 @@ def build(cfg: ChainConfig, slave_delay_line: bool = False) -> Chain:
 
         return jax.lax.scan(block, c0, jnp.arange(n_epochs // every))
 
-    return Chain(cfg, h, m_steps, n_epochs, draw, init, epoch, run)
+    return Chain(cfg, h, m_steps, n_epochs, draw, init, epoch, run, imu_step)
 
