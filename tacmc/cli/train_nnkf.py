@@ -74,35 +74,18 @@ class Recorded(NamedTuple):
 def collect(study, n: int, seed: int):
     """Run the KF of ``study`` on n realisations (mc seed ``seed``); return
     (:class:`Recorded`, σ time (T_s,), RMS KF σ (T_s, states))."""
-    import jax
-    import jax.numpy as jnp
 
-    from tacmc.mc import batch, engine
+    from tacmc.mc import engine
 
     kf_study = replace(study, filter=replace(study.filter, name="kf", options={}))
-    eng = engine.build(kf_study, record=recorder(kf_study))
-    n_epochs = eng.chain.n_epochs
-    chunk = min(int(round(kf_study.filter.chunk_s / eng.dt)), n_epochs)
-    n_store = chunk // eng.store_every
-    keys = jax.vmap(lambda i: batch.realisation_key(jax.random.key(seed), i))(jnp.arange(n))
-    carry = jax.jit(jax.vmap(eng.init_one))(keys)
-    step = jax.jit(jax.vmap(lambda c, j0: eng.advance_one(c, j0, n_store), in_axes=(0, None)))
-    parts, sig = [], []
-    for k in range(n_epochs // chunk):
-        carry, (hist, aux) = step(carry, jnp.asarray(k * chunk, dtype=jnp.int64))
-        # (n, n_store, every, …) → (n, chunk, …)
-        parts.append([np.asarray(a).reshape((n, -1) + a.shape[3:]) for a in aux])
-        sig.append(np.asarray(hist.sigma))  # (n, n_store, states)
-    feat, phi, h, v, x_meas, x_next, gain, err = (np.concatenate(p, axis=1)
-                                                  for p in zip(*parts, strict=True))
+    run = engine.run_recorded(kf_study, recorder(kf_study), n, seed)
+    feat, phi, h, v, x_meas, x_next, gain, err = run.aux
     prev = np.concatenate([np.zeros_like(x_next[:, :1]), x_next[:, :-1]], axis=1)
     w = x_meas - np.einsum("ntij,ntj->nti", phi, prev)
-    t = (np.arange(feat.shape[1]) + 1) * eng.dt
-    sigma = np.concatenate(sig, axis=1)
-    t_s = (np.arange(sigma.shape[1]) + 1) * eng.store_every * eng.dt
+    sigma = run.hist.sigma  # (n, T_s, states)
     # σ at t is the schedule's last entry ≤ t; t = 0 takes the first stored σ
     rms = np.sqrt((np.concatenate([sigma[:, :1], sigma], axis=1) ** 2).mean(axis=0))
-    return Recorded(feat, phi, h, w, v, gain, err, t), np.concatenate([[0.0], t_s]), rms
+    return Recorded(feat, phi, h, w, v, gain, err, run.t), np.concatenate([[0.0], run.t_s]), rms
 
 
 def replay(k, phi, h, w, v, feedback=None):

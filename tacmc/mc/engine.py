@@ -407,6 +407,50 @@ def split_timings(result: dict) -> dict:
             "run_s": sum(wall[1:]) + typical, "run_cpu_s": sum(cpu[1:]) + typical_cpu}
 
 
+def run_recorded(study: Study, record, n_realisations: int, seed: int = 0,
+                 chunk_epochs: int | None = None):
+    """Run a study on one device with the ``record`` hook of :func:`build`; return a
+    :class:`RecordedRun`: the epochs' and the stored times (s), the :class:`Histories` as
+    NumPy arrays (N, T_s, …) and what ``record`` returned at every epoch as NumPy arrays
+    (N, epochs, …). Realisation i is the one :func:`run` computes with the
+    same seed (``batch.realisation_key``); no blocks, no devices, no compilation cache reuse
+    across configurations: for diagnostics and training data, not for studies.
+
+    ``chunk_epochs``: epochs per compiled call (the study's ``filter.chunk_s`` by default;
+    a multiple of the storage interval that divides the run)."""
+    eng = build(study, record=record)
+    n_epochs = eng.chain.n_epochs
+    if chunk_epochs is None:
+        chunk_epochs = min(int(round(study.filter.chunk_s / eng.dt)), n_epochs)
+    if chunk_epochs % eng.store_every or n_epochs % chunk_epochs:
+        raise ValueError(f"chunk_epochs={chunk_epochs} must be a multiple of the "
+                         f"{eng.store_every} epochs between stored times and divide the "
+                         f"{n_epochs} epochs of the run")
+    n_store = chunk_epochs // eng.store_every
+    keys = jax.vmap(lambda i: batch.realisation_key(jax.random.key(seed), i))(
+        jnp.arange(n_realisations))
+    carry = jax.jit(jax.vmap(eng.init_one))(keys)
+    step = jax.jit(jax.vmap(lambda c, j0: eng.advance_one(c, j0, n_store), in_axes=(0, None)))
+    hists, auxes = [], []
+    for k in range(n_epochs // chunk_epochs):
+        carry, (hist, aux) = step(carry, jnp.asarray(k * chunk_epochs, dtype=jnp.int64))
+        hists.append(jax.tree.map(np.asarray, hist))
+        # (N, n_store, every, …) → (N, chunk_epochs, …)
+        auxes.append(jax.tree.map(
+            lambda a: np.asarray(a).reshape((n_realisations, -1) + a.shape[3:]), aux))
+    hist = jax.tree.map(lambda *a: np.concatenate(a, axis=1), *hists)
+    aux = jax.tree.map(lambda *a: np.concatenate(a, axis=1), *auxes)
+    t = (np.arange(n_epochs) + 1) * eng.dt
+    return RecordedRun(t, t[eng.store_every - 1::eng.store_every], hist, aux)
+
+
+class RecordedRun(NamedTuple):
+    t: np.ndarray  # (epochs,) s, the epochs' times
+    t_s: np.ndarray  # (T_s,) s, the stored times
+    hist: Histories  # err, sigma (N, T_s, states), nees, diverged (N, T_s)
+    aux: object  # what the record hook returned, each leaf (N, epochs, …)
+
+
 def run(study: Study, n_realisations: int, seed: int = 0, progress: bool | str = True,
         histories: bool = True, work: int = WORK_BLOCKS) -> dict:
     """Run a study; return NumPy arrays: t_s (T_s,), err/sigma (N, T_s, n), nees (N, T_s),

@@ -13,12 +13,11 @@ signature of where the term comes from.
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from tacmc.api import compose
-from tacmc.mc import batch, engine
+from tacmc.mc import engine
 
 N, T = 32, 30.0
 
@@ -30,13 +29,8 @@ def _residuals(overrides):
     def record(e, gain, x_meas, x_next, err):
         return e.z - e.hx(x_meas), jnp.diag(e.r)
 
-    eng = engine.build(s, record=record)
-    n_store = eng.chain.n_epochs // eng.store_every
-    keys = jax.vmap(lambda i: batch.realisation_key(jax.random.key(3), i))(jnp.arange(N))
-    carry = jax.jit(jax.vmap(eng.init_one))(keys)
-    step = jax.jit(jax.vmap(lambda c, j0: eng.advance_one(c, j0, n_store), in_axes=(0, None)))
-    _, (_, aux) = step(carry, jnp.asarray(0, dtype=jnp.int64))
-    res, r_diag = (np.asarray(a).reshape((N, -1, a.shape[-1]))[:, 10:, 3:] for a in aux)
+    aux = engine.run_recorded(s, record, N, seed=3).aux
+    res, r_diag = (a[:, 10:, 3:] for a in aux)
     return res, r_diag
 
 
