@@ -39,7 +39,7 @@ MODELS = {"rigid": ": the paper's 15 states, rigid lever arm, nominal rate row",
                      "integrated model where it has a velocity or a specific-force row, "
                      "the increment rate row with the master's gyro bias where it has velocity "
                      "and rate rows and no attitude row and the filter carries the "
-                     "cross-covariance (kf, fmkf); 21–24 states")}
+                     "cross-covariance (kf, fmkf, ukf, ssukf); 21–24 states")}
 
 
 def sweep(out: Path, n: int, extra: list, resume: bool = False) -> None:
@@ -150,18 +150,21 @@ def main(argv=None) -> int:
                                f"matching={a.schemes}", f"model={a.model}"], a.resume)
         lines = doc.read_text().splitlines()
         old = "\n".join(line for line in lines if line.startswith("|"))
-        # the prose between the table and the rule, less an earlier re-run note
+        cmd = (f"python experiments/honesty_table.py --n {a.n} --model {a.model}"
+               f"{options(a.installation, a.filters)} --schemes {a.schemes}")
+        # the prose between the table and the rule, less an earlier note of this command
         end = max(i for i, line in enumerate(lines) if line.startswith("|"))
         rule = next(i for i, line in enumerate(lines) if line.startswith("Rule: "))
         prose = "\n".join(line for line in lines[end + 1:rule]
-                          if " rows were re-run by `" not in line).strip()
-        cmd = (f"python experiments/honesty_table.py --n {a.n} --model {a.model}"
-               f"{options(a.installation, a.filters)} --schemes {a.schemes}")
-        note = (f"The {', '.join(a.schemes.split(','))} rows were re-run by `{cmd}` after a "
-                "change to their rows only; the other cells' results are the same bits.")
+                          if f"re-run by `{cmd}`" not in line).strip()
+        which = (f"{', '.join(a.filters.split(','))} × " if a.filters != FILTERS else "")
+        note = (f"The {which}{', '.join(a.schemes.split(','))} rows were re-run by `{cmd}` "
+                "after a change to their rows only; the other cells' results are the same "
+                "bits.")
+        # the header names the command of the whole table (every filter), the note this
+        # re-run
         doc.write_text(document(a.n, a.model, merge_rows(old, table([cells])),
-                                "\n\n".join(p for p in (prose, note) if p), a.installation,
-                                a.filters))
+                                "\n\n".join(p for p in (prose, note) if p), a.installation))
         print(doc)
         return 0
     if not a.skip_run:

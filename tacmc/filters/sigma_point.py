@@ -190,19 +190,34 @@ def predict(s: FactoredState, fx, qd, sp: SigmaPoints) -> FactoredState:
     return guard(s, jnp.where(ok, x, jnp.nan), p)
 
 
-def update(s: FactoredState, z, hx, r, sp: SigmaPoints) -> tuple[FactoredState, Array]:
+def update(s: FactoredState, z, hx, r, sp: SigmaPoints, c=None) -> tuple[FactoredState, Array]:
     """Unscented update with z = h(x) + v, v ~ N(0, R) (R an (m, m) matrix); ``hx`` maps
     (n,) → (m,). The points are spread with the state's factor of P (the predict check's,
     of P⁻). Returns the new state and the normalised innovation squared
-    (z − z̄)ᵀ P_zz⁻¹ (z − z̄)."""
-    pts = spread(s.x, square_root(s.p, s.chol), sp)
+    (z − z̄)ᵀ P_zz⁻¹ (z − z̄).
+
+    ``c`` (n, m): C = E[e⁻ vᵀ], the noise's cross-covariance with the prior error (a row
+    sharing the process noise, or a delayed-state row). v is then jointly Gaussian with x,
+    v = Cᵀ P⁻¹ (x − x̂) + v⊥, so Cov(h(x), v) = P_xzᵀ P⁻¹ C and
+
+        P_xz ← P_xz + C,   P_zz ← P_zz + P_xzᵀ P⁻¹ C + Cᵀ P⁻¹ P_xz
+
+    (P_xz, P_zz of the points before the change): for a linear h, P_xzᵀ P⁻¹ = H and these
+    are the KF's P H ᵀ + C and H P Hᵀ + R + H C + Cᵀ Hᵀ."""
+    root = square_root(s.p, s.chol)
+    pts = spread(s.x, root, sp)
     zs = jax.vmap(hx)(pts)
     wm, wc = jnp.asarray(sp.wm), jnp.asarray(sp.wc)
     z_bar = wm @ zs
     dz = zs - z_bar
     dx = pts - s.x
-    p_zz = _sym((dz.T * wc) @ dz + r)
+    p_zz = (dz.T * wc) @ dz + r
     p_xz = (dx.T * wc) @ dz
+    if c is not None:
+        hc = p_xz.T @ linalg.cho_solve(root, c)  # Cov(h(x), v), (m, m)
+        p_zz = p_zz + hc + hc.T
+        p_xz = p_xz + c
+    p_zz = _sym(p_zz)
     chol = linalg.cholesky(p_zz)
     k = linalg.cho_solve(chol, p_xz.T).T
     nu = z - z_bar
@@ -223,7 +238,7 @@ def built(sp: SigmaPoints):
 
     def step(s: FactoredState, e) -> Step:
         prior = predict(s, e.fx, e.qd, sp)
-        post, _ = update(prior, e.z, e.hx, e.r, sp)
+        post, _ = update(prior, e.z, e.hx, e.r, sp, e.cross)
         return Step(prior, post, None)  # the factor of P is the state's own
 
     return Built(start, step)

@@ -33,4 +33,4 @@ def build(study, o: Options, lay):
 
 
 FILTER = Filter("ssukf", Options, build, validate, large_misalignment=True,
-                cross_covariance=False, description="spherical-simplex unscented KF, n + 2 points")
+                description="spherical-simplex unscented KF, n + 2 points")

@@ -41,4 +41,4 @@ def build(study, o: Options, lay):
 
 
 FILTER = Filter("ukf", Options, build, validate, large_misalignment=True,
-                cross_covariance=False, description="unscented KF, 2n + 1 scaled points")
+                description="unscented KF, 2n + 1 scaled points")

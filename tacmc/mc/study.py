@@ -52,8 +52,9 @@ def resolved(s: Study) -> Study:
       model lacks: beside the increment row it makes μ and θ 13–21× overconfident; without
       the velocity row, rate_sf, the increment row leaves μ, θ 1.7–5.9× overconfident where
       the nominal row has them right), the master is a strapdown INS and the filter carries
-      P and the noise cross-covariance with the linear model and no latency state (kf,
-      fmkf); else ``nominal``;
+      P and the noise cross-covariance, with no latency state (kf, fmkf, and ukf, ssukf on
+      either misalignment model: the row is linearised at the estimate, which the closed
+      loop keeps within arcseconds of the truth); else ``nominal``;
     * ``master_bias_states=auto``: true where the rate row is in increment form, else false.
 
     The increment conditions are those under which :func:`validate_study` accepts the form,
@@ -78,7 +79,7 @@ def resolved(s: Study) -> Study:
         fits = (plugin is not None and plugin.cross_covariance and plugin.covariance
                 and {"rate", "velocity"} <= names and "attitude" not in names
                 and s.chain.master.type == "strapdown"
-                and f.misalignment == "small" and not f.delay_state)
+                and not f.delay_state)
         changes["rate_h"] = "increment" if fits else "nominal"
     if _auto(f.master_bias_states):
         changes["master_bias_states"] = changes.get("rate_h", f.rate_h) == "increment"
@@ -151,8 +152,6 @@ def validate_study(s: Study) -> Study:
         elif not (plugin.cross_covariance and plugin.covariance):
             why = (f"its row has noise correlated with the process noise, which "
                    f"filter.name={f.name!r} does not carry")
-        elif f.misalignment != "small":
-            why = "its row is linear in φ: needs filter.misalignment=small"
         elif f.delay_state:
             why = "its row has no latency column: needs filter.delay_state=false"
         if why:

@@ -91,8 +91,6 @@ CASES = [
     ("sigma points beyond 180° of attitude",
      "filter=ukf chain.slave_att_error_deg=[0,0,90]", "filter.options.alpha",
      "a smaller filter.options.alpha"),
-    ("sigma-point filter with shared noise", "filter=ssukf filter.shared_noise=all",
-     "filter.shared_noise", "filter.shared_noise=none"),
     ("NN-aided KF without its weights file",
      "filter=nnkf filter.options.weights=/nonexistent.npz", "filter.options.weights",
      "python -m tacmc.cli.train_nnkf"),

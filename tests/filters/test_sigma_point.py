@@ -307,20 +307,44 @@ def _relative_gap(a, b, sigma):
     return float(np.max(np.abs(a - b) / sigma))
 
 
-def test_sigma_point_filters_equal_the_kf_on_the_linear_model():
+@pytest.mark.parametrize("overrides", [
+    {"matching": "vel_rate"},
+    # noise shared by the process and the rows: the update's cross-covariance C
+    {"matching": "vel_rate", "shared_noise": "all"},
+    # the rate row in increment form, a delayed-state row (C = Q_d Aᵀ), beside the
+    # integrated model's bias and master-bias states: the default model's set-up
+    {"matching": "vel_rate", "model": "integrated", "bias_states": True,
+     "master_bias_states": True, "rate_h": "increment"},
+])
+def test_sigma_point_filters_equal_the_kf_on_the_linear_model(overrides):
     """ukf and ssukf with misalignment=small: the same estimates and σ as the KF (≤ 1e-8
-    relative to σ), 20 s of the paper's case with vel_rate matching, closed loop."""
+    relative to σ), 20 s of the paper's case, closed loop; with a noise cross-covariance too
+    (the unscented update's P_xz + C, P_zz + P_xzᵀP⁻¹C + CᵀP⁻¹P_xz is the KF's for a linear
+    row)."""
     runs = {}
     for name in ("kf", "ukf", "ssukf"):
         st = Study(ChainConfig(duration_s=20.0),
-                   FilterConfig(name=name, matching="vel_rate", misalignment="small",
-                                chunk_s=20.0, store_every_s=0.1))
+                   FilterConfig(name=name, misalignment="small", chunk_s=20.0,
+                                store_every_s=0.1, **overrides))
         runs[name] = engine.run(st, 2, seed=3, progress=False)
     ref = runs["kf"]
     for name in ("ukf", "ssukf"):
         r = runs[name]
         assert _relative_gap(r["err"], ref["err"], ref["sigma"]) < 1e-8, name
         assert np.max(np.abs(r["sigma"] / ref["sigma"] - 1)) < 1e-8, name
+
+
+def test_the_cross_covariance_moves_the_unscented_update():
+    """The C terms are not a no-op: with shared noise the ukf's σ is the KF's with C, not
+    the ukf's without it (the check above could pass if C were dropped by both)."""
+    base = dict(matching="vel_rate", misalignment="small", chunk_s=20.0, store_every_s=0.1)
+    runs = {(name, sh): engine.run(Study(ChainConfig(duration_s=20.0),
+                                         FilterConfig(name=name, shared_noise=sh, **base)),
+                                   2, seed=3, progress=False)["sigma"]
+            for name in ("kf", "ukf") for sh in ("none", "all")}
+    moved = np.max(np.abs(runs["ukf", "all"] / runs["ukf", "none"] - 1))
+    assert moved > 1e-3, moved
+    assert np.max(np.abs(runs["ukf", "all"] / runs["kf", "all"] - 1)) < 1e-8
 
 
 def _true_error_history(duration_s=3.0, heading_deg=30.0, tilt_deg=5.0):
@@ -397,11 +421,9 @@ def test_large_misalignment_attitude_channel_reproduces_the_simulated_measuremen
     assert gap_lin > 1.0 * ARCMIN, gap_lin / ARCMIN  # the small-angle H is arcminutes off
 
 
-def test_large_model_needs_a_sigma_point_filter_and_independent_noise():
+def test_large_model_needs_a_sigma_point_filter():
     with pytest.raises(ConfigError, match="misalignment='large'"):
         engine.validate_study(Study(filter=FilterConfig(name="kf", misalignment="large")))
-    with pytest.raises(ConfigError, match="shared_noise"):
-        engine.validate_study(Study(filter=FilterConfig(name="ukf", shared_noise="all")))
     with pytest.raises(ConfigError, match="options.w0"):
         engine.validate_study(Study(filter=FilterConfig(name="ssukf", options={"w0": 1.0})))
     with pytest.raises(ConfigError, match="slave_att_error_deg"):
