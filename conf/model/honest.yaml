@@ -6,9 +6,9 @@
 # integrated flexure + lever-arm model where the scheme has a velocity or a specific-force
 # row, else rigid; rate_h=auto: the rate row in increment form with
 # the master's gyro bias as states where the scheme has a rate and a velocity row and no
-# attitude row and the filter carries the noise cross-covariance (kf, fmkf), else the nominal row. With the
-# paper's vel_rate and the KF: 24 states (= model=integrated_bias_master). The paper's own
-# 15-state model is model=rigid.
+# attitude row and the filter carries the noise cross-covariance (kf, fmkf, ukf, ssukf),
+# else the nominal row. With the paper's vel_rate and the KF: 24 states
+# (= model=integrated_bias_master). The paper's own 15-state model is model=rigid.
 model: auto
 bias_states: auto
 rate_h: auto
