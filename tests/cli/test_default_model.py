@@ -13,7 +13,7 @@ from tacmc.mc.study import resolved, validate_study
 from tacmc.schema import ConfigError, Study
 
 SCHEMES = ("vel", "vel_rate", "vel_att", "vel_rate_att", "vel_sf", "rate_sf", "rate", "att")
-CROSS = ("kf", "fmkf")  # the filters that carry the noise cross-covariance
+CROSS = ("kf", "fmkf", "ukf", "ssukf")  # the filters that carry the noise cross-covariance
 
 
 @pytest.mark.parametrize("name", ["kf", "fmkf", "ukf", "ssukf"])
