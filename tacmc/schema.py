@@ -159,8 +159,11 @@ class FilterConfig:
     feedback: str = "closed"  # closed (δv, φ fed back into the slave INS) | open
     tuning: str = "physical"  # physical | paper
     # carry the cross-covariance of the state noise with the rate / specific-force
-    # measurement noise (the slave's own ARW/VRW and the flexure wander are in both)
-    shared_noise: str = "none"  # none | flexure (θ̇ wander only) | all (+ slave ARW, VRW)
+    # measurement noise (the slave's own ARW/VRW and the flexure wander are in both):
+    # none | flexure (the flexure step's noise only) | all (+ slave ARW, VRW) | auto (all
+    # where the scheme has a specific-force row and no rate row, else none:
+    # tacmc.mc.study.resolved)
+    shared_noise: str = "none"
     store_every_s: float = 1.0  # decimation of the stored histories
     chunk_s: float = 60.0  # simulated time per compiled chunk (progress, memory)
     converged_arcmin: float = 1.0  # |error| of μ, θ, φ below this until the end = converged

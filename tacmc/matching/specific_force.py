@@ -155,10 +155,30 @@ def arm_rate_noise(rate_var, dt, c_s0_m, r0):
     return (a * (2.0 * rate_var)) @ a.T / dt**2
 
 
-def noise_cross(lay, tun, c_s_n):
+def noise_cross(lay, tun, c_s_n, flex_arm=None):
     """C = E[e⁻ vᵀ] (n×3) of the prior error with the specific-force channel's noise: the
-    slave accelerometer's white noise, in δv and in z_f."""
-    return jnp.zeros((lay.n, 3)).at[lay.sl("dv")].set(c_s_n @ jnp.diag(tun.shared_accel))
+    slave accelerometer's white noise, in δv and in z_f; and with ``flex_arm`` = (disc, b)
+    (the integrated model's θ̈ × r₀ term, :func:`flexure_noise`; ``b`` of
+    :func:`arm_rate_change`) and ``tun.flexure_shared``, the flexure step's noise w, in θ, θ̇
+    and in the row as b (p w_θ + s w_θ̇) per axis: C_θ = (p q_θθ + s q_θθ̇) bᵀ,
+    C_θ̇ = (p q_θθ̇ + s q_θ̇θ̇) bᵀ (q the step's covariance per axis)."""
+    c = jnp.zeros((lay.n, 3)).at[lay.sl("dv")].set(c_s_n @ jnp.diag(tun.shared_accel))
+    if flex_arm is not None and tun.flexure_shared:
+        disc, b = flex_arm
+        p, s_ = flexure_previous_rate(disc)
+        q = flexure.process_noise(disc)  # (3, 2, 2)
+        c = c.at[lay.sl("theta")].set((p * q[:, 0, 0] + s_ * q[:, 0, 1])[:, None] * b.T)
+        c = c.at[lay.sl("theta_dot")].set((p * q[:, 0, 1] + s_ * q[:, 1, 1])[:, None] * b.T)
+    return c
+
+
+def _flex_arm(ctx: Context):
+    """(disc, b) of the θ̈ × r₀ term where the row models it (integrated model), else None."""
+    if not ctx.integrated:
+        return None
+    disc = ctx.flex_disc if ctx.flex_disc is not None else flexure.discretise(
+        ctx.tuning.q.flexure, ctx.dt)
+    return disc, arm_rate_change(ctx.c_s0_m, ctx.r0, ctx.dt)
 
 
 def _rows(ctx: Context) -> Rows:
@@ -178,6 +198,7 @@ def _rows(ctx: Context) -> Rows:
 
 
 CHANNEL = Channel("specific_force", _rows,
-                  noise_cross=lambda ctx: noise_cross(ctx.lay, ctx.tuning, ctx.c_s_n),
+                  noise_cross=lambda ctx: noise_cross(ctx.lay, ctx.tuning, ctx.c_s_n,
+                                                      _flex_arm(ctx)),
                   needs_master_imu=True,
                   description="slave − mapped master specific force, slave axes (m/s²)")

@@ -55,13 +55,20 @@ def resolved(s: Study) -> Study:
       P and the noise cross-covariance, with no latency state (kf, fmkf, and ukf, ssukf on
       either misalignment model: the row is linearised at the estimate, which the closed
       loop keeps within arcseconds of the truth); else ``nominal``;
-    * ``master_bias_states=auto``: true where the rate row is in increment form, else false.
+    * ``master_bias_states=auto``: true where the rate row is in increment form, else false;
+    * ``shared_noise=auto``: ``all`` where the scheme has a specific-force row and no rate
+      row (vel_sf: the slave accelerometer's noise and the flexure step's are in the row and
+      in δv, θ, θ̇ at once, with correlations of 0.2–0.7; carrying them took vel_sf's NEES
+      inside its band from 39 % to 64 % of the times), else ``none`` (beside the nominal
+      rate row the shared gyro noise makes the filter diverge, rate_sf; the increment row
+      carries its own).
 
     The increment conditions are those under which :func:`validate_study` accepts the form,
     so a resolved study is validated like any other. Other values, an explicit true or false
     included, pass through unchanged."""
     f = s.filter
-    keys = ("model", "rate_h", "bias_states", "master_bias_states", "master_accel_bias_states")
+    keys = ("model", "rate_h", "bias_states", "master_bias_states", "master_accel_bias_states",
+            "shared_noise")
     if not any(_auto(getattr(f, k)) for k in keys):
         return s
     names = set(matching.scheme_channels(f))
@@ -83,6 +90,11 @@ def resolved(s: Study) -> Study:
         changes["rate_h"] = "increment" if fits else "nominal"
     if _auto(f.master_bias_states):
         changes["master_bias_states"] = changes.get("rate_h", f.rate_h) == "increment"
+    if _auto(f.shared_noise):
+        plugin = filters.FILTERS.get(f.name)
+        carries = plugin is not None and plugin.cross_covariance and plugin.covariance
+        changes["shared_noise"] = ("all" if carries and "specific_force" in names
+                                   and "rate" not in names else "none")
     return dataclasses.replace(s, filter=dataclasses.replace(f, **changes))
 
 
@@ -102,7 +114,7 @@ def validate_study(s: Study) -> Study:
                "feedback": {"closed", "open"},
                "tuning": set(tuning.PRESETS), "shared_noise": {"none", "flexure", "all"}}
     for key in ("model", "rate_h", "bias_states", "master_bias_states",
-                "master_accel_bias_states"):
+                "master_accel_bias_states", "shared_noise"):
         if _auto(getattr(f, key)):
             raise ConfigError(f"filter.{key}='auto': is chosen by tacmc.mc.study.resolved(study) "
                               "(the command line and tacmc.run call it); resolve the study "

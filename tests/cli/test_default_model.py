@@ -29,6 +29,7 @@ def test_every_cell_of_the_default_model_is_valid_and_chosen_by_the_rules(name, 
     increment = rate and velocity and not attitude and name in CROSS
     assert f.rate_h == ("increment" if increment else "nominal")
     assert f.master_bias_states == increment
+    assert f.shared_noise == ("all" if specific_force and not rate else "none")
     validate_study(s)
 
 

@@ -53,3 +53,32 @@ def test_without_the_lever_arm_the_residual_is_white():
     res, _ = _residuals([])
     lag1 = (res[:, 1:] * res[:, :-1]).mean(axis=(0, 1)) / (res**2).mean(axis=(0, 1))
     assert lag1.min() < -0.08, lag1
+
+
+def test_the_noise_the_row_shares_with_the_state_is_the_cross_covariance_the_filter_carries():
+    """The row's noise at the truth against the true error state's process noise over the
+    same interval, w_k = x_k − Φ x_{k−1}: their correlation is 0.2–0.7 for δv (the slave
+    accelerometer's noise, in δv and in z_f) and for θ, θ̇ (the flexure step's noise, in
+    them and in the θ̈ × r₀ term), and E[w vᵀ] must be the C = E[e⁻ vᵀ] the filter carries
+    (vel_sf's default, shared_noise=auto → all). Compared in correlation units; the
+    sampling error of ~9000 pairs is ≈ 0.01."""
+    _, s = compose(["installation=paper", "matching=vel_sf", f"chain.duration_s={T}",
+                    f"filter.chunk_s={T}"])
+    assert s.filter.shared_noise == "all"
+
+    def record(e, gain, x_meas, x_next, err):
+        return e.z - e.hx(x_meas), x_meas, x_next, e.phi, e.cross
+
+    v, x_meas, x_next, phi, cross = engine.run_recorded(s, record, N, seed=3).aux
+    prev = np.concatenate([np.zeros_like(x_next[:, :1]), x_next[:, :-1]], axis=1)
+    w = (x_meas - np.einsum("ntij,ntj->nti", phi, prev))[:, 10:]
+    v, cross = v[:, 10:, 3:], cross[:, 10:, :, 3:]  # the specific-force rows
+    emp = np.einsum("nti,ntj->ij", w, v) / (w.shape[0] * w.shape[1])
+    scale = np.outer(np.sqrt((w**2).mean(axis=(0, 1))), np.sqrt((v**2).mean(axis=(0, 1))))
+    lay = engine.build(s).layout
+    rows = np.r_[lay.sl("dv"), lay.sl("theta"), lay.sl("theta_dot")]
+    corr_emp = emp[rows] / scale[rows]
+    corr_model = cross.mean(axis=(0, 1))[rows] / scale[rows]
+    print("empirical:\n", corr_emp.round(3), "\nmodel:\n", corr_model.round(3))
+    assert np.abs(corr_emp).max() > 0.5  # strongly shared, so the check means something
+    np.testing.assert_allclose(corr_model, corr_emp, atol=0.04)
