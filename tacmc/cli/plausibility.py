@@ -125,8 +125,9 @@ def check(app) -> list:
             "duration")
 
     # the specific-force row measures the slave's accelerometer bias against the master's
-    # specific-force error, and the flexure-induced arm's acceleration: consistent with all
-    # three in the model (the default, model=honest), not with any left out (measured, KF,
+    # specific-force error, and the flexure-induced arm's acceleration, and shares noise with
+    # the state: consistent with all of it in the model (the default, model=honest), not
+    # with any left out (measured, KF,
     # the paper's case, 256 × 600 s, docs/filter.md "Specific-force row")
     if "specific_force" in _scheme_channels(f):
         missing = []
@@ -142,6 +143,11 @@ def check(app) -> list:
             missing.append("filter.master_accel_bias_states=true (the master's specific-force "
                            "error is in the reference: ∇_z RMS/σ 2.3, final NEES 1.35× its dof "
                            "for vel_sf)")
+        if f.shared_noise != "all" and "rate" not in _scheme_channels(f):
+            missing.append("filter.shared_noise=all (the slave accelerometer's and the "
+                           "flexure step's noise are in the row and in δv, θ, θ̇ at once: "
+                           "without them final NEES 1.07× its dof, in its band at 39 % of "
+                           "the times, for vel_sf)")
         if missing:
             warnings.append(
                 f"filter.matching={f.matching!r}: the specific-force row is consistent only "

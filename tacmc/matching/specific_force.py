@@ -33,8 +33,11 @@ R: the accelerometers' white noise over T, the θ̈ × r₀ term's (integrated m
 the arm compensated the master body-rate outputs' noise in (ω_k − ω_{k−1})/T × r₀
 (:func:`arm_rate_noise`, ≈ 1.4e-3 m/s² for the paper's arm and master).
 
-Shared noise: the slave accelerometer's white noise n_a (density q_a) is in z_f as
-(1/T)∫n_a and in w_δv = Ĉ∫n_a: C_δv = Ĉ diag(q_a). No latency row.
+Shared noise (:func:`noise_cross`): the slave accelerometer's white noise n_a (density q_a)
+is in z_f as (1/T)∫n_a and in w_δv = Ĉ∫n_a: C_δv = Ĉ diag(q_a); with the integrated model
+the flexure step's noise is in θ, θ̇ and in the θ̈ × r₀ term (C_θ, C_θ̇). Correlations of
+0.2–0.7, measured at the truth; the default carries both for vel_sf (``shared_noise=auto``).
+No latency row.
 """
 
 from __future__ import annotations
@@ -131,11 +134,8 @@ def flexure_previous_rate(disc):
 
 def flexure_noise(disc, dt, c_s0_m, r0):
     """R (3×3, (m/s²)²) of the θ̈ × r₀ row's noise n = (B/T)(p w_θ + s w_θ̇), w the flexure
-    step's noise. n is correlated with the prior error's θ, θ̇ (it is their step noise); the
-    filter treats it as independent (measured before :func:`arm_rate_noise` was counted:
-    carrying E[w nᵀ], ``shared_noise=flexure``, moved vel_sf's final NEES from 27.7 to 28.5
-    for 24 dof, and beside the rate row's own
-    flexure term it needs the two rows' joint noise, which R does not hold)."""
+    step's noise. n is correlated with the prior error's θ, θ̇ (it is their step noise):
+    :func:`noise_cross` gives that C where ``shared_noise`` carries the flexure's."""
     p, s_ = flexure_previous_rate(disc)
     q = flexure.process_noise(disc)  # (3, 2, 2)
     b = arm_rate_change(c_s0_m, r0, dt)

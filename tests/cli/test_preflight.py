@@ -109,7 +109,8 @@ def test_a_specific_force_row_without_its_states_is_flagged(tmp_path):
                                                       "master_accel_bias_states"],
              ("model=rigid", "matching=rate_sf"): ["filter.model=integrated",
                                                    "filter.bias_states=true"],
-             ("model=integrated_bias", "matching=vel_sf"): ["master_accel_bias_states"]}
+             ("model=integrated_bias", "matching=vel_sf"): ["master_accel_bias_states"],
+             ("filter.shared_noise=none", "matching=vel_sf"): ["filter.shared_noise=all"]}
     for argv, lacks in cases.items():
         said.clear()
         app.preflight([*argv, run_dir], warn=said.append)
