@@ -137,12 +137,12 @@ def check(app) -> list:
                            "NEES is 357× its dof for vel_sf)")
         if not f.bias_states:
             missing.append("filter.bias_states=true (the slave's fixed accelerometer bias "
-                           "then sits in z_f as white noise: final NEES 8.8× its dof, φ RMS/σ "
-                           "1.7–3.2 for vel_sf)")
+                           "then sits in z_f as white noise: final NEES 9.8× its dof, φ RMS/σ "
+                           "1.7–3.1 for vel_sf)")
         elif not f.master_accel_bias_states:
             missing.append("filter.master_accel_bias_states=true (the master's specific-force "
-                           "error is in the reference: ∇_z RMS/σ 2.3, final NEES 1.35× its dof "
-                           "for vel_sf)")
+                           "error is in the reference: φ_y RMS/σ 1.28, final NEES 1.17× its "
+                           "dof for vel_sf)")
         if f.shared_noise != "all" and "rate" not in _scheme_channels(f):
             missing.append("filter.shared_noise=all (the slave accelerometer's and the "
                            "flexure step's noise are in the row and in δv, θ, θ̇ at once: "
