@@ -154,6 +154,20 @@ def check(app) -> list:
                 "with the model of model=honest; this set-up lacks " + "; ".join(missing)
                 + ": do not trust its σ")
 
+    # the slave's gyro noise declared shared with the nominal rate row: the row then tells
+    # the filter φ's increments almost exactly (correlation ≈ 0.98), P becomes near-singular
+    # (measured: rate_sf, the paper's case, 256 × 600 s, every realisation diverged; docs/
+    # filter.md "Noise shared by the state and a measurement"). The increment row is the
+    # exact form and carries its own.
+    if (f.shared_noise == "all" and "rate" in _scheme_channels(f)
+            and f.rate_h != "increment"):
+        warnings.append(
+            f"filter.shared_noise='all' with the {f.rate_h} rate row of "
+            f"filter.matching={f.matching!r}: the rate row and φ then share the slave gyro's "
+            "noise almost exactly and P becomes near-singular (rate_sf: every realisation "
+            "diverged, measured); filter.rate_h=increment models that noise exactly, or use "
+            "filter.shared_noise=flexure or none")
+
     m = ch.motion
     if ch.motion.sway == "sinusoid" and max(abs(float(a)) for a in m.sway_amp_deg) > WARN_SWAY_DEG:
         warnings.append(f"chain.motion.sway_amp_deg={_vec(m.sway_amp_deg)}: sway beyond "

@@ -120,3 +120,19 @@ def test_a_specific_force_row_without_its_states_is_flagged(tmp_path):
         for key in lacks:
             assert key in said[0], (argv, key, said)
         assert said[0].endswith("do not trust its σ")
+
+
+def test_shared_gyro_noise_beside_the_nominal_rate_row_is_flagged(tmp_path):
+    """rate_sf with shared_noise=all diverged in every realisation (measured); the increment
+    row, which carries its own cross-covariance, is not flagged."""
+    run_dir = f"hydra.run.dir={tmp_path / 'r'}"
+    said = []
+    app.preflight(["matching=rate_sf", "filter.shared_noise=all", run_dir], warn=said.append)
+    assert len(said) == 1 and said[0].startswith("filter.shared_noise='all' with the nominal "
+                                                 "rate row"), said
+    for argv in (["filter.shared_noise=all"],  # vel_rate: the increment row
+                 ["matching=vel_sf"], ["matching=rate_sf"]):
+        said.clear()
+        app.preflight([*argv, run_dir], warn=said.append)
+        assert said == [], (argv, said)
+
