@@ -184,9 +184,9 @@ def _flex_arm(ctx: Context):
 def _rows(ctx: Context) -> Rows:
     r = jnp.diag(ctx.tuning.r["specific_force"])
     flex = None
-    if ctx.integrated:
-        disc = ctx.flex_disc if ctx.flex_disc is not None else flexure.discretise(
-            ctx.tuning.q.flexure, ctx.dt)
+    arm = _flex_arm(ctx)
+    if arm is not None:
+        disc, _ = arm
         flex = flexure_previous_rate(disc)
         r = r + flexure_noise(disc, ctx.dt, ctx.c_s0_m, ctx.r0)
     if ctx.compensate and ctx.tuning.master_rate_var is not None:
