@@ -166,7 +166,7 @@ def check(app) -> list:
             f"filter.matching={f.matching!r}: the rate row and φ then share the slave gyro's "
             "noise almost exactly and P becomes near-singular (rate_sf: every realisation "
             "diverged, measured); filter.rate_h=increment models that noise exactly, or use "
-            "filter.shared_noise=flexure or none")
+            "filter.shared_noise=none")
 
     m = ch.motion
     if ch.motion.sway == "sinusoid" and max(abs(float(a)) for a in m.sway_amp_deg) > WARN_SWAY_DEG:

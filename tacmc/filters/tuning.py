@@ -48,8 +48,9 @@ class Tuning(NamedTuple):
     r: dict
     # White noise densities the slave's own sensors put both into the state over an interval
     # and into that interval's rate / specific-force measurement (per slave axis): gyro
-    # rad²/s, accelerometer (m/s)²/s. With ``flexure_shared`` the θ̇ wander inside the
-    # interval (the q_θ T/3 in R_ω) is likewise shared with the flexure process noise.
+    # rad²/s, accelerometer (m/s)²/s. With ``flexure_shared`` the flexure step's noise is
+    # likewise shared: the θ̇ wander inside the interval (the q_θ T/3 in R_ω) and the
+    # specific-force row's θ̈ × r₀ term, with the flexure process noise.
     # They give the KF's cross-covariance C = E[e⁻ vᵀ] (tacmc.matching: each channel's noise_cross).
     shared_gyro: Array
     shared_accel: Array

@@ -161,7 +161,9 @@ def noise_cross(lay, tun, c_s_n, flex_arm=None):
     (the integrated model's θ̈ × r₀ term, :func:`flexure_noise`; ``b`` of
     :func:`arm_rate_change`) and ``tun.flexure_shared``, the flexure step's noise w, in θ, θ̇
     and in the row as b (p w_θ + s w_θ̇) per axis: C_θ = (p q_θθ + s q_θθ̇) bᵀ,
-    C_θ̇ = (p q_θθ̇ + s q_θ̇θ̇) bᵀ (q the step's covariance per axis)."""
+    C_θ̇ = (p q_θθ̇ + s q_θ̇θ̇) bᵀ (q the step's covariance per axis). Beside a rate row the
+    same w is also in that row's θ̇ wander, so the two rows' noises are correlated with each
+    other, which the block-diagonal R does not hold (rate_sf)."""
     c = jnp.zeros((lay.n, 3)).at[lay.sl("dv")].set(c_s_n @ jnp.diag(tun.shared_accel))
     if flex_arm is not None and tun.flexure_shared:
         disc, b = flex_arm

@@ -8,12 +8,14 @@ import dataclasses
 
 import pytest
 
+from tacmc import filters
 from tacmc.api import compose
 from tacmc.mc.study import resolved, validate_study
 from tacmc.schema import ConfigError, Study
 
 SCHEMES = ("vel", "vel_rate", "vel_att", "vel_rate_att", "vel_sf", "rate_sf", "rate", "att")
-CROSS = ("kf", "fmkf", "ukf", "ssukf")  # the filters that carry the noise cross-covariance
+# the filters that carry P and the noise cross-covariance
+CROSS = tuple(n for n, p in filters.FILTERS.items() if p.cross_covariance and p.covariance)
 
 
 @pytest.mark.parametrize("name", ["kf", "fmkf", "ukf", "ssukf"])
@@ -102,3 +104,15 @@ def test_installation_paper_is_one_mounting_and_fleet_draws_it_from_the_prior():
             # σ within 6 % (3 standard errors of a std from 4000 draws), mean within 3 σ/√N
             np.testing.assert_allclose(mu.std(axis=0), paper, rtol=0.06)
             assert np.all(np.abs(mu.mean(axis=0)) < 3 * paper / np.sqrt(len(mu)))
+
+
+def test_the_large_model_takes_the_increment_row_only_near_the_heading():
+    """ukf on the large-misalignment model: the increment row at the default's initial
+    attitude (the 40′ mounting), the nominal row at a ±30° heading, where the row's μ, θ
+    columns (first order in φ) would be off by ≈ ½|φ|; an explicit choice is kept."""
+    assert compose(["filter=ukf"])[1].filter.rate_h == "increment"
+    f = compose(["filter=ukf", "scenario=moored_large_heading"])[1].filter
+    assert (f.misalignment, f.rate_h, f.master_bias_states) == ("large", "nominal", False)
+    f = compose(["filter=ukf", "scenario=moored_large_heading",
+                 "filter.rate_h=increment"])[1].filter
+    assert f.rate_h == "increment" and f.master_bias_states

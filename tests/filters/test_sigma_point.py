@@ -341,7 +341,7 @@ def test_the_cross_covariance_moves_the_unscented_update():
     runs = {(name, sh): engine.run(Study(ChainConfig(duration_s=20.0),
                                          FilterConfig(name=name, shared_noise=sh, **base)),
                                    2, seed=3, progress=False)["sigma"]
-            for name in ("kf", "ukf") for sh in ("none", "all")}
+            for name, sh in (("ukf", "none"), ("ukf", "all"), ("kf", "all"))}
     moved = np.max(np.abs(runs["ukf", "all"] / runs["ukf", "none"] - 1))
     assert moved > 1e-3, moved
     assert np.max(np.abs(runs["ukf", "all"] / runs["kf", "all"] - 1)) < 1e-8

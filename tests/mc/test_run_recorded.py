@@ -33,6 +33,9 @@ def test_the_recorded_run_is_the_studys_run(study):
     np.testing.assert_array_equal(err[:, every - 1::every], rec.hist.err)
 
 
-def test_a_chunk_that_does_not_divide_the_run_is_refused(study):
-    with pytest.raises(ValueError, match="divide"):
-        engine.run_recorded(study, lambda *a: a[-1], 2, chunk_epochs=15)
+@pytest.mark.parametrize("chunk", [30, 5])
+def test_a_chunk_that_does_not_divide_the_run_or_splits_a_storage_interval_is_refused(
+        study, chunk):
+    """40 epochs, stored every 10: 30 does not divide the run, 5 splits an interval."""
+    with pytest.raises(ValueError, match="must be a multiple"):
+        engine.run_recorded(study, lambda *a: a[-1], 2, chunk_epochs=chunk)
