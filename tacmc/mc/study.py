@@ -55,9 +55,8 @@ def resolved(s: Study) -> Study:
       the nominal row has them right), the master is a strapdown INS and the filter carries
       P and the noise cross-covariance, with no latency state (kf, fmkf, and ukf, ssukf on
       either misalignment model: the row is linearised at the estimate, which the closed
-      loop keeps within arcseconds of the truth once the heading is found — on the large
-      model only while the initial attitude error is within ``INCREMENT_LARGE_MODEL_DEG``);
-      else ``nominal``;
+      loop keeps within arcseconds of the truth once the heading is found; measured at the
+      default's 40′ mounting and at a ±30° heading, docs/filter.md); else ``nominal``;
     * ``master_bias_states=auto``: true where the rate row is in increment form, else false;
     * ``shared_noise=auto``: ``all`` where the scheme has a specific-force row and no rate
       row (vel_sf: the slave accelerometer's noise and the flexure step's are in the row and
@@ -88,9 +87,7 @@ def resolved(s: Study) -> Study:
     carries = plugin is not None and plugin.cross_covariance and plugin.covariance
     if _auto(f.rate_h):
         fits = (carries and {"rate", "velocity"} <= names and "attitude" not in names
-                and s.chain.master.type == "strapdown" and not f.delay_state
-                and (f.misalignment == "small"
-                     or initial_attitude_bound_deg(s.chain) <= INCREMENT_LARGE_MODEL_DEG))
+                and s.chain.master.type == "strapdown" and not f.delay_state)
         changes["rate_h"] = "increment" if fits else "nominal"
     if _auto(f.master_bias_states):
         changes["master_bias_states"] = changes.get("rate_h", f.rate_h) == "increment"
@@ -98,21 +95,6 @@ def resolved(s: Study) -> Study:
         changes["shared_noise"] = ("all" if carries and "specific_force" in names
                                    and "rate" not in names else "none")
     return dataclasses.replace(s, filter=dataclasses.replace(f, **changes))
-
-
-# rate_h=auto on the large-misalignment model: the increment row only while the configured
-# initial slave attitude error stays within this (deg). Its μ, θ columns are first order in
-# φ, off by ≈ ½|φ| (26 % at 30°) while the velocity row is still finding a large heading,
-# against a noise of 0.04″ per interval; measured honest at the default's 0° (the 40′
-# mounting), not measured at tens of degrees (scenario=moored_large_heading).
-INCREMENT_LARGE_MODEL_DEG = 5.0
-
-
-def initial_attitude_bound_deg(ch) -> float:
-    """The configured initial slave attitude error's bound (deg): the magnitude of
-    ``slave_att_error_deg`` (uniform: its bound; normal: 3σ)."""
-    mag = float(np.sqrt(sum(float(x) ** 2 for x in ch.slave_att_error_deg)))
-    return (1.0 if ch.slave_att_error_dist == "uniform" else 3.0) * mag
 
 
 def _auto(v) -> bool:

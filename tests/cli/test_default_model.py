@@ -106,13 +106,14 @@ def test_installation_paper_is_one_mounting_and_fleet_draws_it_from_the_prior():
             assert np.all(np.abs(mu.mean(axis=0)) < 3 * paper / np.sqrt(len(mu)))
 
 
-def test_the_large_model_takes_the_increment_row_only_near_the_heading():
+def test_the_large_model_takes_the_increment_row_at_a_large_heading_too():
     """ukf on the large-misalignment model: the increment row at the default's initial
-    attitude (the 40′ mounting), the nominal row at a ±30° heading, where the row's μ, θ
-    columns (first order in φ) would be off by ≈ ½|φ|; an explicit choice is kept."""
+    attitude (the 40′ mounting) and at a ±30° heading (measured there: NEES in band at 61 %
+    of the times against 0 % with the nominal row, docs/filter.md); an explicit choice is
+    kept."""
     assert compose(["filter=ukf"])[1].filter.rate_h == "increment"
     f = compose(["filter=ukf", "scenario=moored_large_heading"])[1].filter
-    assert (f.misalignment, f.rate_h, f.master_bias_states) == ("large", "nominal", False)
+    assert (f.misalignment, f.rate_h, f.master_bias_states) == ("large", "increment", True)
     f = compose(["filter=ukf", "scenario=moored_large_heading",
-                 "filter.rate_h=increment"])[1].filter
-    assert f.rate_h == "increment" and f.master_bias_states
+                 "filter.rate_h=nominal"])[1].filter
+    assert f.rate_h == "nominal" and not f.master_bias_states
