@@ -54,8 +54,7 @@ def main(argv=None):
 
     run = engine.run_recorded(s, record, a.n, seed=a.seed)
     v, x_meas, x_next, phi, qd, cross, r = run.aux
-    prev = np.concatenate([np.zeros_like(x_next[:, :1]), x_next[:, :-1]], axis=1)
-    w = x_meas - np.einsum("ntij,ntj->nti", phi, prev)
+    w = engine.process_noise(x_meas, x_next, phi)
     k0 = int(round(a.skip * s.chain.filter_rate_hz))
     v, w, qd, cross, r = (z[:, k0:] for z in (v, w, qd, cross, r))
     names = error_model.quantity_names(engine.build(s).layout)

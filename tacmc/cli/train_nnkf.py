@@ -80,8 +80,7 @@ def collect(study, n: int, seed: int):
     kf_study = replace(study, filter=replace(study.filter, name="kf", options={}))
     run = engine.run_recorded(kf_study, recorder(kf_study), n, seed)
     feat, phi, h, v, x_meas, x_next, gain, err = run.aux
-    prev = np.concatenate([np.zeros_like(x_next[:, :1]), x_next[:, :-1]], axis=1)
-    w = x_meas - np.einsum("ntij,ntj->nti", phi, prev)
+    w = engine.process_noise(x_meas, x_next, phi)
     sigma = run.hist.sigma  # (n, T_s, states)
     # σ at t is the schedule's last entry ≤ t; t = 0 takes the first stored σ
     rms = np.sqrt((np.concatenate([sigma[:, :1], sigma], axis=1) ** 2).mean(axis=0))

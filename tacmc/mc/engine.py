@@ -444,6 +444,14 @@ def run_recorded(study: Study, record, n_realisations: int, seed: int = 0,
     return RecordedRun(t, t[eng.store_every - 1::eng.store_every], hist, aux)
 
 
+def process_noise(x_meas, x_next, phi):
+    """The true error state's process noise per epoch, w_k = x_k − Φ_k x⁺_{k−1} (x⁺_{−1} = 0:
+    the filter starts from x̂ = 0), from what a ``record`` hook returned: ``x_meas`` and
+    ``x_next`` (N, epochs, n), ``phi`` (N, epochs, n, n). Returns (N, epochs, n)."""
+    prev = np.concatenate([np.zeros_like(x_next[:, :1]), x_next[:, :-1]], axis=1)
+    return x_meas - np.einsum("ntij,ntj->nti", phi, prev)
+
+
 class RecordedRun(NamedTuple):
     t: np.ndarray  # (epochs,) s, the epochs' times
     t_s: np.ndarray  # (T_s,) s, the stored times

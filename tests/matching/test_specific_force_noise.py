@@ -70,8 +70,7 @@ def test_the_noise_the_row_shares_with_the_state_is_the_cross_covariance_the_fil
         return e.z - e.hx(x_meas), x_meas, x_next, e.phi, e.cross
 
     v, x_meas, x_next, phi, cross = engine.run_recorded(s, record, N, seed=3).aux
-    prev = np.concatenate([np.zeros_like(x_next[:, :1]), x_next[:, :-1]], axis=1)
-    w = (x_meas - np.einsum("ntij,ntj->nti", phi, prev))[:, 10:]
+    w = engine.process_noise(x_meas, x_next, phi)[:, 10:]
     v, cross = v[:, 10:, 3:], cross[:, 10:, :, 3:]  # the specific-force rows
     emp = np.einsum("nti,ntj->ij", w, v) / (w.shape[0] * w.shape[1])
     scale = np.outer(np.sqrt((w**2).mean(axis=(0, 1))), np.sqrt((v**2).mean(axis=(0, 1))))
