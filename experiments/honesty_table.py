@@ -39,7 +39,8 @@ MODELS = {"rigid": ": the paper's 15 states, rigid lever arm, nominal rate row",
                      "integrated model where it has a velocity or a specific-force row, "
                      "the increment rate row with the master's gyro bias where it has velocity "
                      "and rate rows and no attitude row and the filter carries the "
-                     "cross-covariance (kf, fmkf, ukf, ssukf); 21–24 states")}
+                     "cross-covariance (kf, fmkf, ukf, ssukf), the master INS's attitude "
+                     "error and gyro bias where it has an attitude row; 21–27 states")}
 
 
 def sweep(out: Path, n: int, extra: list, resume: bool = False) -> None:

@@ -156,6 +156,11 @@ class FilterConfig:
     # reference carries its accelerometers' bias, scale factor and misalignment; auto: true
     # with the slave's bias states and a specific-force row (tacmc.mc.study.resolved)
     master_accel_bias_states: Any = False
+    # add the master INS's own attitude error (3, ENU, rad), driven by its gyro's random walk
+    # and, with master_bias_states, its bias: the attitude row compares the slave with that
+    # drifting attitude; auto: true where the scheme has an attitude row and the master is a
+    # strapdown INS, with master_bias_states (tacmc.mc.study.resolved)
+    master_attitude_states: Any = False
     feedback: str = "closed"  # closed (δv, φ fed back into the slave INS) | open
     tuning: str = "physical"  # physical | paper
     # carry the cross-covariance of the state noise with the rate / specific-force

@@ -8,7 +8,9 @@
 # the master's gyro bias as states where the scheme has a rate and a velocity row and no
 # attitude row and the filter carries the noise cross-covariance (kf, fmkf, ukf, ssukf),
 # else the nominal row; shared_noise=auto: the noise the specific-force row shares with δv, θ
-# and θ̇ carried where the scheme has that row and no rate row (vel_sf), else none. With
+# and θ̇ carried where the scheme has that row and no rate row (vel_sf), else none;
+# master_attitude_states=auto: the master INS's own attitude error (and its gyro bias) as
+# states where the scheme has an attitude row and the master is a strapdown INS. With
 # the paper's vel_rate and the KF: 24 states (= model=integrated_bias_master). The paper's
 # own 15-state model is model=rigid.
 model: auto
@@ -16,4 +18,5 @@ bias_states: auto
 rate_h: auto
 master_bias_states: auto
 master_accel_bias_states: auto
+master_attitude_states: auto
 shared_noise: auto

@@ -232,6 +232,7 @@ def _check(study: Study):
               (f.delay_state, "filter.delay_state=true", "false"),
               (f.master_bias_states, "filter.master_bias_states=true", "false"),
               (f.master_accel_bias_states, "filter.master_accel_bias_states=true", "false"),
+              (f.master_attitude_states, "filter.master_attitude_states=true", "false"),
               (f.misalignment != "small", f"filter.misalignment={f.misalignment!r}", "small"),
               (cfg.master.type != "strapdown", f"chain.master.type={cfg.master.type!r}",
                "strapdown"),
@@ -493,7 +494,7 @@ def _rows_exact(su: Setup, k: Kin, prm: Params, out, master_rate):
         elif name == "rate":
             z, _ = rate.measure(su.tlay, out, su.dt, su.c_s0_m, False)
         else:
-            z, _ = attitude.measure(su.tlay, out, su.c_s0_m)
+            z, _ = attitude.measure(su.tlay, out, su.c_s0_m, prm.lever_arm)
         zs.append(z)
     return jnp.concatenate(zs)
 

@@ -3,7 +3,7 @@
 State (rad, m/s, SI), in this order; optional blocks by config:
 
     X = [δv (3), φ (3), μ (3), θ (3), θ̇ (3) | ε (3), ∇ (3) | δr (3) | δΔ (1) | ε_m (3)
-         | ∇_m (3)]
+         | ∇_m (3) | φ_m (3)]
 
 * δv = v̂_s − v_s: slave INS velocity error, ENU (m/s);
 * φ: slave INS attitude error, ENU, Ĉ_s^n = (I − [φ×]) C_s^n (docs/conventions.md §3);
@@ -16,20 +16,25 @@ State (rad, m/s, SI), in this order; optional blocks by config:
   filter's running estimate Δ̂, by which it reads its own slave data late so that the
   residual stays small (fed back into Δ̂ like φ into the attitude);
 * ε_m (optional ``master_bias_states``): the master's gyro bias (rad/s, master body axes),
-  a random constant, seen by the rate row only (its attitude drifts by −Ĉ_m^n ε_m against
-  the slave's);
+  a random constant, seen by the rate row (its attitude drifts by −Ĉ_m^n ε_m against the
+  slave's) and, through φ_m, by the attitude row;
 * ∇_m (optional ``master_accel_bias_states``): the master's specific-force error (m/s²,
   master body axes), its accelerometers' bias and bias instability plus their scale factor
   and misalignment times its specific force, (A − I) f^m + b (:mod:`tacmc.sensors.imu`),
   seen by the specific-force row only (−C_m^{s0} ∇_m); on a ship f^m ≈ g up, so a random
   constant up to the bias instability's wander, which drives it (Q_d = 2σ²/τ T per axis).
   The master's navigation output is aided, so the velocity row does not see it.
+* φ_m (optional ``master_attitude_states``): the master strapdown INS's own attitude error,
+  ENU (rad), Ĉ_m^n = (I − [φ_m×]) C_m^n like φ; it starts at 0 (the chain's master starts
+  at the truth) and drifts with the master gyro's bias and random walk. Seen by the attitude
+  row only (z_a ≈ φ − Ĉ(μ + θ) − φ_m), which otherwise reads the drift, a random walk of
+  ≈ 2″ over 600 s for the navigation grade, as information against its 1″ noise.
 
 Continuous dynamics (Ĉ = Ĉ_s^n, f^n the slave specific force in ENU):
 
     δv̇ = [f^n×] φ + Ĉ ∇ + Ĉ w_a          φ̇ = −[ω_in^n×] φ − Ĉ ε − Ĉ w_g
     μ̇ = 0        θ̈ = −β² θ − 2β θ̇ + η    ε̇ = 0        ∇̇ = 0        δṙ = 0    δΔ̇ = 0
-    ε̇_m = 0      ∇̇_m = w_m
+    ε̇_m = 0      ∇̇_m = w_m     φ̇_m = −[ω_in^n×] φ_m − Ĉ_m^n ε_m − Ĉ_m^n w_g,m
 
 (Coriolis and transport terms of δv and the earth-rate part of δω_in are O(Ω) and are
 dropped, as in the paper's model.) Discretisation over a filter interval T:
@@ -53,6 +58,7 @@ LEVER_ARM_GROUP = "dr"  # lever-arm error, master axes (m)
 DELAY_GROUP = "delay"  # residual master-data latency (s), one state
 MASTER_BIAS_GROUP = "eps_m"  # the master's gyro bias, master body axes (rad/s)
 MASTER_ACCEL_GROUP = "nabla_m"  # the master's specific-force error, master body axes (m/s²)
+MASTER_ATT_GROUP = "phi_m"  # the master INS's attitude error, ENU (rad)
 SIZES = {DELAY_GROUP: 1}  # every other group has 3 states
 
 
@@ -73,18 +79,20 @@ class Layout(NamedTuple):
 
 
 def layout(bias_states: bool, lever_arm_states: bool = False, delay_state: bool = False,
-           master_bias_states: bool = False, master_accel_bias_states: bool = False) -> Layout:
+           master_bias_states: bool = False, master_accel_bias_states: bool = False,
+           master_attitude_states: bool = False) -> Layout:
     return Layout(BASE_GROUPS + (BIAS_GROUPS if bias_states else ())
                   + ((LEVER_ARM_GROUP,) if lever_arm_states else ())
                   + ((DELAY_GROUP,) if delay_state else ())
                   + ((MASTER_BIAS_GROUP,) if master_bias_states else ())
-                  + ((MASTER_ACCEL_GROUP,) if master_accel_bias_states else ()))
+                  + ((MASTER_ACCEL_GROUP,) if master_accel_bias_states else ())
+                  + ((MASTER_ATT_GROUP,) if master_attitude_states else ()))
 
 
 def layout_of(f) -> Layout:
     """The layout a filter configuration (:class:`tacmc.schema.FilterConfig`) asks for."""
     return layout(f.bias_states, f.lever_arm_states, f.delay_state, f.master_bias_states,
-                  f.master_accel_bias_states)
+                  f.master_accel_bias_states, f.master_attitude_states)
 
 
 class NoiseDensities(NamedTuple):
@@ -94,10 +102,13 @@ class NoiseDensities(NamedTuple):
     gyro: Array  # rad²/s on φ
     flexure: flexure.FlexureParams  # q = 4β³σ² on θ̈
     master_accel: Array | None = None  # (m/s²)²/s on ∇_m (None: a random constant)
+    master_gyro: Array | None = None  # rad²/s on φ_m, the master gyro's ARW (None: no φ_m)
 
 
-def transition(lay: Layout, f_n, w_in_n, c_s_n, flex_disc: flexure.FlexureDiscrete, dt):
-    """Φ (n×n) over dt (s) at the slave's f^n (m/s²), ω_in^n (rad/s), Ĉ_s^n."""
+def transition(lay: Layout, f_n, w_in_n, c_s_n, flex_disc: flexure.FlexureDiscrete, dt,
+               c_m_n=None):
+    """Φ (n×n) over dt (s) at the slave's f^n (m/s²), ω_in^n (rad/s), Ĉ_s^n; ``c_m_n`` the
+    master's Ĉ_m^n (read with φ_m states only)."""
     n = lay.n
     f = jnp.zeros((n, n))
     dv, phi, th, thd = lay.sl("dv"), lay.sl("phi"), lay.sl("theta"), lay.sl("theta_dot")
@@ -106,6 +117,11 @@ def transition(lay: Layout, f_n, w_in_n, c_s_n, flex_disc: flexure.FlexureDiscre
     if lay.has("eps"):
         f = f.at[phi, lay.sl("eps")].set(-c_s_n)
         f = f.at[dv, lay.sl("nabla")].set(c_s_n)
+    if lay.has(MASTER_ATT_GROUP):
+        pm = lay.sl(MASTER_ATT_GROUP)
+        f = f.at[pm, pm].set(-skew(w_in_n))
+        if lay.has(MASTER_BIAS_GROUP):
+            f = f.at[pm, lay.sl(MASTER_BIAS_GROUP)].set(-c_m_n)
     ft = f * dt
     phi_m = jnp.eye(n) + ft + 0.5 * (ft @ ft)
     # flexure block: exact (axis-wise 2×2 blocks of [θ, θ̇])
@@ -144,8 +160,8 @@ def propagate_large(lay: Layout, x, phi_m, f_n, w_in_n, c_s_n, dt):
 
 
 def process_noise(lay: Layout, q: NoiseDensities, c_s_n, flex_disc: flexure.FlexureDiscrete,
-                  dt):
-    """Q_d (n×n) over dt (s)."""
+                  dt, c_m_n=None):
+    """Q_d (n×n) over dt (s); ``c_m_n`` the master's Ĉ_m^n (read with φ_m states only)."""
     n = lay.n
     dv, phi, th, thd = lay.sl("dv"), lay.sl("phi"), lay.sl("theta"), lay.sl("theta_dot")
     qd = jnp.zeros((n, n))
@@ -157,6 +173,9 @@ def process_noise(lay: Layout, q: NoiseDensities, c_s_n, flex_disc: flexure.Flex
     if lay.has(MASTER_ACCEL_GROUP) and q.master_accel is not None:
         m = lay.sl(MASTER_ACCEL_GROUP)
         qd = qd.at[m, m].set(jnp.diag(q.master_accel) * dt)
+    if lay.has(MASTER_ATT_GROUP):
+        pm = lay.sl(MASTER_ATT_GROUP)
+        qd = qd.at[pm, pm].set(c_m_n @ jnp.diag(q.master_gyro) @ c_m_n.T * dt)
     return qd
 
 

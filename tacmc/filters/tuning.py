@@ -36,7 +36,7 @@ from tacmc.frames.rotation import skew
 from tacmc.nav import platform
 from tacmc.sensors import imu as sensors
 from tacmc.truth import flexure
-from tacmc.units import ARCMIN, ARCSEC, DEG, DEG_PER_H, G
+from tacmc.units import ARCMIN, ARCSEC, DEG, DEG_PER_H, DEG_PER_SQRT_H, G
 
 
 class Tuning(NamedTuple):
@@ -62,7 +62,8 @@ class Tuning(NamedTuple):
     p0_second_order: bool = False
     # (3, 3) variances of the master gyro's fixed scale-factor (diagonal) and misalignment
     # (off-diagonal) errors, dimensionless²: the increment rate row counts their share of the
-    # master's attitude change, C_m^n diag(V Δθ_m²) C_n^m, as noise (None: not counted)
+    # master's attitude change, C_m^n diag(V Δθ_m²) C_n^m, as noise, and φ_m's Q as its
+    # process noise (None: not counted)
     master_gyro_var: Array | None = None
     # (3,) (rad/s)²: variance of the master's body-rate output at an epoch from its gyro's
     # white noise (tacmc.chain.RATE_NOISE_GAIN q/h). The specific-force row's rigid lever-arm
@@ -80,8 +81,9 @@ def _bias_p0(lay: Layout, spec: sensors.ImuSpec):
 def _extra_p0(lay: Layout, cfg, filt) -> list:
     """P₀ of the lever-arm error states (the survey σ, with a 1 cm floor), of the latency
     residual (the configured latency and its jitter, with a 1 ms floor; Δ̂ starts at 0), of
-    the master's gyro bias (its grade's bias and bias instability, 1e-4 °/h floor) and of its
-    specific-force error (:func:`master_accel_p0`)."""
+    the master's gyro bias (its grade's bias and bias instability, 1e-4 °/h floor), of its
+    specific-force error (:func:`master_accel_p0`) and of its attitude error (0 at the start:
+    the chain's master starts at the truth; a 1e-3″ floor keeps P₀ positive definite)."""
     ec = cfg.errors
     out = []
     if lay.has("dr"):
@@ -96,7 +98,18 @@ def _extra_p0(lay: Layout, cfg, filt) -> list:
                    + (1e-4 * DEG_PER_H) ** 2)
     if lay.has("nabla_m"):
         out.append(master_accel_p0(m))
+    if lay.has("phi_m"):
+        out.append(np.full(3, (1e-3 * ARCSEC) ** 2))
     return out
+
+
+def master_gyro_q(lay: Layout, cfg):
+    """(3,) rad²/s on φ_m, the master gyro's angle random walk, with a 1e-6 °/√h floor
+    (None without φ_m states)."""
+    if not lay.has("phi_m"):
+        return None
+    arw = np.asarray(sensors.preset(cfg.sensors.master_imu).gyro_arw, dtype=float)
+    return jnp.asarray(np.broadcast_to(np.maximum(arw, 1e-6 * DEG_PER_SQRT_H) ** 2, (3,)))
 
 
 def _gyro_matrix_var(spec: sensors.ImuSpec) -> Array:
@@ -156,7 +169,8 @@ def paper(lay: Layout, cfg, dt: float, filt=None) -> Tuning:
         p0 += [np.maximum(g, (0.5 * DEG_PER_H) ** 2), np.maximum(a, (5e-4 * G) ** 2)]
     p0 += _extra_p0(lay, cfg, filt)
     q = NoiseDensities(jnp.full(3, (1e-4 * G) ** 2), jnp.full(3, (0.1 * DEG_PER_H) ** 2),
-                       flexure.FlexureParams(jnp.full(3, 10 * ARCMIN), jnp.full(3, 60.0)))
+                       flexure.FlexureParams(jnp.full(3, 10 * ARCMIN), jnp.full(3, 60.0)),
+                       master_gyro=master_gyro_q(lay, cfg))
     # the paper has no specific-force channel: (1e-4 g)² assumed, like its δv Q
     # the paper treats measurement and process noise as independent: no shared part
     r = {"velocity": jnp.full(3, 0.1**2), "rate": jnp.full(3, (0.01 * DEG_PER_H) ** 2),
@@ -219,7 +233,8 @@ def physical(lay: Layout, cfg, dt: float, filt=None) -> Tuning:
     q = NoiseDensities(jnp.asarray(q_acc), jnp.asarray(q_gyr),
                        flexure.FlexureParams(jnp.asarray(np.maximum(sig, 1e-3 * ARCSEC)),
                                              jnp.asarray(tau)),
-                       jnp.asarray(master_accel_q(m_spec)) if lay.has("nabla_m") else None)
+                       jnp.asarray(master_accel_q(m_spec)) if lay.has("nabla_m") else None,
+                       master_gyro_q(lay, cfg))
     # sf: white accelerometer noise over T, plus, where the model does not carry it
     # (tacmc.matching.specific_force), the flexure lever-arm acceleration β²σ|r₀| (≈ 4e-5
     # m/s² for the paper's case)
@@ -238,7 +253,9 @@ def physical(lay: Layout, cfg, dt: float, filt=None) -> Tuning:
     return Tuning(jnp.asarray(np.concatenate(p0)), True, q, r,
                   jnp.asarray(np.asarray(s_spec.gyro_arw, dtype=float) ** 2),
                   jnp.asarray(np.asarray(s_spec.accel_vrw, dtype=float) ** 2), True,
-                  p0_second_order=fine, master_gyro_var=_gyro_matrix_var(m_spec) if fine else None,
+                  p0_second_order=fine,
+                  master_gyro_var=(_gyro_matrix_var(m_spec) if fine or lay.has("phi_m")
+                                   else None),
                   master_rate_var=jnp.asarray(rate_var))
 
 

@@ -38,6 +38,9 @@ class Context(NamedTuple):
     # the filter's flexure discretisation over T (tacmc.truth.flexure.FlexureDiscrete), made
     # once per study (None: a channel discretises tuning.q.flexure itself)
     flex_disc: object = None
+    # (n, n) the last epoch's posterior covariance, where a channel's second-order terms
+    # read the state's uncertainty (None: not given)
+    p_last: Array | None = None
 
 
 class Rows(NamedTuple):

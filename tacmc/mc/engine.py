@@ -93,6 +93,8 @@ def _truth_state(lay, real, c: chain.Carry, out: chain.EpochOutput, r_hat, delay
         # its measured mean (its own error changes the product by < 1e-9 m/s²)
         "nabla_m": ((real.master_errors.accel_matrix - jnp.eye(3)) @ (out.master_dv / dt)
                     + real.master_errors.accel_bias + c.master_imu.accel_markov),
+        # the master INS's attitude error at the epoch (its solution, not the delayed data)
+        "phi_m": attitude_error(quat_to_dcm(c.master_ins.q), out.true_master_c),
     }
     return jnp.concatenate([parts[g] for g in lay.groups])
 
@@ -173,9 +175,17 @@ def build(study: Study, record=None):
         llh, v = out.slave_llh, out.slave_v
         w_ie, w_en = earth.omega_ie_n(llh), earth.omega_en_n(llh, v)
         f_n = (v - fcar.v_prev) / dt - earth.gravity_n(llh) + jnp.cross(2 * w_ie + w_en, v)
-        phi_m = error_model.transition(lay, f_n, w_ie + w_en, c_s_n, flex_disc, dt)
-        qd = error_model.process_noise(lay, tun.q, c_s_n, flex_disc, dt) \
+        c_m_n = quat_to_dcm(out.master_q)  # read by the master's own states
+        phi_m = error_model.transition(lay, f_n, w_ie + w_en, c_s_n, flex_disc, dt, c_m_n)
+        qd = error_model.process_noise(lay, tun.q, c_s_n, flex_disc, dt, c_m_n) \
             if plugin.covariance or any(incr) else None
+        if qd is not None and lay.has("phi_m") and tun.master_gyro_var is not None:
+            # the master gyro's scale factor and misalignment times its attitude change over
+            # the interval drive its attitude error as much as its random walk at sea (a 2″
+            # misalignment at the sway's 0.2 rad/s): counted as white, like the increment row
+            pm = lay.sl("phi_m")
+            v_g = tun.master_gyro_var @ out.master_dtheta**2
+            qd = qd.at[pm, pm].add(c_m_n @ jnp.diag(v_g) @ c_m_n.T)
         c_s0_m = real.mount.c_s0_m
         master_rate = c_s0_m @ out.slave_rate if platform_master else out.master_rate
         if lay.has("delay"):  # the slave's data read Δ̂ late: the rows see Δ − Δ̂
@@ -188,7 +198,7 @@ def build(study: Study, record=None):
         ctx = matching.Context(lay, out_m, dt, c_s0_m, r0, master_rate, fcar.w_prev,
                                (v - fcar.v_prev) / dt, c_s_n, f_n, fc.lever_arm_compensation,
                                fc.model == "integrated", paper_h, large, tun, x_prior,
-                               flex_disc)
+                               flex_disc, fcar.state.p)
         with_cross = fc.shared_noise != "none" or any(incr)
         zs, hs, rs, cs, hfuns = [], [], [], [], []
         for chan, inc, prev in zip(channels, incr, fcar.prev, strict=True):
@@ -197,7 +207,6 @@ def build(study: Study, record=None):
                                               x_prior)
                 z, h, r, cc = delayed_state(r_now, g_now, *prev, phi_m, qd,
                                                           tun.r["rate_increment"], x_prior)
-                c_m_n = quat_to_dcm(out_m.master_q)  # read only by the two rows below
                 if lay.has("eps_m"):  # the master's drift over T, −Δφ_m = Ĉ_m^n ε_m T
                     h = h.at[:, lay.sl("eps_m")].set(c_m_n * dt)
                 if tun.master_gyro_var is not None:  # its scale factor and misalignment

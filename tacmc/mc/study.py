@@ -35,7 +35,8 @@ def layout_of(f):
 
 def resolved(s: Study) -> Study:
     """The study with the filter keys set to ``auto`` (``model``, ``bias_states``,
-    ``master_bias_states``, ``master_accel_bias_states``, ``rate_h``, ``shared_noise``)
+    ``master_bias_states``, ``master_accel_bias_states``, ``master_attitude_states``,
+    ``rate_h``, ``shared_noise``)
     replaced by the most honest choice the scheme and the filter allow
     (``model=honest``, the command line's default; docs/filter.md, "How honest is each
     set-up"):
@@ -49,15 +50,22 @@ def resolved(s: Study) -> Study:
       slave's alone it is 5× overconfident in the vertical (docs/filter.md); else false;
     * ``rate_h=auto``: ``increment`` with the master's gyro-bias states
       (``master_bias_states=true``) where the scheme has a rate and a velocity channel and
-      no attitude channel (the attitude row carries the master's attitude error, which the
-      model lacks: beside the increment row it makes μ and θ 13–21× overconfident; without
+      no attitude channel (the attitude row takes the master's attitude error as states,
+      ``master_attitude_states``, and the increment row models the master's drift over each
+      interval itself: the two are not combined; before those states the pair left μ and θ
+      13–21× overconfident; without
       the velocity row, rate_sf, the increment row leaves μ, θ 1.7–5.9× overconfident where
       the nominal row has them right), the master is a strapdown INS and the filter carries
       P and the noise cross-covariance, with no latency state (kf, fmkf, and ukf, ssukf on
       either misalignment model: the row is linearised at the estimate, which the closed
       loop keeps within arcseconds of the truth once the heading is found; measured at the
       default's 40′ mounting and at a ±30° heading, docs/filter.md); else ``nominal``;
-    * ``master_bias_states=auto``: true where the rate row is in increment form, else false;
+    * ``master_attitude_states=auto``: true where the scheme has an attitude channel, the
+      master is a strapdown INS and the rate row (if any) is not in increment form: the
+      attitude row compares the slave with the master's own drifting attitude (a random walk
+      of ≈ 2″ over 600 s for the navigation grade, against the row's 1″ noise); else false;
+    * ``master_bias_states=auto``: true where the rate row is in increment form or the
+      master's attitude error is a state (its bias drives it), else false;
     * ``shared_noise=auto``: ``all`` where the scheme has a specific-force row and no rate
       row (vel_sf: the slave accelerometer's noise and the flexure step's are in the row and
       in δv, θ, θ̇ at once, with correlations of 0.2–0.7; carrying them took vel_sf's NEES
@@ -70,7 +78,7 @@ def resolved(s: Study) -> Study:
     included, pass through unchanged."""
     f = s.filter
     keys = ("model", "rate_h", "bias_states", "master_bias_states", "master_accel_bias_states",
-            "shared_noise")
+            "master_attitude_states", "shared_noise")
     if not any(_auto(getattr(f, k)) for k in keys):
         return s
     names = set(matching.scheme_channels(f))
@@ -89,8 +97,14 @@ def resolved(s: Study) -> Study:
         fits = (carries and {"rate", "velocity"} <= names and "attitude" not in names
                 and s.chain.master.type == "strapdown" and not f.delay_state)
         changes["rate_h"] = "increment" if fits else "nominal"
+    if _auto(f.master_attitude_states):
+        changes["master_attitude_states"] = (
+            "attitude" in names and s.chain.master.type == "strapdown"
+            and changes.get("rate_h", f.rate_h) != "increment")
     if _auto(f.master_bias_states):
-        changes["master_bias_states"] = changes.get("rate_h", f.rate_h) == "increment"
+        changes["master_bias_states"] = (changes.get("rate_h", f.rate_h) == "increment"
+                                         or changes.get("master_attitude_states",
+                                                        f.master_attitude_states) is True)
     if _auto(f.shared_noise):
         changes["shared_noise"] = ("all" if carries and "specific_force" in names
                                    and "rate" not in names else "none")
@@ -113,7 +127,7 @@ def validate_study(s: Study) -> Study:
                "feedback": {"closed", "open"},
                "tuning": set(tuning.PRESETS), "shared_noise": {"none", "flexure", "all"}}
     for key in ("model", "rate_h", "bias_states", "master_bias_states",
-                "master_accel_bias_states", "shared_noise"):
+                "master_accel_bias_states", "master_attitude_states", "shared_noise"):
         if _auto(getattr(f, key)):
             raise ConfigError(f"filter.{key}='auto': is chosen by tacmc.mc.study.resolved(study) "
                               "(the command line and tacmc.run call it); resolve the study "
@@ -123,7 +137,7 @@ def validate_study(s: Study) -> Study:
             raise ConfigError(f"filter.{key}={getattr(f, key)!r}: must be one of "
                               f"{sorted(values)}")
     for key in ("lever_arm_compensation", "bias_states", "lever_arm_states", "delay_state",
-                "master_bias_states", "master_accel_bias_states"):
+                "master_bias_states", "master_accel_bias_states", "master_attitude_states"):
         if not isinstance(getattr(f, key), bool):
             raise ConfigError(f"filter.{key}={getattr(f, key)!r}: must be true or false")
     for key in ("store_every_s", "chunk_s", "converged_arcmin", "p0_sigma_scale",
@@ -173,10 +187,26 @@ def validate_study(s: Study) -> Study:
                           f"filter.matching={f.matching!r} has; use model=rigid or a matching "
                           f"with vel or sf")
     if f.master_bias_states and (s.chain.master.type == "platform"
-                                 or not any(c == "rate" for c in matching.scheme_channels(f))):
+                                 or not ("rate" in names or f.master_attitude_states)):
         raise ConfigError("filter.master_bias_states=true: the master's gyro bias is seen by "
-                          "the rate row of a strapdown master only; needs a matching with "
-                          "rate and chain.master.type=strapdown, or false")
+                          "the rate row of a strapdown master, or through its attitude error "
+                          "by the attitude row; needs a matching with rate, or "
+                          "filter.master_attitude_states=true, and "
+                          "chain.master.type=strapdown, or false")
+    if f.master_attitude_states:
+        why = None
+        if "attitude" not in names:
+            why = (f"is seen by the attitude row only, which filter.matching={f.matching!r} "
+                   "does not have")
+        elif s.chain.master.type != "strapdown":
+            why = ("models a strapdown master; a platform master's drift follows its Schuler "
+                   "loops (chain.master.type=platform)")
+        elif f.rate_h == "increment":
+            why = ("the increment rate row models the master's drift over each interval "
+                   "itself; use filter.rate_h=nominal")
+        if why:
+            raise ConfigError(f"filter.master_attitude_states=true: the master's attitude error "
+                              f"{why}; or false")
     if f.master_accel_bias_states and "specific_force" not in names:
         raise ConfigError("filter.master_accel_bias_states=true: the master's specific-force "
                           "error is seen by the specific-force row only; needs a matching "

@@ -30,7 +30,10 @@ def test_every_cell_of_the_default_model_is_valid_and_chosen_by_the_rules(name, 
     assert f.model == ("integrated" if velocity or specific_force else "rigid")
     increment = rate and velocity and not attitude and name in CROSS
     assert f.rate_h == ("increment" if increment else "nominal")
-    assert f.master_bias_states == increment
+    # the master's own attitude error, and the bias that drives it, where an attitude row
+    # compares the slave with it (a strapdown master)
+    assert f.master_attitude_states is attitude
+    assert f.master_bias_states == (increment or attitude)
     assert f.shared_noise == ("all" if specific_force and not rate else "none")
     validate_study(s)
 
@@ -39,6 +42,7 @@ def test_a_platform_master_gets_the_nominal_row():
     _, s = compose(["master=platform", "matching=vel_att"])
     assert (s.filter.rate_h, s.filter.master_bias_states) == ("nominal", False)
     assert s.filter.master_accel_bias_states is False
+    assert s.filter.master_attitude_states is False
 
 
 def test_explicit_values_pass_through_and_auto_is_refused_unresolved():
@@ -52,12 +56,14 @@ def test_explicit_values_pass_through_and_auto_is_refused_unresolved():
     assert resolved(raw).filter.model == "integrated"
 
 
-@pytest.mark.parametrize("key", ["master_accel_bias_states", "master_bias_states"])
+@pytest.mark.parametrize("key", ["master_accel_bias_states", "master_bias_states",
+                                 "master_attitude_states"])
 def test_an_explicit_master_state_choice_beside_the_default_model_is_kept(key):
     """model=honest chooses the master's states by the rules; a user's explicit true or
     false is what runs (it was once overwritten by the rules when the slave's bias states
     or the rate row were chosen)."""
-    scheme = "vel_sf" if key == "master_accel_bias_states" else "vel_rate"
+    scheme = {"master_accel_bias_states": "vel_sf", "master_bias_states": "vel_rate",
+              "master_attitude_states": "vel_att"}[key]
     chosen = getattr(compose([f"matching={scheme}"])[1].filter, key)
     assert chosen is True  # the rule's choice for this scheme
     _, s = compose([f"matching={scheme}", f"filter.{key}=false"])
@@ -117,3 +123,15 @@ def test_the_large_model_takes_the_increment_row_at_a_large_heading_too():
     f = compose(["filter=ukf", "scenario=moored_large_heading",
                  "filter.rate_h=nominal"])[1].filter
     assert f.rate_h == "nominal" and not f.master_bias_states
+
+
+@pytest.mark.parametrize("overrides, says", [
+    (["matching=vel_rate", "filter.master_attitude_states=true"], "attitude row only"),
+    (["matching=vel_att", "master=platform", "filter.master_attitude_states=true"],
+     "Schuler"),
+    (["matching=vel_rate_att", "filter.rate_h=increment", "filter.master_attitude_states=true",
+      "filter.master_bias_states=true"], "increment rate row"),
+])
+def test_master_attitude_states_where_no_row_sees_them_are_refused(overrides, says):
+    with pytest.raises(ConfigError, match=rf"master_attitude_states=true.*{says}"):
+        validate_study(compose(overrides)[1])
