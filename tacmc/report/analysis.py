@@ -758,6 +758,15 @@ _PROV_FIELDS = (
 )
 
 
+def _shown(root: Path) -> str:
+    """The runs' common directory as the report names it: relative to the working directory
+    where it lies inside it (a report names no machine's paths), else its own name."""
+    try:
+        return root.relative_to(Path.cwd().resolve()).as_posix() or "."
+    except ValueError:
+        return root.name
+
+
 def _run_label(run: Path, root: Path | None) -> str:
     if root is not None:
         try:
@@ -877,7 +886,7 @@ def write_report(
     now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     by_s = ", ".join(f"`{c}`" for c in by) if by else "(nothing varies: one cell)"
     rate_note = f"theta_dot in {rate_unit}"
-    where = root if root is not None else "."
+    where = _shown(root) if root is not None else "."
     cells_note = (
         f"One row per cell. Final ensemble RMS error / filter σ (RMS over realisations) at the "
         f"last stored time, in {unit}; `settling_s`: the latest, over the μ, θ, φ axes, "
