@@ -20,7 +20,7 @@ they are as large as the row's 1″ noise:
   (:mod:`tacmc.truth.mounting`), so the angle holds ½ Ĉ (μ × θ): ≈ 1.7″ at a 40′ mounting
   and a 5′ flexure, following θ. With μ̂, θ̂ the prior estimate its known part
   ½ Ĉ (μ̂ × θ̂) is taken out of z, and the rest, ½ Ĉ [μ̂×] (θ − θ̂), is counted in R as
-  noise with the low-frequency power of the flexure: A P_θθ A ᵀ · 4/(βT) per axis
+  noise with the low-frequency power of the flexure: A P_θθ Aᵀ · 4/(βT) per axis
   (A = ½ Ĉ [μ̂×]; 4/β is the integral of the second-order Markov autocorrelation over its
   variance, so a white R at the filter interval T carries the same information as the
   coloured term; ≈ 1100 for τ = 60 s at 10 Hz). Modelled instead — the row linearised at
