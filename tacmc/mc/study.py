@@ -102,9 +102,10 @@ def resolved(s: Study) -> Study:
             "attitude" in names and s.chain.master.type == "strapdown"
             and changes.get("rate_h", f.rate_h) != "increment")
     if _auto(f.master_bias_states):
-        changes["master_bias_states"] = (changes.get("rate_h", f.rate_h) == "increment"
-                                         or changes.get("master_attitude_states",
-                                                        f.master_attitude_states) is True)
+        changes["master_bias_states"] = (
+            changes.get("rate_h", f.rate_h) == "increment"
+            or (changes.get("master_attitude_states", f.master_attitude_states) is True
+                and s.chain.master.type == "strapdown"))
     if _auto(f.shared_noise):
         changes["shared_noise"] = ("all" if carries and "specific_force" in names
                                    and "rate" not in names else "none")

@@ -36,10 +36,13 @@ def test_batched_equals_jax_bit_for_bit(split):
                                   twice(lambda l, x: solve_triangular(l, x, lower=True))(ref_l, b))
     np.testing.assert_array_equal(twice(linalg.cho_solve)(ref_l, bm),
                                   twice(lambda l, x: cho_solve((l, True), x))(ref_l, bm))
-    # one side batched only (a shared factor), and unbatched
+    # one side batched only (a shared factor), and unbatched. JAX's reference is then one
+    # solve with many right-hand sides, whose rounding depends on the CPU's BLAS kernel:
+    # equal bit for bit on some machines, ≤ 5.6e-17 apart (4e-14 relative) on others
     shared = jax.jit(jax.vmap(linalg.solve_lower, in_axes=(None, 0)))(ref_l[0, 0], b[0])
-    np.testing.assert_array_equal(
-        shared, jax.vmap(lambda x: solve_triangular(ref_l[0, 0], x, lower=True))(b[0]))
+    np.testing.assert_allclose(
+        shared, jax.vmap(lambda x: solve_triangular(ref_l[0, 0], x, lower=True))(b[0]),
+        rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(ref_l[0, 0] @ ref_l[0, 0].T, p[0, 0], rtol=1e-12)
 
 

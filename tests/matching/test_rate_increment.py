@@ -66,7 +66,9 @@ def test_delayed_state_row_equals_the_joint_gaussian_posterior():
                                    jnp.asarray(np.diag(rn)), jnp.asarray(x_pr))
         s = kf.update(prior, z, h, r, c)[0]
         x_post_prev = np.asarray(s.x)
-    np.testing.assert_allclose(np.asarray(s.p), post_p, rtol=1e-8, atol=1e-12)
+    # entries O(1); one (−5e-5) is a cancellation, 2.3e-12 apart on some CPUs: atol at 1e-10
+    # of the matrix's scale
+    np.testing.assert_allclose(np.asarray(s.p), post_p, rtol=1e-8, atol=1e-10)
     np.testing.assert_allclose(np.asarray(s.x), post_x, rtol=1e-8, atol=1e-10)
 
 
