@@ -982,7 +982,8 @@ def _unraisable(hook_args):
     """``sys.unraisablehook`` of the command: a Ctrl-C raised where Python cannot raise it
     (a garbage-collection callback, a finaliser) is dropped silently — the engine stops at
     its next chunk instead (:func:`_interrupt`); anything else is reported as usual."""
-    if process.stop_requested() and issubclass(hook_args.exc_type, KeyboardInterrupt):
+    if process.stop_requested() and issubclass(hook_args.exc_type,
+                                               (KeyboardInterrupt, Terminated)):
         return
     sys.__unraisablehook__(hook_args)
 
@@ -990,6 +991,30 @@ def _unraisable(hook_args):
 class Terminated(BaseException):
     """A termination signal (name, exit status 128 + its number), raised in the main thread
     so the cell's atomic writes unwind like on Ctrl-C. A BaseException: Hydra lets it by."""
+
+
+_TERMINATED: list = []  # the (name, exit status) of each termination signal received
+
+
+def _terminated(signum, frame):
+    """SIGTERM (kill, scancel, a job's time limit), SIGHUP: remember it and ask the engine to
+    stop (:func:`tacmc.process.request_stop`), then raise :class:`Terminated`. One that lands
+    in a garbage-collection callback is dropped by Python, as a Ctrl-C can be
+    (:func:`_interrupt`): the engine then stops before its next chunk, and the command ends
+    as terminated all the same (it once finished the sweep and exited 0)."""
+    import signal
+
+    t = Terminated(signal.Signals(signum).name, 128 + signum)
+    _TERMINATED.append(t.args)
+    process.request_stop()
+    raise t
+
+
+def _stopped_by(name: str, status: int):
+    print(f"tacmc: stopped by {name}: complete cells are kept (each with its manifest.json); "
+          "the cell that was running wrote no partial table; run the same command again to "
+          "finish", file=sys.stderr)
+    sys.exit(status)
 
 
 def failure_line(exc: BaseException) -> str:
@@ -1034,9 +1059,6 @@ def entry(argv: list | None = None) -> None:
         os.environ["HYDRA_FULL_ERROR"] = "1"
         import signal
 
-        def _terminated(signum, frame):  # SIGTERM (kill, scancel, a job's time limit), SIGHUP
-            raise Terminated(signal.Signals(signum).name, 128 + signum)
-
         for sig in (signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, _terminated)
         signal.signal(signal.SIGINT, _interrupt)
@@ -1046,15 +1068,16 @@ def entry(argv: list | None = None) -> None:
                        "the same command again to finish")
         try:
             main()
+            if _TERMINATED:
+                _stopped_by(*_TERMINATED[0])
             if process.stop_requested():
                 print(interrupted, file=sys.stderr)
                 sys.exit(130)
         except Terminated as t:
-            print(f"tacmc: stopped by {t.args[0]}: complete cells are kept (each with its "
-                  "manifest.json); the cell that was running wrote no partial table; run the "
-                  "same command again to finish", file=sys.stderr)
-            sys.exit(t.args[1])
+            _stopped_by(*t.args)
         except Exception as e:  # noqa: BLE001
+            if _TERMINATED:  # a termination, dropped, then the engine's stop at its chunk
+                _stopped_by(*_TERMINATED[0])
             if process.stop_requested():  # the Ctrl-C, wrapped by the code it landed in
                 print(interrupted, file=sys.stderr)
                 sys.exit(130)
@@ -1063,5 +1086,7 @@ def entry(argv: list | None = None) -> None:
             print(failure_line(e), file=sys.stderr)
             sys.exit(1)
         except KeyboardInterrupt:
+            if _TERMINATED:
+                _stopped_by(*_TERMINATED[0])
             print(interrupted, file=sys.stderr)
             sys.exit(130)

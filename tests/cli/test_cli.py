@@ -301,6 +301,35 @@ def test_sigterm_says_what_was_kept_and_how_to_resume(tmp_path):
     assert (sweep / "0" / results.MANIFEST_FILE).stat().st_mtime_ns == kept
 
 
+def test_a_dropped_sigterm_still_ends_the_command_as_terminated(monkeypatch):
+    """SIGTERM's handler remembers the signal and asks the engine to stop before it raises:
+    when Python drops the raise (it landed in JAX's garbage-collection callback; the command
+    once finished its sweep and exited 0), the run stops at its next chunk, the dropped
+    exception stays off stderr, and the command ends with the signal's line and status."""
+    import types
+
+    from tacmc import process
+    from tacmc.cli import app
+
+    monkeypatch.setattr(app, "_TERMINATED", [])
+    assert not process.stop_requested()
+    reported = []
+    monkeypatch.setattr(sys, "__unraisablehook__", reported.append)
+    try:
+        with pytest.raises(app.Terminated) as t:
+            app._terminated(15, None)
+        assert t.value.args == ("SIGTERM", 143) and process.stop_requested()
+        assert app._TERMINATED == [("SIGTERM", 143)]
+        app._unraisable(types.SimpleNamespace(exc_type=app.Terminated, exc_value=t.value,
+                                              exc_traceback=None, err_msg=None, object=None))
+        assert reported == []
+    finally:
+        process._STOP.clear()
+    with pytest.raises(SystemExit) as e:
+        app._stopped_by(*app._TERMINATED[0])
+    assert e.value.code == 143
+
+
 def test_a_dropped_ctrl_c_still_stops_the_run_at_the_next_chunk(monkeypatch):
     """A Ctrl-C that lands in a garbage-collection callback is dropped by Python ("Exception
     ignored"); the handler's stop request ends the engine's run before its next chunk, and
