@@ -179,13 +179,15 @@ def build(study: Study, record=None):
         phi_m = error_model.transition(lay, f_n, w_ie + w_en, c_s_n, flex_disc, dt, c_m_n)
         qd = error_model.process_noise(lay, tun.q, c_s_n, flex_disc, dt, c_m_n) \
             if plugin.covariance or any(incr) else None
-        if qd is not None and lay.has("phi_m") and tun.master_gyro_var is not None:
-            # the master gyro's scale factor and misalignment times its attitude change over
-            # the interval drive its attitude error as much as its random walk at sea (a 2″
-            # misalignment at the sway's 0.2 rad/s): counted as white, like the increment row
+        # the master gyro's scale factor and misalignment times its attitude change over
+        # the interval, counted as white noise (ENU, rad²): the increment row's and φ_m's
+        gyro_matrix = (c_m_n @ jnp.diag(tun.master_gyro_var @ out.master_dtheta**2) @ c_m_n.T
+                       if tun.master_gyro_var is not None else None)
+        if qd is not None and lay.has("phi_m") and gyro_matrix is not None:
+            # it drives the master's attitude error as much as its random walk at sea (a 2″
+            # misalignment at the sway's 0.2 rad/s)
             pm = lay.sl("phi_m")
-            v_g = tun.master_gyro_var @ out.master_dtheta**2
-            qd = qd.at[pm, pm].add(c_m_n @ jnp.diag(v_g) @ c_m_n.T)
+            qd = qd.at[pm, pm].add(gyro_matrix)
         c_s0_m = real.mount.c_s0_m
         master_rate = c_s0_m @ out.slave_rate if platform_master else out.master_rate
         if lay.has("delay"):  # the slave's data read Δ̂ late: the rows see Δ − Δ̂
@@ -209,9 +211,8 @@ def build(study: Study, record=None):
                                                           tun.r["rate_increment"], x_prior)
                 if lay.has("eps_m"):  # the master's drift over T, −Δφ_m = Ĉ_m^n ε_m T
                     h = h.at[:, lay.sl("eps_m")].set(c_m_n * dt)
-                if tun.master_gyro_var is not None:  # its scale factor and misalignment
-                    v = tun.master_gyro_var @ out_m.master_dtheta**2
-                    r = r + c_m_n @ jnp.diag(v) @ c_m_n.T
+                if gyro_matrix is not None:  # its scale factor and misalignment
+                    r = r + gyro_matrix
                 zs.append(z), hs.append(h), rs.append(r), cs.append(cc)
                 hfuns.append(lambda x, h=h: h @ x)
                 continue
