@@ -94,7 +94,7 @@ def resolved(s: Study) -> Study:
     plugin = filters.FILTERS.get(f.name)
     carries = plugin is not None and plugin.cross_covariance and plugin.covariance
     if _auto(f.rate_h):
-        fits = (carries and {"rate", "velocity"} <= names and "attitude" not in names
+        fits = (carries and {"rate", "velocity"} <= names
                 and s.chain.master.type == "strapdown" and not f.delay_state)
         changes["rate_h"] = "increment" if fits else "nominal"
     if _auto(f.master_attitude_states):
@@ -203,8 +203,9 @@ def validate_study(s: Study) -> Study:
             why = ("models a strapdown master; a platform master's drift follows its Schuler "
                    "loops (chain.master.type=platform)")
         elif f.rate_h == "increment":
-            why = ("the increment rate row models the master's drift over each interval "
-                   "itself; use filter.rate_h=nominal")
+            why = ("is modelled by the increment rate row over each interval, and beside "
+                   "that row the attitude row is not used (it reads the same INS attitudes); "
+                   "use filter.rate_h=nominal")
         if why:
             raise ConfigError(f"filter.master_attitude_states=true: the master's attitude error "
                               f"{why}; or false")

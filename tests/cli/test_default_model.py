@@ -28,11 +28,12 @@ def test_every_cell_of_the_default_model_is_valid_and_chosen_by_the_rules(name, 
     assert f.bias_states is True
     assert f.master_accel_bias_states is specific_force
     assert f.model == ("integrated" if velocity or specific_force else "rigid")
-    increment = rate and velocity and not attitude and name in CROSS
+    increment = rate and velocity and name in CROSS
     assert f.rate_h == ("increment" if increment else "nominal")
     # the master's own attitude error, and the bias that drives it, where an attitude row
-    # compares the slave with it (a strapdown master)
-    assert f.master_attitude_states is attitude
+    # compares the slave with it (a strapdown master); beside the increment row the
+    # attitude row is not used, and the increment row models the master's drift itself
+    assert f.master_attitude_states is (attitude and not increment)
     assert f.master_bias_states == (increment or attitude)
     assert f.shared_noise == ("all" if specific_force and not rate else "none")
     validate_study(s)

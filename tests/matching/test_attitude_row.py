@@ -66,3 +66,19 @@ def test_without_either_part_the_residual_is_the_size_of_the_rows_noise(what, mo
     rms = np.sqrt((v**2).mean(axis=(0, 1)))
     print(what, "left out: residual", rms)
     assert rms.max() > 0.1, rms
+
+
+def test_beside_the_increment_rate_row_the_attitude_row_is_not_used_twice():
+    """vel_rate_att with the default model takes the increment rate row, which differences
+    the same two INS attitudes the attitude row reads: the attitude row is left out (used
+    beside it, μ and θ ended 13–50× overconfident), so the filter is vel_rate's, the
+    honest default, to the bit."""
+    runs = {}
+    for scheme in ("vel_rate_att", "vel_rate"):
+        _, s = compose([f"matching={scheme}", "chain.duration_s=5", "filter.chunk_s=5"])
+        assert s.filter.rate_h == "increment" and s.filter.master_attitude_states is False
+        runs[scheme] = engine.run(s, 16, seed=1, progress=False)
+    a, b = runs["vel_rate_att"], runs["vel_rate"]
+    assert a["quantities"] == b["quantities"]
+    np.testing.assert_array_equal(a["err"], b["err"])
+    np.testing.assert_array_equal(a["sigma"], b["sigma"])
