@@ -38,9 +38,10 @@ MODELS = {"rigid": ": the paper's 15 states, rigid lever arm, nominal rate row",
                      "specific-force error where the scheme has a specific-force row, the "
                      "integrated model where it has a velocity or a specific-force row, "
                      "the increment rate row with the master's gyro bias where it has velocity "
-                     "and rate rows and no attitude row and the filter carries the "
-                     "cross-covariance (kf, fmkf, ukf, ssukf), the master INS's attitude "
-                     "error and gyro bias where it has an attitude row; 21–27 states")}
+                     "and rate rows and the filter carries the cross-covariance (kf, fmkf, "
+                     "ukf, ssukf; beside it no attitude row, which reads the same two INS "
+                     "attitudes), the master INS's attitude error and gyro bias where it "
+                     "has an attitude row and no increment row; 21–27 states")}
 
 
 def sweep(out: Path, n: int, extra: list, resume: bool = False) -> None:

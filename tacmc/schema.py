@@ -136,7 +136,8 @@ class FilterConfig:
     # nominal (no φ column) | paper (the paper's H, φ open-loop) | increment (the change of
     # the slave's attitude against master × estimated mounting: a delayed-state row whose
     # noise is the master's only, docs/filter.md) | auto (increment with master_bias_states
-    # where the scheme and the filter allow it, else nominal: tacmc.mc.study.resolved)
+    # where the scheme and the filter allow it, else nominal: tacmc.mc.study.resolved).
+    # Beside the increment row the attitude row is not used: it reads the same INS attitudes
     rate_h: str = "nominal"
     # rigid | integrated (flexure-induced lever arm in the velocity row) | auto (integrated
     # where the scheme has a velocity row, else rigid)
@@ -158,8 +159,9 @@ class FilterConfig:
     master_accel_bias_states: Any = False
     # add the master INS's own attitude error (3, ENU, rad), driven by its gyro's random walk
     # and, with master_bias_states, its bias: the attitude row compares the slave with that
-    # drifting attitude; auto: true where the scheme has an attitude row and the master is a
-    # strapdown INS, with master_bias_states (tacmc.mc.study.resolved)
+    # drifting attitude; auto: true where the scheme has an attitude row, the master is a
+    # strapdown INS and the rate row is not the increment one, with master_bias_states
+    # (tacmc.mc.study.resolved)
     master_attitude_states: Any = False
     feedback: str = "closed"  # closed (δv, φ fed back into the slave INS) | open
     tuning: str = "physical"  # physical | paper

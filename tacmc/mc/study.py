@@ -49,11 +49,10 @@ def resolved(s: Study) -> Study:
       slave's accelerometer bias against the master's specific-force error, and with the
       slave's alone it is 5× overconfident in the vertical (docs/filter.md); else false;
     * ``rate_h=auto``: ``increment`` with the master's gyro-bias states
-      (``master_bias_states=true``) where the scheme has a rate and a velocity channel and
-      no attitude channel (the attitude row takes the master's attitude error as states,
-      ``master_attitude_states``, and the increment row models the master's drift over each
-      interval itself: the two are not combined; before those states the pair left μ and θ
-      13–21× overconfident; without
+      (``master_bias_states=true``) where the scheme has a rate and a velocity channel
+      (with an attitude channel too, vel_rate_att, the engine leaves the attitude row out:
+      it reads the same two INS attitudes whose change the increment row measures, and used
+      beside it the same data twice left μ and θ 13–50× overconfident; without
       the velocity row, rate_sf, the increment row leaves μ, θ 1.7–5.9× overconfident where
       the nominal row has them right), the master is a strapdown INS and the filter carries
       P and the noise cross-covariance, with no latency state (kf, fmkf, and ukf, ssukf on
@@ -61,7 +60,8 @@ def resolved(s: Study) -> Study:
       loop keeps within arcseconds of the truth once the heading is found; measured at the
       default's 40′ mounting and at a ±30° heading, docs/filter.md); else ``nominal``;
     * ``master_attitude_states=auto``: true where the scheme has an attitude channel, the
-      master is a strapdown INS and the rate row (if any) is not in increment form: the
+      master is a strapdown INS and the rate row (if any) is not in increment form (which
+      models the master's drift over each interval itself): the
       attitude row compares the slave with the master's own drifting attitude (a random walk
       of ≈ 2″ over 600 s for the navigation grade, against the row's 1″ noise); else false;
     * ``master_bias_states=auto``: true where the rate row is in increment form or the
