@@ -3,7 +3,7 @@
 State (rad, m/s, SI), in this order; optional blocks by config:
 
     X = [δv (3), φ (3), μ (3), θ (3), θ̇ (3) | ε (3), ∇ (3) | δr (3) | δΔ (1) | ε_m (3)
-         | ∇_m (3) | φ_m (3)]
+         | ∇_m (3), δA_m (9) | φ_m (3)]
 
 * δv = v̂_s − v_s: slave INS velocity error, ENU (m/s);
 * φ: slave INS attitude error, ENU, Ĉ_s^n = (I − [φ×]) C_s^n (docs/conventions.md §3);
@@ -18,12 +18,15 @@ State (rad, m/s, SI), in this order; optional blocks by config:
 * ε_m (optional ``master_bias_states``): the master's gyro bias (rad/s, master body axes),
   a random constant, seen by the rate row (its attitude drifts by −Ĉ_m^n ε_m against the
   slave's) and, through φ_m, by the attitude row;
-* ∇_m (optional ``master_accel_bias_states``): the master's specific-force error (m/s²,
-  master body axes), its accelerometers' bias and bias instability plus their scale factor
-  and misalignment times its specific force, (A − I) f^m + b (:mod:`tacmc.sensors.imu`),
-  seen by the specific-force row only (−C_m^{s0} ∇_m); on a ship f^m ≈ g up, so a random
-  constant up to the bias instability's wander, which drives it (Q_d = 2σ²/τ T per axis).
-  The master's navigation output is aided, so the velocity row does not see it.
+* ∇_m, δA_m (optional ``master_accel_bias_states``): the master's specific-force error
+  (A − I) f^m + ∇_m (:mod:`tacmc.sensors.imu`), master body axes: ∇_m its accelerometers'
+  bias and bias instability (m/s²), a random constant up to the instability's wander, which
+  drives it (Q_d = 2σ²/τ T per axis), and δA_m the columns of A − I, its scale factor
+  (diagonal) and misalignment (dimensionless random constants; group δA_m,j = (A − I) e_j,
+  the triad's error per unit specific force along master axis j). Seen by the
+  specific-force row only, −C_m^{s0} ((A − I) f̄^m + ∇_m): the sway turns f̄^m by degrees
+  every few seconds, so (A − I) f̄^m is not a constant. The master's navigation output is
+  aided, so the velocity row does not see them.
 * φ_m (optional ``master_attitude_states``): the master strapdown INS's own attitude error,
   ENU (rad), Ĉ_m^n = (I − [φ_m×]) C_m^n like φ; it starts at 0 (the chain's master starts
   at the truth) and drifts with the master gyro's bias and random walk. Seen by the attitude
@@ -57,7 +60,9 @@ BIAS_GROUPS = ("eps", "nabla")
 LEVER_ARM_GROUP = "dr"  # lever-arm error, master axes (m)
 DELAY_GROUP = "delay"  # residual master-data latency (s), one state
 MASTER_BIAS_GROUP = "eps_m"  # the master's gyro bias, master body axes (rad/s)
-MASTER_ACCEL_GROUP = "nabla_m"  # the master's specific-force error, master body axes (m/s²)
+MASTER_ACCEL_GROUP = "nabla_m"  # the master's accelerometer bias, master body axes (m/s²)
+# the columns of the master accelerometers' A − I (scale factor, misalignment), dimensionless
+MASTER_ACCEL_MATRIX_GROUPS = ("dA_m_x", "dA_m_y", "dA_m_z")
 MASTER_ATT_GROUP = "phi_m"  # the master INS's attitude error, ENU (rad)
 SIZES = {DELAY_GROUP: 1}  # every other group has 3 states
 
@@ -85,7 +90,8 @@ def layout(bias_states: bool, lever_arm_states: bool = False, delay_state: bool 
                   + ((LEVER_ARM_GROUP,) if lever_arm_states else ())
                   + ((DELAY_GROUP,) if delay_state else ())
                   + ((MASTER_BIAS_GROUP,) if master_bias_states else ())
-                  + ((MASTER_ACCEL_GROUP,) if master_accel_bias_states else ())
+                  + ((MASTER_ACCEL_GROUP, *MASTER_ACCEL_MATRIX_GROUPS)
+                     if master_accel_bias_states else ())
                   + ((MASTER_ATT_GROUP,) if master_attitude_states else ()))
 
 

@@ -82,7 +82,8 @@ def _extra_p0(lay: Layout, cfg, filt) -> list:
     """P₀ of the lever-arm error states (the survey σ, with a 1 cm floor), of the latency
     residual (the configured latency and its jitter, with a 1 ms floor; Δ̂ starts at 0), of
     the master's gyro bias (its grade's bias and bias instability, 1e-4 °/h floor), of its
-    specific-force error (:func:`master_accel_p0`) and of its attitude error (0 at the start:
+    accelerometers' bias (:func:`master_accel_p0`) and matrix error (its scale factor and
+    misalignment variances by column), and of its attitude error (0 at the start:
     the chain's master starts at the truth; a 1e-3″ floor keeps P₀ positive definite)."""
     ec = cfg.errors
     out = []
@@ -98,6 +99,8 @@ def _extra_p0(lay: Layout, cfg, filt) -> list:
                    + (1e-4 * DEG_PER_H) ** 2)
     if lay.has("nabla_m"):
         out.append(master_accel_p0(m))
+        v = _matrix_var(m.accel_scale_factor, m.accel_misalignment)
+        out += [v[:, j] + 1e-7**2 for j in range(3)]  # δA_m by columns, 0.1 ppm floor
     if lay.has("phi_m"):
         out.append(np.full(3, (1e-3 * ARCSEC) ** 2))
     return out
@@ -130,13 +133,10 @@ def _matrix_var(scale_factor, misalignment) -> np.ndarray:
 
 
 def master_accel_p0(m: sensors.ImuSpec) -> np.ndarray:
-    """(3,) (m/s²)²: P₀ of the master's specific-force error ∇_m = (A − I) f^m + b at
-    f^m = g up (a ship's master, level to its sway): bias, bias instability, and scale factor
-    and misalignment times g; 1e-6 g floor."""
-    v = _matrix_var(m.accel_scale_factor, m.accel_misalignment)
+    """(3,) (m/s²)²: P₀ of the master accelerometers' bias ∇_m: bias and bias instability,
+    1e-6 g floor (their scale factor and misalignment are the δA_m states)."""
     return (np.asarray(m.accel_bias, dtype=float) ** 2
-            + np.asarray(m.accel_bias_instability, dtype=float) ** 2
-            + v @ np.array([0.0, 0.0, G**2]) + (1e-6 * G) ** 2)
+            + np.asarray(m.accel_bias_instability, dtype=float) ** 2 + (1e-6 * G) ** 2)
 
 
 def master_accel_q(m: sensors.ImuSpec) -> np.ndarray:

@@ -15,7 +15,9 @@ flexure-induced arm δr = θ^m × r₀ = −[r₀×] C_{s0}^m θ (master axes,
 and δr̈ over the interval as the change of θ̇, B(θ̇_k − θ̇_{k−1})/T (B = −C_m^{s0}[r₀×]C_{s0}^m),
 θ̇_{k−1} written through the flexure block's inverse transition (:func:`flexure_previous_rate`):
 more θ, θ̇ columns, and a noise of the flexure's step noise that R adds
-(:func:`flexure_noise`). ∇_m (``master_accel_bias_states``): the master's specific-force error.
+(:func:`flexure_noise`). ∇_m, δA_m (``master_accel_bias_states``): the master's specific-force
+error (A − I) f̄^m + ∇_m, with f̄^m the master's measured mean (its own error changes the
+product by < 1e-9 m/s²).
 
 The slave's true axes see the master's specific force through C_m^s = exp(−[θ×]) exp(−[μ×])
 C_m^{s0} (:mod:`tacmc.truth.mounting`). At the paper's 40′ mounting the second-order part,
@@ -45,6 +47,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from tacmc.filters.error_model import MASTER_ACCEL_MATRIX_GROUPS
 from tacmc.frames.rotation import exp_so3, quat_to_dcm, skew
 from tacmc.matching.base import Channel, Context, Rows
 from tacmc.truth import flexure, lever_arm
@@ -99,6 +102,9 @@ def measure(lay, out, dt, c_s0_m, r0, master_rate, master_rate_prev, compensate:
         rest = rest.at[:, lay.sl("nabla")].set(jnp.eye(3))
     if lay.has("nabla_m"):  # the reference carries the master's specific-force error
         rest = rest.at[:, lay.sl("nabla_m")].set(-c_s0_m.T)
+        f_m = out.master_dv / dt  # (A − I) f̄^m: column j of A − I times f̄^m_j
+        for j, g in enumerate(MASTER_ACCEL_MATRIX_GROUPS):
+            rest = rest.at[:, lay.sl(g)].set(-c_s0_m.T * f_m[j])
     if lay.has("dr"):  # the lever-arm acceleration of δr, ω̇×δr + ω×(ω×δr)
         rest = rest.at[:, lay.sl("dr")].set(
             c_s0_m.T @ (skew(w_dot) + skew(w_bar) @ skew(w_bar)))

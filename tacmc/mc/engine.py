@@ -89,10 +89,10 @@ def _truth_state(lay, real, c: chain.Carry, out: chain.EpochOutput, r_hat, delay
         "dr": real.lever_arm - r_hat,
         "delay": jnp.reshape(delay_residual, (1,)),
         "eps_m": real.master_errors.gyro_bias + c.master_imu.gyro_markov,
-        # the master's specific-force error over the interval, (A − I) f̄^m + b, with f̄^m
-        # its measured mean (its own error changes the product by < 1e-9 m/s²)
-        "nabla_m": ((real.master_errors.accel_matrix - jnp.eye(3)) @ (out.master_dv / dt)
-                    + real.master_errors.accel_bias + c.master_imu.accel_markov),
+        # the master's specific-force error (A − I) f̄^m + ∇_m: its bias, and A − I by columns
+        "nabla_m": real.master_errors.accel_bias + c.master_imu.accel_markov,
+        **{g: real.master_errors.accel_matrix[:, j] - jnp.eye(3)[:, j]
+           for j, g in enumerate(error_model.MASTER_ACCEL_MATRIX_GROUPS)},
         # the master INS's attitude error at the epoch (its solution, not the delayed data)
         "phi_m": attitude_error(quat_to_dcm(c.master_ins.q), out.true_master_c),
     }

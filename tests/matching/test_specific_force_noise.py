@@ -81,3 +81,28 @@ def test_the_noise_the_row_shares_with_the_state_is_the_cross_covariance_the_fil
     print("empirical:\n", corr_emp.round(3), "\nmodel:\n", corr_model.round(3))
     assert np.abs(corr_emp).max() > 0.5  # strongly shared, so the check means something
     np.testing.assert_allclose(corr_model, corr_emp, atol=0.04)
+
+
+def test_the_masters_specific_force_error_follows_the_model_the_filter_propagates():
+    """∇_m (the master accelerometers' bias) changes by its bias instability's Q, and its
+    scale factor and misalignment, δA_m, are constants: at the truth var(w)/Q of ∇_m is ≈ 1
+    and δA_m's w is zero. With (A − I) f̄^m lumped into one 3-state error, as before the δA_m
+    states, the sway's turning f̄^m made its per-epoch change 76–119× the Q (measured)."""
+    _, s = compose(["installation=paper", "matching=vel_sf", f"chain.duration_s={T}",
+                    f"filter.chunk_s={T}"])
+
+    def record(e, gain, x_meas, x_next, err):
+        return x_meas, x_next, e.phi, e.qd
+
+    x_meas, x_next, phi, qd = engine.run_recorded(s, record, N, seed=3).aux
+    w = engine.process_noise(x_meas, x_next, phi)[:, 10:]
+    lay = engine.build(s).layout
+    nm = lay.sl("nabla_m")
+    q = np.diagonal(qd[:, 10:], axis1=-2, axis2=-1)[..., nm].mean(axis=(0, 1))
+    ratio = (w[..., nm] ** 2).mean(axis=(0, 1)) / q
+    print("var(w)/Q of ∇_m:", ratio)
+    # ~9000 samples per axis (≈ 2 % sampling error); measured 0.96–1.02
+    np.testing.assert_allclose(ratio, 1.0, atol=0.15)
+    for g in ("dA_m_x", "dA_m_y", "dA_m_z"):
+        w_g = w[..., lay.sl(g)]
+        assert np.all(np.abs(w_g) < 1e-15), (g, np.abs(w_g).max())
