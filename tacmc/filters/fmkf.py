@@ -1,6 +1,7 @@
 """Fading-memory adaptive Kalman filter: P⁻ = λ ΦPΦᵀ + Q_d with λ ≥ 1 from the innovations
 (:func:`tacmc.filters.kalman.fading_factor`), for a wrong initial covariance;
-``options.max_factor=1`` makes it the plain KF."""
+``options.max_factor=1`` makes it the plain KF. The master's error states (:data:`NOT_FADED`)
+are not faded: P⁻ = D ΦPΦᵀ D + Q_d with D = √λ on the others."""
 
 from __future__ import annotations
 
@@ -47,9 +48,21 @@ def validate(study, o: Options, lay) -> None:
                           "number > 0")
 
 
+# the master's error states: its gyro bias, accelerometer bias and matrix, attitude error.
+# Their priors are its grade's, not the installation's guess that fading is for, and the
+# rows see them only in sums with the slave's: faded with the rest, the nine weakly seen
+# entries of the accelerometer matrix left their prior in the first seconds' large
+# innovations and took them up (fmkf × vel_sf: mean NEES 4396 at 10 s, docs/filter.md)
+NOT_FADED = ("eps_m", "nabla_m", "dA_m_x", "dA_m_y", "dA_m_z", "phi_m")
+
+
 def build(study, o: Options, lay) -> Built:
     # arrays made before tracing: arguments of the compiled program, not constants of it
     fading = tuple(jnp.asarray(float(v)) for v in (o.forgetting, o.max_factor, o.threshold))
+    kept = [g for g in lay.groups if g in NOT_FADED]
+    faded = np.ones(lay.n, dtype=bool)
+    for g in kept:
+        faded[lay.sl(g)] = False
 
     def init(x0, p0, m):
         s = kalman.init(x0, p0)
@@ -59,6 +72,9 @@ def build(study, o: Options, lay) -> Built:
         ks = kalman.KfState(s.x, s.p, s.diverged)
         lam, innov_cov = kalman.fading_factor(ks, e.phi, e.qd, e.z, e.h, e.r, s.innov_cov,
                                               s.k, *fading)
+        if kept:  # P⁻ = D ΦPΦᵀ D + Q_d, D = √λ on the faded states and 1 on the master's
+            d = jnp.where(faded, jnp.sqrt(lam), 1.0)
+            lam = jnp.outer(d, d)
         prior = kalman.predict(ks, e.phi, e.qd, lam)
         post, _, chol = kalman.update_factor(prior, e.z, e.h, e.r, e.cross)
         k = s.k + 1.0

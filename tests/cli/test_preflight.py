@@ -122,6 +122,16 @@ def test_a_specific_force_row_without_its_states_is_flagged(tmp_path):
         assert said[0].endswith("do not trust its σ")
 
 
+def test_the_attitude_row_left_out_beside_the_increment_row_is_said(tmp_path):
+    run_dir = f"hydra.run.dir={tmp_path / 'r'}"
+    said = []
+    app.preflight(["matching=vel_rate_att", run_dir], warn=said.append)
+    assert len(said) == 1 and "the attitude row is not used" in said[0], said
+    said.clear()
+    app.preflight(["matching=vel_rate_att", "filter.rate_h=nominal", run_dir], warn=said.append)
+    assert said == [], said
+
+
 def test_shared_gyro_noise_beside_the_nominal_rate_row_is_flagged(tmp_path):
     """rate_sf with shared_noise=all diverged in every realisation (measured); the increment
     row, which carries its own cross-covariance, is not flagged."""
