@@ -36,11 +36,12 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from tacmc.filters.error_model import MASTER_ATT_GROUP as MASTER_ATT
 from tacmc.frames import earth
 from tacmc.frames.rotation import attitude_error, exp_so3, log_so3, quat_to_dcm, skew
 from tacmc.matching.base import Channel, Context, Rows
 from tacmc.truth import flexure
+
+MASTER_ATT = "phi_m"  # tacmc.filters.error_model.MASTER_ATT_GROUP
 
 
 def frame_turn(out, r0):

@@ -47,10 +47,14 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from tacmc.filters.error_model import MASTER_ACCEL_MATRIX_GROUPS
 from tacmc.frames.rotation import exp_so3, quat_to_dcm, skew
 from tacmc.matching.base import Channel, Context, Rows
 from tacmc.truth import flexure, lever_arm
+
+# the error-state groups of the master accelerometers' A − I by columns, by name like every
+# group a channel reads (tacmc.filters.error_model.MASTER_ACCEL_MATRIX_GROUPS; the filters
+# stage comes after matching)
+MASTER_ACCEL_MATRIX = ("dA_m_x", "dA_m_y", "dA_m_z")
 
 
 def reference(out, dt, r0, master_rate, master_rate_prev, c_s0_m, compensate: bool):
@@ -103,7 +107,7 @@ def measure(lay, out, dt, c_s0_m, r0, master_rate, master_rate_prev, compensate:
     if lay.has("nabla_m"):  # the reference carries the master's specific-force error
         rest = rest.at[:, lay.sl("nabla_m")].set(-c_s0_m.T)
         f_m = out.master_dv / dt  # (A − I) f̄^m: column j of A − I times f̄^m_j
-        for j, g in enumerate(MASTER_ACCEL_MATRIX_GROUPS):
+        for j, g in enumerate(MASTER_ACCEL_MATRIX):
             rest = rest.at[:, lay.sl(g)].set(-c_s0_m.T * f_m[j])
     if lay.has("dr"):  # the lever-arm acceleration of δr, ω̇×δr + ω×(ω×δr)
         rest = rest.at[:, lay.sl("dr")].set(
