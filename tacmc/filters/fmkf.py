@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from tacmc.filters import kalman
+from tacmc.filters import error_model, kalman
 from tacmc.filters.base import Built, EpochModel, Filter, Step
 from tacmc.schema import ConfigError
 
@@ -53,7 +53,8 @@ def validate(study, o: Options, lay) -> None:
 # rows see them only in sums with the slave's: faded with the rest, the nine weakly seen
 # entries of the accelerometer matrix left their prior in the first seconds' large
 # innovations and took them up (fmkf × vel_sf: mean NEES 4396 at 10 s, docs/filter.md)
-NOT_FADED = ("eps_m", "nabla_m", "dA_m_x", "dA_m_y", "dA_m_z", "phi_m")
+NOT_FADED = (error_model.MASTER_BIAS_GROUP, error_model.MASTER_ACCEL_GROUP,
+             *error_model.MASTER_ACCEL_MATRIX_GROUPS, error_model.MASTER_ATT_GROUP)
 
 
 def build(study, o: Options, lay) -> Built:
