@@ -125,8 +125,8 @@ def build(study: Study, record=None):
         # the attitude row reads the same two INS attitudes as the increment rate row: its
         # z_k is z_{k−1} plus that row's difference, so it holds no data the differences do
         # not. Used beside them it is the same data twice (μ, θ 13–50× overconfident); once,
-        # at the first update, it moved no error by 0.4 % and left the NEES 1.10× its dof
-        # (docs/filter.md, "The attitude row beside the increment rate row")
+        # at the first update, it moved no final error by more than 1.2 % and left the NEES
+        # 1.10× its dof (docs/filter.md, "The attitude row beside the increment rate row")
         channels = tuple(c for c in channels if c.name != "attitude")
     # channels measured in increment form: a delayed-state row (tacmc.matching.rate)
     incr = tuple(fc.rate_h == "increment" and c.increment is not None for c in channels)
