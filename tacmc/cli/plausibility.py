@@ -171,12 +171,15 @@ def check(app) -> list:
     # beside the increment rate row the engine leaves the attitude row out: both read the
     # same two INS attitudes, and counted twice μ, θ ended 13–50× overconfident (measured;
     # docs/filter.md "The attitude row beside the increment rate row")
-    if f.rate_h == "increment" and "attitude" in _scheme_channels(f):
+    from tacmc import matching
+
+    left_out = matching.measured_channels(f)[1]
+    if left_out:
         warnings.append(
-            f"filter.matching={f.matching!r} with filter.rate_h='increment': the attitude row "
-            "is not used, it reads the same two INS attitudes whose change the increment row "
-            "measures; the filter is the one without it (filter.rate_h=nominal uses both "
-            "rows, with φ 1.3–1.8× overconfident)")
+            f"filter.matching={f.matching!r} with filter.rate_h='increment': the "
+            f"{', '.join(left_out)} row is not used, it reads the same two INS attitudes "
+            "whose change the increment row measures; the filter is the one without it "
+            "(filter.rate_h=nominal uses both rows, with φ 1.3–1.8× overconfident)")
 
     m = ch.motion
     if ch.motion.sway == "sinusoid" and max(abs(float(a)) for a in m.sway_amp_deg) > WARN_SWAY_DEG:

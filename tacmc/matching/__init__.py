@@ -67,6 +67,18 @@ def channels_of(names) -> list[Channel]:
     return [CHANNELS[n] for n in names]
 
 
+def measured_channels(f) -> tuple[list[Channel], list[str]]:
+    """(the channels the filter measures, in the scheme's order; the names of those left out):
+    with ``filter.rate_h=increment`` a channel in increment form leaves out the channels
+    whose data it already holds (``Channel.supersedes_in_increment_form``)."""
+    chans = channels_of(scheme_channels(f))
+    left = set()
+    if f.rate_h == "increment":
+        left = {n for c in chans if c.increment is not None
+                for n in c.supersedes_in_increment_form}
+    return [c for c in chans if c.name not in left], [c.name for c in chans if c.name in left]
+
+
 def check_scheme(scheme: str, names) -> list[str]:
     """Problems with a scheme's channel list (empty = fine): unknown or repeated names."""
     problems = []

@@ -66,4 +66,8 @@ class Channel(NamedTuple):
     # prior minus r at the previous epoch's posterior (None: no such form)
     increment: Callable | None = None
     needs_master_imu: bool = False  # reads the master's increments (not from a platform)
+    # in increment form: the channels whose data this one already holds, which the engine
+    # then leaves out (the rate row's differences of the two INS attitudes hold the attitude
+    # row's; counted twice, μ, θ ended 13–50× overconfident, docs/filter.md)
+    supersedes_in_increment_form: tuple = ()
     description: str = ""

@@ -137,4 +137,5 @@ CHANNEL = Channel("rate", _rows,
                   noise_cross=lambda ctx: noise_cross(ctx.lay, ctx.tuning, ctx.c_s_n, ctx.f_n,
                                                       ctx.dt),
                   delay_row=_delay_row, increment=increment, needs_master_imu=True,
+                  supersedes_in_increment_form=("attitude",),
                   description="slave − mapped master angular rate, slave axes (rad/s)")

@@ -120,14 +120,10 @@ def build(study: Study, record=None):
     flex_disc = flexure.discretise(tun.q.flexure, dt)
     if fc.shared_noise != "all":
         tun = tun._replace(shared_gyro=jnp.zeros(3), shared_accel=jnp.zeros(3))
-    channels = matching.channels_of(matching.scheme_channels(fc))
-    if fc.rate_h == "increment":
-        # the attitude row reads the same two INS attitudes as the increment rate row: its
-        # z_k is z_{k−1} plus that row's difference, so it holds no data the differences do
-        # not. Used beside them it is the same data twice (μ, θ 13–50× overconfident); once,
-        # at the first update, it moved no final error by more than 1.2 % and left the NEES
-        # 1.10× its dof (docs/filter.md, "The attitude row beside the increment rate row")
-        channels = tuple(c for c in channels if c.name != "attitude")
+    # beside the increment rate row the attitude row is left out: it reads the same two INS
+    # attitudes, its z_k is z_{k−1} plus that row's difference (docs/filter.md, "The
+    # attitude row beside the increment rate row")
+    channels = tuple(matching.measured_channels(fc)[0])
     # channels measured in increment form: a delayed-state row (tacmc.matching.rate)
     incr = tuple(fc.rate_h == "increment" and c.increment is not None for c in channels)
     c_s0_m_nominal = mounting.nominal(jnp.asarray(cfg.errors.nominal_mounting_deg,
