@@ -9,7 +9,7 @@ Runs the paper's §7 case (moored, 600 s, physical tuning, the filter model ``--
 default ``honest``, the command line's default; ``rigid`` is the paper's 15 states; the
 installation ``--installation``: default ``paper``, its one μ, or ``fleet``) through the
 CLI for kf, fmkf, ukf, ssukf × vel, vel_rate, vel_att, vel_rate_att, vel_sf, rate_sf, and
-nnkf × vel_rate (the only scheme with shipped weights), then writes
+nnkf × vel_rate and vel_att (the schemes with shipped weights), then writes
 ``docs/results/honesty.md``: per cell the verdict of :func:`tacmc.report.honesty_verdict`
 (the rule printed under the table), the final RMS/σ range of each of the μ, θ, φ groups,
 the share of stored times from 20 s on at which the mean NEES lies inside / above its
@@ -140,7 +140,8 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-run", action="store_true", help="only rebuild the table")
     ap.add_argument("--schemes", help="re-run only these schemes and replace their rows")
     ap.add_argument("--filters", default=FILTERS,
-                    help="the filters' cells to run (nnkf × vel_rate is added with --model rigid)")
+                    help="the filters' cells to run (nnkf × vel_rate, vel_att is added with "
+                    "--model rigid)")
     ap.add_argument("--resume", action="store_true",
                     help="finish an interrupted run in --out (keeps its complete cells)")
     a = ap.parse_args(argv)
@@ -174,8 +175,8 @@ def main(argv=None) -> int:
         sweep(out / "family", a.n, [inst, f"filter={a.filters}", f"matching={SCHEMES}",
                                     f"model={a.model}"], a.resume)
         if a.model == "rigid" and "nnkf" not in a.filters:  # the only model with weights
-            sweep(out / "nnkf", a.n, [inst, "filter=nnkf", "matching=vel_rate", "model=rigid"],
-                  a.resume)
+            sweep(out / "nnkf", a.n, [inst, "filter=nnkf", "matching=vel_rate,vel_att",
+                                      "model=rigid"], a.resume)
     doc.write_text(document(a.n, a.model, table([out]), installation=a.installation,
                             filters=a.filters))
     print(doc)

@@ -48,7 +48,7 @@ def main(argv=None):
     _, s = compose([f"chain.duration_s={a.duration}", f"filter.chunk_s={a.duration}",
                     *a.override])
 
-    def record(e, gain, x_meas, x_next, err):
+    def record(e, gain, x_meas, x_next, err, p_prior):
         c = e.cross if e.cross is not None else jnp.zeros((x_meas.shape[0], e.z.shape[0]))
         return e.z - e.hx(x_meas), x_meas, x_next, e.phi, e.qd, c, e.r
 

@@ -1,19 +1,22 @@
 """``python -m tacmc.cli.train_nnkf [--out FILE] [--n N] [--val V] [--seed S] [--hidden H]
-[--steps K] [--e2e-steps E] [--batch B] [--lr LR] [--weight-decay WD] [--windows F,…]
-[--eval M] [hydra overrides…]``: train the NN-aided KF's gain network (:mod:`tacmc.filters.nnkf`)
-end to end, through the filter.
+[--e2e-steps E] [--batch B] [--lr LR] [--weight-decay WD] [--windows F,…] [--eval M]
+[hydra overrides…]``: train the NN-aided KF (:mod:`tacmc.filters.nnkf`) end to end,
+through the filter.
 
 1. Runs the KF (closed loop, as the studies do) on N + V realisations (mc seed S, distinct
    from the studies' default mc.seed=0), recording per epoch the network's features, Φ, H,
-   the true error state before and after the feedback and the KF's gain (:func:`collect`).
-2. Warm start: least squares of the network on the KF's gains in units of their RMS
-   schedule s(t) (:func:`fit`, :func:`gain_schedule`).
-3. End to end: AdamW through the ``lax.scan`` of the state recursion x⁻ = Φx,
-   x⁺ = x⁻ + K_θ(z − Hx⁻), replayed closed loop over the recorded runs (:func:`replay`),
-   on the estimation error per state in units of the KF's RMS error (:func:`e2e_loss`),
-   random batches of B runs, over a curriculum of growing windows from t = 0; the V
-   validation runs select the parameters (:func:`train_e2e`).
-4. Writes the weights file (``.npz``: parameters, normalisation, gain scale and σ schedules,
+   R, Ĉ_s^n, the KF's prior P and gain, the true error state before and after the
+   feedback (:func:`collect`).
+2. The covariance schedule: the N runs' prior P, φ in slave axes, averaged per time bin,
+   as standard deviations and the Cholesky factor of the correlations
+   (:func:`covariance_schedule`).
+3. End to end: AdamW through the ``lax.scan`` of the closed loop x⁻ = Φx,
+   x⁺ = x⁻ + K_θ(z − Hx⁻), K_θ the KF's gain on the network's P̂⁻, replayed over the
+   recorded runs (:func:`replay`), on the estimation error per state in units of the KF's
+   RMS error (:func:`e2e_loss`), random batches of B runs, over a curriculum of growing
+   windows from t = 0; the network starts at ΔL = 0 (the schedule alone); the V validation
+   runs select the parameters (:func:`train_e2e`).
+4. Writes the weights file (``.npz``: parameters, normalisation, the covariance schedule,
    the study identity it is valid for) atomically, then runs the KF and the NN-aided KF on
    M fresh realisations (mc.seed=0) and writes ``FILE.eval.json`` with both filters' final
    RMS errors.
@@ -35,40 +38,58 @@ from typing import NamedTuple
 
 import numpy as np
 
-from tacmc.filters.nnkf import N_FEATURES, features, identity
+from tacmc.filters.nnkf import (
+    FRAMES,
+    N_FEATURES,
+    features,
+    gain_and_posterior,
+    identity,
+    n_outputs,
+    prior_factor,
+    rotations,
+)
 from tacmc.schema import ConfigError
 
 
 def recorder(study):
-    """The engine's ``record``: per epoch the network's features, Φ, H, the measurement
-    residual v = z − H x at the true error state x the rows saw, that x, the true error
-    state after the feedback, the KF's gain (n·m) and its estimation error."""
+    """The engine's ``record``: per epoch the network's features, Φ, H, R, the cross-
+    covariance C (None where the study has none), Ĉ_s^n, the measurement residual
+    v = z − H x at the true error state x the rows saw, that x, the true error state after
+    the feedback, the KF's gain (n·m), its estimation error and its prior P."""
     t_train = study.chain.duration_s
 
-    def record(e, gain, x_meas, x_next, err):
+    def record(e, gain, x_meas, x_next, err, p_prior):
         feat = features(e.t, t_train, e.w_ref, e.f_n, e.c_s_n)
-        return (feat, e.phi, e.h, e.z - e.h @ x_meas, x_meas, x_next, gain.reshape(-1), err)
+        return (feat, e.phi, e.h, e.r, e.cross, e.c_s_n, e.z - e.h @ x_meas, x_meas, x_next,
+                gain.reshape(-1), err, p_prior)
 
     return record
 
 
 class Recorded(NamedTuple):
-    """KF runs of n realisations × T epochs, as the state recursion needs them (SI).
+    """KF runs of n realisations × T epochs, as the closed loop needs them (SI).
 
     With x the true error state the epoch's rows saw and x⁺ the one after the epoch's
     feedback, w_k = x_k − Φ_k x⁺_{k−1} (x⁺_{−1} = 0: the filter starts from x̂ = 0) and
-    v_k = z_k − H_k x_k; any gain sequence K_k then has the estimation error
-    e⁻_k = Φ_k e_{k−1} − w_k, e_k = e⁻_k + K_k (v_k − H_k e⁻_k) (e_{−1} = 0), feedback or not
-    (:func:`replay`)."""
+    v_k = z_k − H_k x_k (:func:`replay`)."""
 
     feat: np.ndarray  # (n, T, 17)
     phi: np.ndarray  # (n, T, s, s)
     h: np.ndarray  # (n, T, m, s)
+    r: np.ndarray  # (n, T, m, m)
+    cross: np.ndarray | None  # (n, T, s, m) C, or None
+    c_s_n: np.ndarray  # (n, T, 3, 3) Ĉ_s^n
     w: np.ndarray  # (n, T, s)
     v: np.ndarray  # (n, T, m)
+    p_prior: np.ndarray  # (n, T, s, s) the KF's P⁻
     gain: np.ndarray  # (n, T, s·m) the KF's
     err: np.ndarray  # (n, T, s) the KF's estimation error (after the feedback)
     t: np.ndarray  # (T,) s, the epochs' times
+
+    def runs(self, sl: slice) -> Recorded:
+        """These realisations only."""
+        return Recorded(*(x[sl] if isinstance(x, np.ndarray) and x.ndim > 1 else x
+                          for x in self))
 
 
 def collect(study, n: int, seed: int):
@@ -79,12 +100,78 @@ def collect(study, n: int, seed: int):
 
     kf_study = replace(study, filter=replace(study.filter, name="kf", options={}))
     run = engine.run_recorded(kf_study, recorder(kf_study), n, seed)
-    feat, phi, h, v, x_meas, x_next, gain, err = run.aux
+    feat, phi, h, r, cross, c_s_n, v, x_meas, x_next, gain, err, p_prior = run.aux
     w = engine.process_noise(x_meas, x_next, phi)
     sigma = run.hist.sigma  # (n, T_s, states)
     # σ at t is the schedule's last entry ≤ t; t = 0 takes the first stored σ
     rms = np.sqrt((np.concatenate([sigma[:, :1], sigma], axis=1) ** 2).mean(axis=0))
-    return Recorded(feat, phi, h, w, v, gain, err, run.t), np.concatenate([[0.0], run.t_s]), rms
+    rec = Recorded(feat, phi, h, r, cross, c_s_n, w, v, p_prior, gain, err, run.t)
+    return rec, np.concatenate([[0.0], run.t_s]), rms
+
+
+def time_bins(t, dense_s: float = 10.0, mid_s: float = 60.0, mid_every_s: float = 1.0,
+              every_s: float = 5.0):
+    """Bins of the epochs at times t (s): one per epoch to ``dense_s``, then ``mid_every_s``
+    long to ``mid_s``, then ``every_s`` long. Returns (their first epochs' indices (B,),
+    the times from which each applies (B,) s): half an epoch before its first epoch, so
+    that the filter's look-up (last start ≤ t) finds it at every epoch of the bin."""
+    dt = t[1] - t[0] if len(t) > 1 else t[0]
+    starts, j = [], 0
+    while j < len(t):
+        starts.append(j)
+        tj = t[j]
+        step = 1 if tj <= dense_s else max(int(round((mid_every_s if tj <= mid_s
+                                                      else every_s) / dt)), 1)
+        j += step
+    starts = np.asarray(starts)
+    return starts, t[starts] - 0.5 * dt
+
+
+def to_frame(p, c_s_n, rot):
+    """P (…, s, s) in the schedule's frame (``rot``: :func:`tacmc.filters.nnkf.rotations`):
+    x' = T x with T the identity but on the rotated groups, Ĉ_s^nᵀ on an ENU group held in
+    slave axes, Ĉ_s^n on a slave-axis group held in ENU (c_s_n (…, 3, 3))."""
+    t = np.broadcast_to(np.eye(p.shape[-1]), p.shape).copy()
+    for i0, i1, transpose in rot:
+        t[..., i0:i1, i0:i1] = c_s_n if transpose else np.swapaxes(c_s_n, -1, -2)
+    return t @ p @ np.swapaxes(t, -1, -2)
+
+
+def covariance_schedule(rec: Recorded, rot, jitter: float = 1e-12):
+    """The training runs' mean prior P per time bin (:func:`time_bins`), in the schedule's
+    frame (``rot``: :func:`tacmc.filters.nnkf.rotations`):
+    (bin times (B,) s, D (B, s) standard deviations, L̄ (B, s, s) lower Cholesky factors of
+    the correlation matrices, ``jitter`` added to their diagonal)."""
+    starts, times = time_bins(rec.t)
+    edges = list(starts) + [len(rec.t)]
+    sds, chols = [], []
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        pb = to_frame(rec.p_prior[:, a:b], rec.c_s_n[:, a:b], rot).mean(axis=(0, 1))
+        sd = np.sqrt(np.diag(pb))
+        corr = pb / np.outer(sd, sd)
+        chols.append(np.linalg.cholesky(0.5 * (corr + corr.T) + jitter * np.eye(len(sd))))
+        sds.append(sd)
+    return times, np.stack(sds), np.stack(chols)
+
+
+def epoch_gains(params, stats, sd, chol, feat, c_s_n, h, r, cross, rot):
+    """K (…, s, m) of the NN-aided KF at each epoch: the KF's gain on P̂⁻ = AAᵀ,
+    A = :func:`tacmc.filters.nnkf.prior_factor` (leading axes vmapped; sd, chol per epoch,
+    broadcast over the leading realisation axis)."""
+    import jax
+
+    x_mean, x_std = stats
+
+    def one(sd_, chol_, f_, c_, h_, r_, cr_):
+        a = prior_factor(params, x_mean, x_std, sd_, chol_, f_, c_, rot)
+        return gain_and_posterior(a, h_, r_, cr_)[0]
+
+    over_t = jax.vmap(one, in_axes=(0, 0, 0, 0, 0, 0, 0 if cross is not None else None))
+    if feat.ndim == 2:
+        return over_t(sd, chol, feat, c_s_n, h, r, cross)
+    return jax.vmap(over_t, in_axes=(None, None, 0, 0, 0, 0,
+                                     0 if cross is not None else None))(
+        sd, chol, feat, c_s_n, h, r, cross)
 
 
 def replay(k, phi, h, w, v, feedback=None):
@@ -144,39 +231,6 @@ def feedback_of(study, lay):
     return (lay.sl("dv"), lay.sl("phi") if feed_phi else None)
 
 
-def gain_schedule(rec: Recorded, dense_s: float = 10.0, every_s: float = 1.0):
-    """The KF's RMS gain per entry over realisations and time bins: (bin start times (B,),
-    scale (B, s·m)); one bin per epoch for the first ``dense_s`` s, then ``every_s`` bins."""
-    dt = rec.t[1] - rec.t[0] if len(rec.t) > 1 else rec.t[0]
-    n_dense = min(int(round(dense_s / dt)), len(rec.t))
-    per = max(int(round(every_s / dt)), 1)
-    starts = list(range(n_dense)) + list(range(n_dense, len(rec.t), per))
-    edges = starts + [len(rec.t)]
-    g2 = rec.gain ** 2
-    scale = np.stack([np.sqrt(g2[:, a:b].mean(axis=(0, 1)))
-                      for a, b in zip(edges[:-1], edges[1:], strict=True)])
-    # the lookup (last start ≤ t) is by time: epoch j is at t = (j + 1) dt
-    return (np.asarray(starts) + 1) * dt - 0.5 * dt, scale
-
-
-def mlp(ps, h):
-    """The network on standardised inputs: tanh hidden layers, a linear output."""
-    import jax.numpy as jnp
-
-    for i, (w, b) in enumerate(ps):
-        h = h @ w + b
-        if i < len(ps) - 1:
-            h = jnp.tanh(h)
-    return h
-
-
-def gains(params, stats, k_scale, feat):
-    """K (…, T, s·m) of the network for features (…, T, 17) with the gain scale (T, s·m) of
-    their epochs: (MLP(standardised features) · y_std + y_mean) ⊙ scale."""
-    x_mean, x_std, y_mean, y_std = stats
-    return (mlp(params, (feat - x_mean) / x_std) * y_std + y_mean) * k_scale
-
-
 def state_weights(lay) -> np.ndarray:
     """Per-state weight of the end-to-end loss: φ and μ, what the studies report, twice the
     others."""
@@ -184,77 +238,127 @@ def state_weights(lay) -> np.ndarray:
                                    2.0 if g in ("phi", "mu") else 1.0) for g in lay.groups])
 
 
-def e2e_loss(params, stats, k_scale, norm, weight, batch, feedback=None):
-    """Σ_i weight_i · log mean_{realisations, epochs} (e_i / σ_i(t))²: the state recursion's
-    estimation error over the recorded realisations ``batch`` (feat, Φ, H, w, v), each
-    state in units of a scale at that time (``norm`` (T, s): the trainer uses the KF's RMS
-    error over the training runs, so that 0 is the KF's accuracy). The log of each state's
-    mean square makes a relative improvement count the same for every state, and keeps the
-    gradient bounded where a candidate gain makes the recursion grow. ``feedback``: as for
+def init_params(n_states: int, hidden: int = 32, seed: int = 0):
+    """The network's parameters: 17 → hidden → hidden → n(n+1)/2, tanh, Glorot-scaled
+    normal hidden weights, the output layer zero (ΔL = 0: the schedule alone)."""
+    import jax
+    import jax.numpy as jnp
+
+    sizes = [N_FEATURES, hidden, hidden, n_outputs(n_states)]
+    key = jax.random.key(seed)
+    params = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        key, k = jax.random.split(key)
+        w = (jax.random.normal(k, (a, b)) * np.sqrt(1.0 / a) if i < len(sizes) - 2
+             else jnp.zeros((a, b)))
+        params.append((w, jnp.zeros(b)))
+    return params
+
+
+def feature_stats(feat: np.ndarray):
+    """(mean, std) of the features over realisations and epochs: the input standardisation."""
+    x = feat.reshape(-1, feat.shape[-1])
+    return x.mean(0), x.std(0) + 1e-12
+
+
+def e2e_loss(params, stats, sched, norm, weight, batch, feedback=None, rot=(),
+             from_epoch: int = 0, worse: float = 0.0):
+    """Σ_i weight_i · mean_t log mean_{realisations} (e_i(t) / σ_i(t))² / Σ_i weight_i: the
+    closed loop's estimation error over the recorded realisations ``batch`` (feat, Ĉ_s^n, Φ,
+    H, R, C, w, v) with the NN-aided KF's gains (``sched``: D (T, s) and L̄ (T, s, s) at
+    each epoch), each state in units of a scale at that time (``norm`` (T, s): the trainer
+    uses the KF's RMS error over the training runs, so that 0 is the KF's accuracy). The log
+    at each epoch puts every state and every time on the same footing: a mean of the
+    squares over the run would be the early epochs' alone, where the errors are largest
+    relative to the KF's, and training on it trades the final accuracy for them. The log
+    also keeps the gradient bounded where a candidate gain makes the loop grow. Only the
+    epochs from ``from_epoch`` on count (the whole run is replayed). A state whose mean log
+    is above 0 (less accurate than the KF) counts 1 + ``worse`` times: the loss trades no
+    state's accuracy below the KF's for another's above it. ``feedback``: as for
     :func:`replay`."""
     import jax
     import jax.numpy as jnp
 
-    feat, phi, h, w, v = batch
-    b, t, s, m = h.shape[0], h.shape[1], h.shape[3], h.shape[2]
-    k = gains(params, stats, k_scale, feat).reshape(b, t, s, m)
+    feat, c_s_n, phi, h, r, cross, w, v = batch
+    k = epoch_gains(params, stats, sched[0], sched[1], feat, c_s_n, h, r, cross, rot)
     e = jax.vmap(lambda *z: replay(*z, feedback=feedback))(k, phi, h, w, v)
-    ms = jnp.mean((e / norm) ** 2, axis=(0, 1))
-    return jnp.sum(weight * jnp.log(ms)) / jnp.sum(weight)
+    ms = jnp.mean((e / norm) ** 2, axis=0)[from_epoch:]  # (T, s) over the realisations
+    per_state = jnp.mean(jnp.log(ms), axis=0)
+    per_state = per_state + worse * jnp.maximum(per_state, 0.0)
+    return jnp.sum(weight * per_state) / jnp.sum(weight)
 
 
-def train_e2e(rec: Recorded, params, stats, k_scale, norm, weight, steps, batch: int = 16,
+def _batch(rec: Recorded):
+    """What :func:`e2e_loss` reads of recorded runs, as JAX arrays."""
+    import jax.numpy as jnp
+
+    return tuple(None if a is None else jnp.asarray(a)
+                 for a in (rec.feat, rec.c_s_n, rec.phi, rec.h, rec.r, rec.cross, rec.w, rec.v))
+
+
+def train_e2e(rec: Recorded, params, stats, sched, norm, weight, steps, batch: int = 16,
               lr: float = 1e-3, windows=(1.0,), seed: int = 0, val: Recorded | None = None,
-              val_every: int = 50, log=None, feedback=None, weight_decay: float = 0.0):
+              val_every: int = 50, log=None, feedback=None, weight_decay: float = 0.0,
+              rot=(), tail: float = 1.0, worse: float = 0.0):
     """AdamW (:mod:`optax`, gradient norm clipped at 1, decoupled weight decay
-    ``weight_decay``) on :func:`e2e_loss`, through the scan
-    of the state recursion, over random batches of recorded realisations. ``windows``: the
-    curriculum, fractions of the run trained on in turn (each over an equal share of the
-    steps: the first fraction's epochs, from the start). With ``val``, the parameters of the
-    lowest full-length validation loss are returned; returns (params, history).
-    ``feedback``: as for :func:`replay`."""
+    ``weight_decay``) on :func:`e2e_loss`, through the scan of the closed loop, over random
+    batches of recorded realisations. ``windows``: the curriculum, fractions of the run
+    trained on in turn (each over an equal share of the steps: the first fraction's epochs,
+    from the start). With ``val``, the parameters of the lowest full-length validation loss
+    are returned (the starting ones included); returns (params, history). ``tail``: the
+    loss counts the last fraction ``tail`` of each window's epochs; ``worse``: as for
+    :func:`e2e_loss`. ``feedback``: as for :func:`replay`."""
     import jax
     import jax.numpy as jnp
     import optax
 
     opt = optax.chain(optax.clip_by_global_norm(1.0),
-                      optax.adamw(optax.cosine_decay_schedule(lr, steps, alpha=0.1),
+                      optax.adamw(optax.cosine_decay_schedule(lr, max(steps, 1), alpha=0.1),
                                   weight_decay=weight_decay))
     state = opt.init(params)
     n_real, n_t = rec.phi.shape[0], rec.phi.shape[1]
-    data = tuple(jnp.asarray(a) for a in (rec.feat, rec.phi, rec.h, rec.w, rec.v))
-    k_scale, norm, weight = jnp.asarray(k_scale), jnp.asarray(norm), jnp.asarray(weight)
+    data = _batch(rec)
+    sched = tuple(jnp.asarray(a) for a in sched)
+    norm, weight = jnp.asarray(norm), jnp.asarray(weight)
     grad_fns = {}
 
     def grad_fn(n_e):
         if n_e not in grad_fns:
             # the recorded data are arguments, not constants folded into the program
-            def step(ps, st, idx, data, k_scale, norm, weight):
-                bt = tuple(a[idx, :n_e] for a in data)
-                val_, g = jax.value_and_grad(e2e_loss)(ps, stats, k_scale[:n_e], norm[:n_e],
-                                                       weight, bt, feedback)
+            def step(ps, st, idx, data, sched, norm, weight):
+                bt = tuple(None if a is None else a[idx, :n_e] for a in data)
+                val_, g = jax.value_and_grad(e2e_loss)(
+                    ps, stats, tuple(a[:n_e] for a in sched), norm[:n_e], weight, bt,
+                    feedback, rot, int(n_e * (1.0 - tail)), worse)
                 upd, st = opt.update(g, st, ps)
                 return optax.apply_updates(ps, upd), st, val_
             grad_fns[n_e] = jax.jit(step)
         return grad_fns[n_e]
 
+    best, best_loss, hist = params, np.inf, []
     if val is not None:
-        vdata = tuple(jnp.asarray(a) for a in (val.feat, val.phi, val.h, val.w, val.v))
-        val_fn = jax.jit(lambda ps, d, k, nm, wt: e2e_loss(ps, stats, k, nm, wt, d, feedback))
+        vdata = _batch(val)
+        val_fn = jax.jit(lambda ps, d, sc, nm, wt: e2e_loss(ps, stats, sc, nm, wt, d,
+                                                            feedback, rot,
+                                                            int(n_t * (1.0 - tail)), worse))
 
         def val_loss(ps):
-            return val_fn(ps, vdata, k_scale, norm, weight)
+            return float(val_fn(ps, vdata, sched, norm, weight))
+        best_loss = val_loss(params)
+        hist.append({"step": -1, "window_s": float(rec.t[-1]), "loss": np.nan,
+                     "val_loss": best_loss})
+        if log is not None:
+            log(hist[-1])
     key = jax.random.key(seed)
-    best, best_loss, hist = params, np.inf, []
     for i in range(steps):
         frac = windows[min(i * len(windows) // steps, len(windows) - 1)]
         n_e = max(int(round(frac * n_t)), 1)
         idx = jax.random.choice(jax.random.fold_in(key, i), n_real, (min(batch, n_real),),
                                 replace=False)
-        params, state, loss = grad_fn(n_e)(params, state, idx, data, k_scale, norm, weight)
+        params, state, loss = grad_fn(n_e)(params, state, idx, data, sched, norm, weight)
         row = {"step": i, "window_s": float(rec.t[n_e - 1]), "loss": float(loss)}
         if val is not None and (i % val_every == val_every - 1 or i == steps - 1):
-            vl = float(val_loss(params))
+            vl = val_loss(params)
             row["val_loss"] = vl
             if n_e == n_t and np.isfinite(vl) and vl < best_loss:
                 best, best_loss = params, vl
@@ -266,64 +370,37 @@ def train_e2e(rec: Recorded, params, stats, k_scale, norm, weight, steps, batch:
     return best, hist
 
 
-def fit(x, y, hidden: int = 32, steps: int = 4000, batch: int = 4096, lr: float = 3e-3,
-        seed: int = 0):
-    """Least-squares fit of the gain network on standardised data; returns (params, stats,
-    final training loss)."""
-    import jax
-    import jax.numpy as jnp
-    import optax
-
-    x_mean, x_std = x.mean(0), x.std(0) + 1e-12
-    y_mean, y_std = y.mean(0), y.std(0) + 1e-30
-    xn = jnp.asarray((x - x_mean) / x_std)
-    yn = jnp.asarray((y - y_mean) / y_std)
-    sizes = [x.shape[1], hidden, hidden, y.shape[1]]
-    key = jax.random.key(seed)
-    params = []
-    for a, b in zip(sizes[:-1], sizes[1:], strict=True):
-        key, k = jax.random.split(key)
-        params.append((jax.random.normal(k, (a, b)) * np.sqrt(1.0 / a), jnp.zeros(b)))
-
-    def loss(ps, xb, yb):
-        return jnp.mean((mlp(ps, xb) - yb) ** 2)
-
-    opt = optax.adam(optax.cosine_decay_schedule(lr, steps))
-    state = opt.init(params)
-
-    @jax.jit
-    def train_step(ps, st, k, xn, yn):  # the data as arguments, not folded constants
-        idx = jax.random.randint(k, (batch,), 0, xn.shape[0])
-        val, grads = jax.value_and_grad(loss)(ps, xn[idx], yn[idx])
-        upd, st = opt.update(grads, st, ps)
-        return optax.apply_updates(ps, upd), st, val
-
-    for i in range(steps):
-        params, state, _ = train_step(params, state, jax.random.fold_in(key, i), xn, yn)
-    final = float(loss(params, xn, yn))
-    return params, (x_mean, x_std, y_mean, y_std), final
-
-
-def save(path: Path, params, stats, sigma_t, sigma, meta: dict, k_scale=None) -> None:
-    """Write the weights file atomically (temp file in the same directory, then rename)."""
+def save(path: Path, params, stats, schedule, meta: dict) -> None:
+    """Write the weights file atomically (temp file in the same directory, then rename):
+    the parameters, the input standardisation ``stats`` (mean, std), the covariance
+    ``schedule`` (bin times, D, L̄) and ``meta``."""
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {f"w{i}": np.asarray(w) for i, (w, _) in enumerate(params)}
     arrays |= {f"b{i}": np.asarray(b) for i, (_, b) in enumerate(params)}
-    arrays |= dict(zip(("x_mean", "x_std", "y_mean", "y_std"), stats, strict=True))
-    if k_scale is not None:  # (bin start times (B,), gain scale (B, n·m))
-        arrays |= {"k_scale_t": np.asarray(k_scale[0]), "k_scale": np.asarray(k_scale[1])}
+    arrays |= dict(zip(("x_mean", "x_std"), map(np.asarray, stats), strict=True))
+    arrays |= dict(zip(("p_t", "p_sd", "p_chol"), map(np.asarray, schedule), strict=True))
     meta = dict(meta, n_layers=len(params))
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
     try:
         with open(tmp, "wb") as fh:
-            np.savez(fh, sigma_t=sigma_t, sigma=sigma, meta=np.asarray(json.dumps(meta)),
-                     **arrays)
+            np.savez(fh, meta=np.asarray(json.dumps(meta)), **arrays)
         os.chmod(tmp, 0o644)  # mkstemp makes it owner-only
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
+
+
+def schedule_at(schedule, t):
+    """The covariance schedule's (D (T, s), L̄ (T, s, s)) at the epochs' times t (T,) s."""
+    from tacmc.filters.nnkf import _last_at
+
+    times, sd, chol = schedule
+    import jax.numpy as jnp
+
+    return (np.asarray(_last_at(times, sd, jnp.asarray(t))),
+            np.asarray(_last_at(times, chol, jnp.asarray(t))))
 
 
 def compose_study(overrides: list):
@@ -356,35 +433,43 @@ def kf_relative(e, err, tail: int):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tacmc.cli.train_nnkf",
-                                 description="Train the NN-aided KF's gain network end to end "
-                                 "through the filter's state recursion on recorded KF runs, "
-                                 "evaluate on fresh runs.")
+                                 description="Train the NN-aided KF end to end through the "
+                                 "filter's closed loop on recorded KF runs, evaluate on fresh "
+                                 "runs.")
     tr = ap
     tr.add_argument("--out", default="nnkf_weights/vel_rate.npz", help="weights file")
     tr.add_argument("--n", type=int, default=64, help="training realisations")
     tr.add_argument("--val", type=int, default=16, help="validation realisations (the next "
                     "ones of the training seed; they select the parameters)")
     tr.add_argument("--seed", type=int, default=1000, help="training mc seed (≠ studies')")
-    tr.add_argument("--every", type=int, default=2, help="warm start: every k-th epoch")
     tr.add_argument("--hidden", type=int, default=32, help="hidden units per layer")
-    tr.add_argument("--steps", type=int, default=2000, help="warm-start Adam steps "
-                    "(least squares on the KF's gains in scale units)")
-    tr.add_argument("--e2e-steps", type=int, default=600, help="end-to-end Adam steps")
+    tr.add_argument("--frame", default="slave", choices=tuple(FRAMES),
+                    help="the covariance schedule's frame: slave (φ in slave axes) or enu "
+                    "(μ, θ, θ̇ in ENU)")
+    tr.add_argument("--e2e-steps", type=int, default=300, help="end-to-end AdamW steps")
     tr.add_argument("--batch", type=int, default=16, help="realisations per end-to-end step")
-    tr.add_argument("--lr", type=float, default=1e-3, help="end-to-end learning rate")
+    tr.add_argument("--lr", type=float, default=3e-4, help="end-to-end learning rate")
     tr.add_argument("--weight-decay", type=float, default=1e-4, help="AdamW weight decay")
-    tr.add_argument("--warm-scale", type=float, default=1.0, help="the warm start's gains "
-                    "× this (< 1: damped)")
-    tr.add_argument("--windows", default="0.05,0.2,0.5,1",
-                    help="curriculum: fractions of the run, trained on in turn")
+    tr.add_argument("--windows", default="1",
+                    help="curriculum: fractions of the run, trained on in turn, from t = 0")
+    tr.add_argument("--tail", type=float, default=0.5,
+                    help="the loss counts the last fraction of each window's epochs")
+    tr.add_argument("--worse", type=float, default=4.0,
+                    help="extra weight of a state's loss where it is less accurate than the KF")
     tr.add_argument("--eval", type=int, default=256, help="held-out realisations (seed 0)")
     tr.add_argument("overrides", nargs="*", help="Hydra overrides of the study, as for "
                     "python -m tacmc (the filter is forced to the KF for training)")
     a = ap.parse_args(argv)
-    for k in ("n", "every", "hidden", "steps", "batch"):
+    for k in ("n", "hidden", "batch"):
         if getattr(a, k) < 1:
             print(f"tacmc.cli.train_nnkf: --{k}={getattr(a, k)}: must be >= 1", file=sys.stderr)
             return 2
+    if not 0 < a.tail <= 1:
+        print(f"tacmc.cli.train_nnkf: --tail={a.tail}: must be in (0, 1]", file=sys.stderr)
+        return 2
+    if a.e2e_steps < 0:
+        print(f"tacmc.cli.train_nnkf: --e2e-steps={a.e2e_steps}: must be >= 0", file=sys.stderr)
+        return 2
     try:
         windows = tuple(float(w) for w in a.windows.split(","))
         if not windows or not all(0 < w <= 1 for w in windows) or windows[-1] != 1:
@@ -401,87 +486,79 @@ def main(argv=None) -> int:
         e = study.chain.errors
         if study.filter.misalignment == "large" or e.delay_s > 0 or e.delay_jitter_s > 0 \
                 or study.filter.delay_state:
-            raise ConfigError("the state recursion of tacmc.filters.nnkf is trained for the "
+            raise ConfigError("the closed loop of tacmc.filters.nnkf is trained for the "
                               "small-misalignment model without latency; allowed: "
                               "filter.misalignment=small, no delay")
     except ConfigError as e:
         print(f"tacmc.cli.train_nnkf: bad configuration: {e}", file=sys.stderr)
         return 2
-    import jax.numpy as jnp
+    from tacmc.filters import error_model
 
     out = Path(a.out)
     t0 = time.perf_counter()
-    rec_all, sigma_t, sigma = collect(study, a.n + a.val, a.seed)
-    rec = Recorded(*(x[:a.n] if x.ndim > 1 else x for x in rec_all))
-    val = Recorded(*(x[a.n:] if x.ndim > 1 else x for x in rec_all)) if a.val else None
+    rec_all, _, _ = collect(study, a.n + a.val, a.seed)
+    rec = rec_all.runs(slice(0, a.n))
+    val = rec_all.runs(slice(a.n, None)) if a.val else None
     del rec_all
     t_collect = time.perf_counter() - t0
-    n_s, m = rec.h.shape[3], rec.h.shape[2]
-    k_scale = gain_schedule(rec)
-    from tacmc.filters.nnkf import _last_at
-
-    scale_t = np.asarray(_last_at(k_scale[0], k_scale[1], jnp.asarray(rec.t)))  # (T, s·m)
+    rot = rotations(lay, a.frame)
+    schedule = covariance_schedule(rec, rot)
+    sched_t = schedule_at(schedule, rec.t)
     # each state at each epoch in units of the KF's RMS error there (training runs)
     norm = np.sqrt(np.mean(rec.err ** 2, axis=0)) + 1e-300  # (T, s)
-    # warm start: least squares on the KF's gains in units of the scale schedule
-    x = rec.feat[:, ::a.every].reshape(-1, N_FEATURES)
-    y = (rec.gain / np.where(scale_t > 0, scale_t, 1.0))[:, ::a.every].reshape(-1, n_s * m)
-    params, stats, ls_loss = fit(x, y, a.hidden, a.steps)
-    # a damped warm start (the network's gains × warm_scale) where the fitted gains alone
-    # make the loop grow too fast for the gradient to recover
-    stats = (stats[0], stats[1], stats[2] * a.warm_scale, stats[3] * a.warm_scale)
-    del x, y
-    t_fit = time.perf_counter() - t0 - t_collect
+    stats = feature_stats(rec.feat)
+    params = init_params(lay.n, a.hidden)
     fb = feedback_of(study, lay)
     weight = state_weights(lay)
     tail = max(int(round(10.0 / (rec.t[1] - rec.t[0]))), 1) if len(rec.t) > 1 else 1
+    names = error_model.quantity_names(lay)
 
     def report(tag, ps):
         if val is None:
             return {}
         import jax
 
-        k = gains(ps, stats, jnp.asarray(scale_t), jnp.asarray(val.feat))
-        ev = jax.jit(jax.vmap(lambda *z: replay(*z, feedback=fb)))(
-            k.reshape(val.h.shape[:2] + (n_s, m)), val.phi, val.h, val.w, val.v)
+        k = epoch_gains(ps, stats, *sched_t, *_batch(val)[:2], *_batch(val)[3:6], rot)
+        ev = jax.jit(jax.vmap(lambda *z: replay(*z, feedback=fb)))(k, val.phi, val.h, val.w,
+                                                                    val.v)
         rel = kf_relative(ev, val.err, tail)
-        names = error_model.quantity_names(lay)
         print(f"  {tag}: validation RMS / KF's, last 10 s: " + " ".join(
             f"{q} {r:.2f}" for q, r in zip(names, rel, strict=True)
             if q.split("_")[0] in ("phi", "mu", "theta") and q.count("_") == 1), flush=True)
         return dict(zip(names, map(float, rel), strict=True))
 
-    from tacmc.filters import error_model
-
-    rel_ls = report("warm start", params)
+    rel_start = report("schedule alone (ΔL = 0)", params)
+    t_sched = time.perf_counter() - t0 - t_collect
 
     def log(row):
         if row["step"] % 50 == 0 or "val_loss" in row:
-            print(f"  step {row['step']:5d} window {row['window_s']:6.1f} s loss "
-                  f"{row['loss']:8.4f}" + (f" val {row['val_loss']:8.4f}" if "val_loss" in row
-                                           else ""), flush=True)
+            loss = "" if not np.isfinite(row["loss"]) else f" loss {row['loss']:8.4f}"
+            print(f"  step {row['step']:5d} window {row['window_s']:6.1f} s{loss}"
+                  + (f" val {row['val_loss']:8.4f}" if "val_loss" in row else ""), flush=True)
 
-    params, hist = train_e2e(rec, params, stats, scale_t, norm, weight, a.e2e_steps,
+    params, hist = train_e2e(rec, params, stats, sched_t, norm, weight, a.e2e_steps,
                              a.batch, a.lr, windows, val=val, log=log, feedback=fb,
-                             weight_decay=a.weight_decay)
-    t_e2e = time.perf_counter() - t0 - t_collect - t_fit
+                             weight_decay=a.weight_decay, rot=rot, tail=a.tail,
+                             worse=a.worse)
+    t_e2e = time.perf_counter() - t0 - t_collect - t_sched
     rel_e2e = report("end to end", params)
+    full = [r for r in hist if "val_loss" in r and r["window_s"] == float(rec.t[-1])]
     meta = {"identity": identity(study), "trained_duration_s": study.chain.duration_s,
-            "training": "end-to-end through the state recursion (warm start: least squares "
-                        "on the KF's gains in scale units)",
-            "n_train": a.n, "n_val": a.val, "train_seed": a.seed, "hidden": a.hidden,
-            "steps": a.steps, "e2e_steps": a.e2e_steps, "batch": a.batch, "lr": a.lr,
-            "weight_decay": a.weight_decay, "warm_scale": a.warm_scale,
-            "windows": list(windows), "warm_start_loss": ls_loss,
+            "training": "end-to-end through the closed loop (the network's ΔL starts at 0: "
+                        "the covariance schedule alone)",
+            "frame": a.frame, "n_train": a.n, "n_val": a.val, "train_seed": a.seed,
+            "hidden": a.hidden,
+            "e2e_steps": a.e2e_steps, "batch": a.batch, "lr": a.lr,
+            "weight_decay": a.weight_decay, "windows": list(windows), "tail": a.tail,
+            "worse": a.worse,
             "final_loss": hist[-1]["loss"] if hist else None,
-            "val_loss": min((r["val_loss"] for r in hist if "val_loss" in r
-                             and r["window_s"] == float(rec.t[-1])), default=None),
-            "val_rel_warm_start": rel_ls, "val_rel": rel_e2e,
-            "overrides": a.overrides, "collect_s": t_collect, "fit_s": t_fit, "e2e_s": t_e2e}
-    save(out, params, stats, sigma_t, sigma, meta, k_scale)
-    print(f"tacmc.cli.train_nnkf: {a.n} + {a.val} KF runs ({t_collect:.0f} s), warm start "
-          f"{a.steps} steps ({t_fit:.0f} s), end to end {a.e2e_steps} steps ({t_e2e:.0f} s) "
-          f"→ {out}", flush=True)
+            "val_loss_start": full[0]["val_loss"] if full else None,
+            "val_loss": min((r["val_loss"] for r in full), default=None),
+            "val_rel_start": rel_start, "val_rel": rel_e2e,
+            "overrides": a.overrides, "collect_s": t_collect, "e2e_s": t_e2e}
+    save(out, params, stats, schedule, meta)
+    print(f"tacmc.cli.train_nnkf: {a.n} + {a.val} KF runs ({t_collect:.0f} s), end to end "
+          f"{a.e2e_steps} steps ({t_e2e:.0f} s) → {out}", flush=True)
     if a.eval:
         from tacmc.mc import engine
 
@@ -511,4 +588,3 @@ def main(argv=None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
-

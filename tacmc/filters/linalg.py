@@ -79,3 +79,35 @@ solve_lower_t.__doc__ = """x with Lᵀ x = b, L (n, n) lower triangular."""
 def cho_solve(l, b):
     """x with (L Lᵀ) x = b from the lower factor L, b (n,) or (n, k)."""
     return solve_lower_t(l, solve_lower(l, b))
+
+
+def cholesky_unrolled(a):
+    """Lower Cholesky factor of a symmetric positive-definite a (…, m, m) in elementwise JAX
+    operations, unrolled over the static m (for small m: the NN-aided KF's innovation
+    covariance). No LAPACK call, so none that splits a batch over the intra-op pool: the
+    training's gradient, vmapped over realisations × epochs inside one program, deadlocks the
+    pool with the batched LAPACK call even on one device (both threads of a 2-core host
+    waiting in ``ParallelBatchMap``). Equal to :func:`cholesky` to round-off."""
+    m = a.shape[-1]
+    el = [[None] * m for _ in range(m)]
+    for j in range(m):
+        d = a[..., j, j] - sum(el[j][k] ** 2 for k in range(j))
+        el[j][j] = jnp.sqrt(d)
+        for i in range(j + 1, m):
+            el[i][j] = (a[..., i, j] - sum(el[i][k] * el[j][k] for k in range(j))) / el[j][j]
+    zero = jnp.zeros_like(a[..., 0, 0])
+    return jnp.stack([jnp.stack([el[i][j] if j <= i else zero for j in range(m)], axis=-1)
+                      for i in range(m)], axis=-2)
+
+
+def cho_solve_unrolled(l, b):
+    """x with (L Lᵀ) x = b, L (m, m) from :func:`cholesky_unrolled`, b (m, k): forward and
+    back substitution unrolled over m, elementwise (no LAPACK)."""
+    m = l.shape[-1]
+    y = []
+    for i in range(m):
+        y.append((b[i] - sum(l[i, k] * y[k] for k in range(i))) / l[i, i])
+    x = [None] * m
+    for i in reversed(range(m)):
+        x[i] = (y[i] - sum(l[k, i] * x[k] for k in range(i + 1, m))) / l[i, i]
+    return jnp.stack(x)

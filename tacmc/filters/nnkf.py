@@ -1,28 +1,36 @@
-"""Neural-network-aided Kalman filter: a small network in place of the KF's gain.
+"""Neural-network-aided Kalman filter: the KF's gain on a covariance the network adapts.
 
-The KF spends most of its per-epoch work on the covariance (ΦPΦᵀ, HPHᵀ, the Joseph form,
-a Cholesky factor of S): O(n³) for n states. ``nnkf`` runs only the state part:
+The KF spends most of its per-epoch work on propagating the covariance (ΦPΦᵀ, the Joseph
+form): O(n³) for n states, twice. ``nnkf`` propagates none. Its prior covariance comes from
+a schedule over time, adapted by a small network to the epoch's motion, and the gain is the
+KF's formula on it:
 
-    x⁻ = Φ x,    K = g_θ(features) ⊙ s(t),    x⁺ = x⁻ + K (z − H x⁻)
+    x⁻ = Φ x,   P̂⁻ = Tᵀ D (L̄ + ΔL_θ)(L̄ + ΔL_θ)ᵀ D T,   K = (P̂⁻Hᵀ + C) S⁻¹,
+    S = HP̂⁻Hᵀ + R (+ HC + CᵀHᵀ),   x⁺ = x⁻ + K (z − H x⁻)
+
+- D(t), L̄(t): the KF's prior covariance averaged over the training runs at that time, as its
+  standard deviations and the Cholesky factor of its correlation matrix (per epoch for the
+  first 10 s, per second to 60 s, then per 5 s), with φ taken into slave axes first;
+- T: the identity but on φ, where it is Ĉ_s^nᵀ (ENU → slave axes). In slave axes the
+  prior's φ, μ and θ correlations are nearly the same for every sway phase; averaged in ENU
+  they are not, and the averaged prior makes attitude matching's loop unstable;
+- ΔL_θ: the lower triangle of a 17 → H → H → n(n+1)/2 tanh network's output, fed with the
+  features below, zero at the start of training: what the sway phase, which the KF's P
+  depends on and the average hides, changes in the correlations.
 
 features (17, dimensionless): t / T_train, log(1 + t/10 s) / log(1 + T_train/10 s),
 C_m^{s0}ᵀ ω_m / (0.2 rad/s) (the master rate in slave axes, the rate rows' [ω̄×]),
-f^n / g (the velocity rows' [f×] coupling), vec Ĉ_s^n (the bias and noise directions).
-g_θ: 17 → H → H → n·m multilayer perceptron, tanh, on standardised inputs; s(t) the KF's
-RMS gain per entry over the training runs (per epoch for the first 10 s, then per second),
-so that the network's outputs are O(1) while the gains fall by orders of magnitude.
+f^n / g (the velocity rows' [f×] coupling), vec Ĉ_s^n.
+
+The reported P is the Joseph-form posterior of P̂⁻ under this gain, in factored form
+(P⁺ = BBᵀ + KRKᵀ, B = (I − KH) Tᵀ D L): the filter's own σ and NEES, not the KF's.
 
 Training (``python -m tacmc.cli.train_nnkf``, :mod:`tacmc.cli.train_nnkf`) is end to end:
-KF runs record per epoch the features, Φ, H and the true error state; the state recursion
-above is replayed over them in a ``jax.lax.scan`` — closed loop, with the engine's
-feedback and exact attitude reset, so that with the KF's gains it reproduces the engine's
-errors to round-off — and θ is fitted by AdamW (:mod:`optax`) through the scan to the
-estimation error (per state, in units of the KF's RMS error), warm-started by least
-squares on the KF's gains in units of s(t). docs/filter.md has the design, the designs
-that failed and the held-out results.
-
-Its σ (for tables and NEES) is not propagated: it is the training ensemble's RMS KF σ at
-that time, per state, as a diagonal P — stated in every result as "σ from the KF schedule".
+KF runs record per epoch the features, Φ, H, R, the KF's prior P and the true error
+state; the closed loop is replayed over them in a ``jax.lax.scan`` with this gain and the
+engine's feedback and exact attitude reset, and θ is fitted by AdamW (:mod:`optax`) through
+the scan to the estimation error (per state, in units of the KF's RMS error).
+docs/filter.md has the design, the designs that failed and the held-out results.
 
 ``filter=nnkf filter.options.weights=FILE`` runs a weights file like any filter.
 """
@@ -56,6 +64,76 @@ def features(t, t_train, w_ref, f_n, c_s_n):
         w_ref / W_SCALE, f_n / G0, c_s_n.reshape(-1)])
 
 
+def mlp(params, h):
+    """The network on standardised inputs: tanh hidden layers, a linear output."""
+    import jax.numpy as jnp
+
+    for i, (w, b) in enumerate(params):
+        h = h @ w + b
+        if i < len(params) - 1:
+            h = jnp.tanh(h)
+    return h
+
+
+def n_outputs(n: int) -> int:
+    """The network's outputs for n states: the lower triangle of ΔL."""
+    return n * (n + 1) // 2
+
+
+# the schedule's frame: which groups it holds in the other axes than the state's
+FRAMES = {"slave": ("phi",),  # φ (ENU in the state) in slave axes
+          "enu": ("mu", "theta", "theta_dot")}  # the slave-axis angles in ENU
+
+
+def rotations(lay, frame: str) -> tuple:
+    """(start, stop, transpose) per group of ``lay`` that the schedule of ``frame`` holds in
+    other axes: the filter's rows of A are R A with R = Ĉ_s^n (transpose False: an ENU
+    group held in slave axes) or Ĉ_s^nᵀ (True: a slave-axis group held in ENU)."""
+    if frame not in FRAMES:
+        raise ConfigError(f"frame={frame!r}; allowed: {', '.join(FRAMES)}")
+    return tuple((lay.sl(g).start, lay.sl(g).stop, frame == "enu")
+                 for g in FRAMES[frame] if lay.has(g))
+
+
+def prior_factor(params, x_mean, x_std, sd, chol, feat, c_s_n, rot):
+    """A (n, n) with P̂⁻ = AAᵀ: Tᵀ D (L̄ + ΔL_θ) for one epoch (JAX, traceable).
+
+    sd (n,), chol (n, n): the schedule's D and L̄ at the epoch's time; feat (17,) its
+    features; c_s_n (3, 3) Ĉ_s^n; rot the schedule frame's :func:`rotations`."""
+    import jax.numpy as jnp
+
+    n = sd.shape[-1]
+    rows, cols = np.tril_indices(n)
+    dl = jnp.zeros((n, n), dtype=chol.dtype).at[rows, cols].set(
+        mlp(params, (feat - x_mean) / x_std))
+    a = sd[:, None] * (chol + dl)
+    for i0, i1, transpose in rot:
+        a = a.at[i0:i1].set((c_s_n.T if transpose else c_s_n) @ a[i0:i1])
+    return a
+
+
+def gain_and_posterior(a, h, r, c=None):
+    """The KF's gain on P̂⁻ = AAᵀ, K = (P̂⁻Hᵀ + C) S⁻¹, and the Joseph-form posterior under
+    it: (K (n, m), P⁺). S is factorised by :func:`tacmc.filters.linalg.cholesky_unrolled`
+    (no LAPACK call: see there why training needs that). c (n, m): the prior error's
+    cross-covariance with the measurement noise, as for
+    :func:`tacmc.filters.kalman.update_factor` (None: none)."""
+    import jax.numpy as jnp
+
+    from tacmc.filters.linalg import cho_solve_unrolled, cholesky_unrolled
+
+    ha = h @ a
+    pht = a @ ha.T if c is None else a @ ha.T + c
+    s_mat = ha @ ha.T + r if c is None else h @ pht + c.T @ h.T + r
+    k = cho_solve_unrolled(cholesky_unrolled(0.5 * (s_mat + s_mat.T)), pht.T).T
+    b = a - k @ ha
+    p = b @ b.T + k @ r @ k.T
+    if c is not None:
+        cross = (jnp.eye(a.shape[0]) - k @ h) @ c @ k.T
+        p = p - cross - cross.T
+    return k, 0.5 * (p + p.T)
+
+
 def identity(study) -> dict:
     """What a weights file must agree with to be used by a study's filter."""
     from tacmc.filters import error_model
@@ -69,7 +147,8 @@ def identity(study) -> dict:
 
 
 class Network:
-    """The trained gain network (NumPy arrays), its normalisation and σ schedule."""
+    """The trained network (NumPy arrays), its input normalisation and the covariance
+    schedule it adapts."""
 
     def __init__(self, data: dict):
         self.meta = json.loads(str(data["meta"]))
@@ -77,31 +156,15 @@ class Network:
         self.weights = [(np.asarray(data[f"w{i}"]), np.asarray(data[f"b{i}"]))
                         for i in range(n_layers)]
         self.x_mean, self.x_std = np.asarray(data["x_mean"]), np.asarray(data["x_std"])
-        self.y_mean, self.y_std = np.asarray(data["y_mean"]), np.asarray(data["y_std"])
-        self.sigma_t = np.asarray(data["sigma_t"])  # (T_s,) s
-        self.sigma = np.asarray(data["sigma"])  # (T_s, n)
-        # the gain scale schedule (end-to-end trained files): K = network ⊙ scale(t)
-        self.k_scale_t = np.asarray(data["k_scale_t"]) if "k_scale_t" in data else None
-        self.k_scale = np.asarray(data["k_scale"]) if "k_scale" in data else None
+        self.p_t = np.asarray(data["p_t"])  # (B,) s, bin start times
+        self.p_sd = np.asarray(data["p_sd"])  # (B, n) D
+        self.p_chol = np.asarray(data["p_chol"])  # (B, n, n) L̄
 
-    def gain(self, feat, t=None):
-        """K (flattened n·m) for a feature vector at time t (s) (JAX, traceable); t is
-        needed by a file with a gain scale schedule."""
-        import jax.numpy as jnp
-
-        h = (feat - self.x_mean) / self.x_std
-        for i, (w, b) in enumerate(self.weights):
-            h = h @ w + b
-            if i < len(self.weights) - 1:
-                h = jnp.tanh(h)
-        k = h * self.y_std + self.y_mean
-        if self.k_scale is not None:
-            k = k * _last_at(self.k_scale_t, self.k_scale, t)
-        return k
-
-    def sigma_at(self, t):
-        """(n,) the KF schedule σ at time t (s): the last stored time ≤ t (first before)."""
-        return _last_at(self.sigma_t, self.sigma, t)
+    def factor(self, feat, t, c_s_n, rot):
+        """A with P̂⁻ = AAᵀ at time t (s) (JAX, traceable): :func:`prior_factor`."""
+        return prior_factor(self.weights, self.x_mean, self.x_std,
+                            _last_at(self.p_t, self.p_sd, t),
+                            _last_at(self.p_t, self.p_chol, t), feat, c_s_n, rot)
 
 
 def _last_at(times, values, t):
@@ -162,14 +225,11 @@ class Options:
 
 def validate(study, o: Options, lay) -> None:
     """The file loads, was trained for this study's filter, and its shapes fit the study:
-    17 features in, n·m gains out, a σ schedule of n states."""
-    from tacmc import matching
-
+    17 features in, n(n+1)/2 outputs, a covariance schedule of n states."""
     net = check(study, o.weights)
-    m = 3 * len(matching.scheme_channels(study.filter))
     n_in, n_out = net.weights[0][0].shape[0], net.weights[-1][0].shape[-1]
-    want = {"features in": (n_in, N_FEATURES), "gains out": (n_out, lay.n * m),
-            "σ schedule states": (net.sigma.shape[-1], lay.n)}
+    want = {"features in": (n_in, N_FEATURES), "outputs": (n_out, n_outputs(lay.n)),
+            "covariance schedule states": (net.p_sd.shape[-1], lay.n)}
     for what, (have, need) in want.items():
         if have != need:
             raise ConfigError(f"filter.options.weights={o.weights!r}: the network's {what} "
@@ -178,28 +238,29 @@ def validate(study, o: Options, lay) -> None:
 
 
 def build(study, o: Options, lay):
-    """x⁻ = Φx, x⁺ = x⁻ + K(z − Hx⁻) with K from the network; P the KF schedule's diagonal."""
+    """x⁻ = Φx, x⁺ = x⁻ + K(z − Hx⁻) with the KF's gain on the network's P̂⁻."""
     import jax.numpy as jnp
 
     net = check(study, o.weights)
     t_train = net.meta["trained_duration_s"]
+    rot = rotations(lay, net.meta.get("frame", "slave"))
 
     def init(x0, p0, m):
         return kalman.init(x0, p0)
 
     def step(s: kalman.KfState, e) -> Step:
         x_pred = e.phi @ s.x
-        k_nn = net.gain(features(e.t, t_train, e.w_ref, e.f_n, e.c_s_n), e.t).reshape(
-            lay.n, e.z.shape[0])
-        x_new = x_pred + k_nn @ (e.z - e.h @ x_pred)
-        p_new = jnp.diag(net.sigma_at(e.t) ** 2)
-        ok = jnp.all(jnp.isfinite(x_new)) & ~s.diverged
-        prior = kalman.KfState(jnp.where(ok, x_pred, s.x), p_new, ~ok)
-        post = kalman.KfState(jnp.where(ok, x_new, s.x), p_new, ~ok)
+        a = net.factor(features(e.t, t_train, e.w_ref, e.f_n, e.c_s_n), e.t, e.c_s_n, rot)
+        k, p_new = gain_and_posterior(a, e.h, e.r, e.cross)
+        x_new = x_pred + k @ (e.z - e.h @ x_pred)
+        ok = jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.isfinite(p_new)) & ~s.diverged
+        prior = kalman.KfState(jnp.where(ok, x_pred, s.x), jnp.where(ok, a @ a.T, s.p), ~ok)
+        post = kalman.KfState(jnp.where(ok, x_new, s.x), jnp.where(ok, p_new, s.p), ~ok)
         return Step(prior, post, None)
 
     return Built(init, step)
 
 
 FILTER = Filter("nnkf", Options, build, validate, covariance=False,
-                description="neural-network-aided KF (gain from a trained network)")
+                description="neural-network-aided KF (the KF's gain on a network-adapted "
+                            "covariance schedule)")

@@ -102,11 +102,12 @@ def _truth_state(lay, real, c: chain.Carry, out: chain.EpochOutput, r_hat, delay
 def build(study: Study, record=None):
     """Close the engine's functions over a validated study.
 
-    ``record(EpochModel, K, x_meas, x_next, e)`` (for :func:`tacmc.cli.train_nnkf.collect`;
-    a filter with a ``gain``): ``advance_one`` also returns, for every epoch, what it returns
-    from the epoch's model, the filter's gain K (n × m) after the prediction, the true error
-    state its measurements saw (before the feedback), the true error state after the
-    feedback (the one the next epoch's Φ propagates) and the estimation error e."""
+    ``record(EpochModel, K, x_meas, x_next, e, P⁻)`` (for
+    :func:`tacmc.cli.train_nnkf.collect`; a filter with a ``gain``): ``advance_one`` also
+    returns, for every epoch, what it returns from the epoch's model, the filter's gain K
+    (n × m) after the prediction, the true error state its measurements saw (before the
+    feedback), the true error state after the feedback (the one the next epoch's Φ
+    propagates), the estimation error e and the filter's prior covariance P⁻."""
     validate_study(study)
     cfg, fc = study.chain, study.filter
     plugin = filters.get(fc.name)
@@ -320,7 +321,7 @@ def build(study: Study, record=None):
             # the one the next epoch propagates (after it): x̂ after the reset less e
             truth_meas = _truth_state(lay, real, c_meas, e_out, r_surveyed,
                                       delay_s - fcar.delay_hat, dt)
-            aux = record(e, gain, truth_meas, s.x - err, err)
+            aux = record(e, gain, truth_meas, s.x - err, err, res.prior.p)
         return (FilterCarry(s, ins.v, master_rate, delay_hat, prev), c, err, sigma, ne, aux)
 
     class Carry(NamedTuple):

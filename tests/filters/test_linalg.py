@@ -69,3 +69,20 @@ def test_derivatives_are_jaxs_in_both_modes(split):
         g2 = mode(theirs, argnums=(0, 1))(p, b)
         for a, c in zip(g1, g2, strict=True):
             np.testing.assert_allclose(a, c, rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("m", [1, 2, 6, 9])
+def test_unrolled_factor_and_solve_are_numpys(m):
+    """The elementwise (unrolled) Cholesky factor and solve agree with NumPy's LAPACK ones
+    on random symmetric positive-definite matrices, batched and not."""
+    rng = np.random.default_rng(m)
+    g = rng.standard_normal((5, m, m))
+    a = g @ np.swapaxes(g, -1, -2) + 0.1 * np.eye(m)
+    b = rng.standard_normal((m, 4))
+    want = np.linalg.cholesky(a)
+    np.testing.assert_allclose(np.asarray(linalg.cholesky_unrolled(jnp.asarray(a))), want,
+                               rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(linalg.cholesky_unrolled(jnp.asarray(a[0]))),
+                               want[0], rtol=1e-10, atol=1e-12)
+    x = linalg.cho_solve_unrolled(jnp.asarray(want[0]), jnp.asarray(b))
+    np.testing.assert_allclose(np.asarray(x), np.linalg.solve(a[0], b), rtol=1e-9, atol=1e-12)

@@ -1,9 +1,10 @@
-"""NN-aided KF: the fitter, the weights file, the checks that a file fits its study, the
-recorded training gains, and a short end-to-end run."""
+"""NN-aided KF: the weights file, the checks that a file fits its study, the recorded
+training data, the covariance schedule (one realisation's schedule is that run's KF, to
+round-off, in the trainer's replay and in the engine), the gradient through the closed
+loop, and a short end-to-end training."""
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 
 # isort: off
@@ -14,51 +15,72 @@ import numpy as np
 import pytest
 
 from tacmc.mc import engine
+from tacmc.mc.study import layout_of
 from tacmc.filters import nnkf
 from tacmc.schema import ChainConfig, ConfigError
 from tacmc.schema import FilterConfig, Study
 from tacmc.cli import train_nnkf as train
 # isort: on
 
-
-def test_fit_recovers_a_smooth_map():
-    """The fitter drives the standardised loss down on a function an MLP can represent."""
-    rng = np.random.default_rng(0)
-    x = rng.uniform(-1, 1, (4000, 3))
-    y = np.stack([np.sin(2 * x[:, 0]) * x[:, 1], x[:, 2] ** 2, x[:, 0] + 0.5 * x[:, 1]], 1)
-    params, stats, loss = train.fit(x, y, hidden=32, steps=1500, batch=512, lr=1e-2)
-    assert loss < 0.01, loss
+N_STATES = 15  # the default study's rigid model
 
 
-def _tiny_weights(tmp_path, study, n_out):
-    rng = np.random.default_rng(1)
-    x = rng.standard_normal((64, nnkf.N_FEATURES))
-    y = rng.standard_normal((64, n_out)) * 1e-3
-    params, stats, loss = train.fit(x, y, hidden=4, steps=2, batch=8)
-    path = tmp_path / "w.npz"
-    train.save(path, params, stats, np.array([0.0, 1.0]), np.ones((2, 15)),
-              {"identity": nnkf.identity(study), "trained_duration_s": 600.0})
+def _random_params(n_states, hidden=4, seed=1, out_scale=1e-2):
+    """The trainer's initial parameters with a random (non-zero) output layer."""
+    params = train.init_params(n_states, hidden, seed)
+    rng = np.random.default_rng(seed)
+    w, b = params[-1]
+    params[-1] = (jnp.asarray(out_scale * rng.standard_normal(w.shape)),
+                  jnp.asarray(out_scale * rng.standard_normal(b.shape)))
+    return params
+
+
+def _schedule(n_states, n_bins=3, seed=2):
+    rng = np.random.default_rng(seed)
+    g = rng.standard_normal((n_bins, n_states, n_states))
+    corr = g @ np.swapaxes(g, -1, -2) + n_states * np.eye(n_states)
+    d = np.sqrt(np.einsum("bii->bi", corr))
+    corr = corr / d[:, :, None] / d[:, None, :]
+    return (np.arange(n_bins, dtype=float), rng.uniform(1e-4, 1e-2, (n_bins, n_states)),
+            np.linalg.cholesky(corr))
+
+
+def _file(tmp_path, study, n_states=N_STATES, name="w.npz"):
+    params = _random_params(n_states)
+    stats = (np.zeros(nnkf.N_FEATURES), np.ones(nnkf.N_FEATURES))
+    path = tmp_path / name
+    train.save(path, params, stats, _schedule(n_states),
+               {"identity": nnkf.identity(study), "trained_duration_s": 600.0})
     return path, params, stats
 
 
-def test_weights_file_round_trip_is_atomic_and_exact(tmp_path):
+def test_weights_file_round_trip_is_atomic_and_is_the_documented_factor(tmp_path):
+    """The file loads to the parameters saved, no temp file is left, and the filter's P̂⁻
+    factor is Tᵀ D (L̄ + ΔL): computed here in NumPy from the saved arrays."""
     study = Study(filter=FilterConfig(matching="vel_rate"))
-    path, params, (xm, xs, ym, ys) = _tiny_weights(tmp_path, study, 15 * 6)
-    assert [p.name for p in tmp_path.iterdir()] == ["w.npz"]  # no temp file left
+    path, params, stats = _file(tmp_path, study)
+    assert [p.name for p in tmp_path.iterdir()] == ["w.npz"]
     net = nnkf.load(str(path))
-    feat = jnp.asarray(np.linspace(-1, 1, nnkf.N_FEATURES))
-    h = (np.asarray(feat) - xm) / xs
+    assert net.meta["identity"]["matching"] == "vel_rate" and net.meta["n_layers"] == 3
+    rng = np.random.default_rng(3)
+    feat = rng.standard_normal(nnkf.N_FEATURES)
+    c = np.linalg.qr(rng.standard_normal((3, 3)))[0]
+    t, sd, chol = _schedule(N_STATES)
+    h = feat.copy()
     for i, (w, b) in enumerate(params):
         h = h @ np.asarray(w) + np.asarray(b)
         h = np.tanh(h) if i < len(params) - 1 else h
-    np.testing.assert_allclose(np.asarray(net.gain(feat)), h * ys + ym, rtol=1e-12)
-    assert net.meta["identity"]["matching"] == "vel_rate"
-    np.testing.assert_array_equal(np.asarray(net.sigma_at(0.5)), np.ones(15))
+    dl = np.zeros((N_STATES, N_STATES))
+    dl[np.tril_indices(N_STATES)] = h
+    want = sd[1][:, None] * (chol[1] + dl)
+    want[3:6] = c @ want[3:6]  # φ rows: slave axes → ENU
+    got = net.factor(jnp.asarray(feat), 1.5, jnp.asarray(c), ((3, 6, False),))
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-12, atol=1e-18)
 
 
 def test_weights_for_another_filter_or_no_file_are_refused(tmp_path):
     study = Study(filter=FilterConfig(matching="vel_rate"))
-    path, *_ = _tiny_weights(tmp_path, study, 15 * 6)
+    path, *_ = _file(tmp_path, study)
     other = Study(filter=FilterConfig(name="nnkf", matching="vel_att",
                                       options={"weights": str(path)}))
     with pytest.raises(ConfigError, match="trained for matching='vel_rate'"):
@@ -73,97 +95,111 @@ def test_weights_for_another_filter_or_no_file_are_refused(tmp_path):
                                                         options={"weights": str(bad)})))
 
 
+def test_weights_of_the_right_identity_but_wrong_shapes_are_refused(tmp_path):
+    """A file trained for this study's filter but for another number of states stops at
+    validation (it would otherwise fail deep inside the traced program)."""
+    study = Study(filter=FilterConfig(matching="vel_rate"))
+    path, *_ = _file(tmp_path, study, n_states=12)
+    with pytest.raises(ConfigError, match=r"outputs is 78, this study needs 120"):
+        engine.validate_study(Study(filter=FilterConfig(name="nnkf",
+                                                        options={"weights": str(path)})))
+    good, *_ = _file(tmp_path, study, name="good.npz")
+    engine.validate_study(Study(filter=FilterConfig(name="nnkf",
+                                                    options={"weights": str(good)})))
+
+
 @pytest.fixture(scope="module")
 def recorded():
-    """Two realisations × 2 s of KF runs recorded for the state recursion (vel_rate)."""
+    """Two realisations × 2 s of KF runs recorded for the closed loop (vel_rate)."""
     study = Study(ChainConfig(duration_s=2.0), FilterConfig(matching="vel_rate", chunk_s=2.0))
     return study, train.collect(study, 2, seed=5)
 
 
-def test_recorded_gain_is_the_kfs_and_a_network_run_is_finite(tmp_path, recorded):
-    """collect() returns, realisation by realisation and epoch by epoch, the features and
-    gain the engine's KF epoch computes; a short nnkf run with a file fitted to those gains
-    (with its gain scale schedule) gives finite estimates and the schedule's σ."""
-    study, (rec, sigma_t, sigma) = recorded
+def test_recorded_runs_are_the_engines_kf_epochs(recorded):
+    """collect() returns, realisation by realisation and epoch by epoch, what the engine's
+    KF epoch computes; the KF's own gain is the gain formula on its recorded prior P."""
+    study, (rec, _, _) = recorded
     assert rec.feat.shape == (2, 20, nnkf.N_FEATURES) and rec.gain.shape == (2, 20, 15 * 6)
-    assert rec.phi.shape == (2, 20, 15, 15) and rec.h.shape == (2, 20, 6, 15)
-    assert all(np.all(np.isfinite(a)) for a in rec[:-1])
-    assert sigma.shape == (3, 15) and sigma_t[0] == 0.0
-    # the gain at the first epoch from P⁻ = ΦP₀Φᵀ + Q: same as kf.gain on the engine's P₀
+    assert rec.p_prior.shape == (2, 20, 15, 15) and rec.r.shape == (2, 20, 6, 6)
+    assert rec.cross is None
     eng = engine.build(study, record=train.recorder(study))
     real = eng.chain.draw(jax.random.fold_in(jax.random.key(5), 0))
     c0 = eng.chain.init(real)
     c1, out = eng.chain.epoch(real, c0, 0)
     f0 = eng.filter_init(c0)
-    *_, (feat, phi, h, v, x_meas, x_next, gain, err) = eng.filter_epoch(real, f0, c1, out)
+    *_, aux = eng.filter_epoch(real, f0, c1, out)
+    feat, gain, x_meas = aux[0], aux[9], aux[7]
     np.testing.assert_allclose(np.asarray(feat), rec.feat[0, 0], rtol=1e-12, atol=0)
     np.testing.assert_allclose(np.asarray(gain), rec.gain[0, 0], rtol=1e-12, atol=0)
     # w_0 is the true error state itself (the filter starts from x̂ = 0)
     np.testing.assert_allclose(rec.w[0, 0], np.asarray(x_meas), rtol=1e-12, atol=0)
-    # the last sample of realisation 1 is its 20th epoch (the order of the reshape)
-    assert np.all(rec.feat[1, :, 0] > 0) and rec.feat[1, -1, 0] == pytest.approx(2.0 / 2.0)
-    k_scale = train.gain_schedule(rec)
-    scale = np.asarray(nnkf._last_at(k_scale[0], k_scale[1], jnp.asarray(rec.t)))
-    x = rec.feat.reshape(-1, nnkf.N_FEATURES)
-    y = (rec.gain / np.where(scale > 0, scale, 1.0)).reshape(-1, 90)
-    params, stats, _ = train.fit(x, y, hidden=8, steps=50, batch=32)
-    path = tmp_path / "w.npz"
-    train.save(path, params, stats, sigma_t, sigma,
-               {"identity": nnkf.identity(study), "trained_duration_s": 2.0}, k_scale)
-    # the filter's gain is the trainer's: network ⊙ the scale at the epoch's time
-    net = nnkf.load(str(path))
-    np.testing.assert_allclose(
-        np.asarray(net.gain(jnp.asarray(rec.feat[0, 7]), rec.t[7])),
-        np.asarray(train.gains(params, stats, scale[7], rec.feat[0, 7])), rtol=1e-12)
-    st = replace(study, filter=replace(study.filter, name="nnkf", options={"weights": str(path)}))
-    r = engine.run(st, 2, seed=9, progress=False)
-    assert np.all(np.isfinite(r["err"])) and not r["diverged"].any()
-    np.testing.assert_allclose(r["sigma"][:, -1], np.broadcast_to(sigma[-1], (2, 15)))
-    meta = json.loads(str(np.load(path)["meta"]))
-    assert meta["n_layers"] == 3
+    for j in (0, 7, 19):
+        a = np.linalg.cholesky(rec.p_prior[1, j])
+        k, _ = nnkf.gain_and_posterior(jnp.asarray(a), rec.h[1, j], rec.r[1, j])
+        np.testing.assert_allclose(np.asarray(k).reshape(-1), rec.gain[1, j], rtol=1e-7,
+                                   atol=1e-9 * np.abs(rec.gain[1, j]).max())
 
 
-def test_replay_with_the_kfs_gains_is_the_engines_closed_loop(recorded):
-    """The state recursion replayed over the recorded runs with the KF's own gains gives the
-    engine's estimation errors, closed loop with its exact attitude reset, to round-off;
-    the linear error recursion (φ − φ̂ for the reset) does not."""
-    from tacmc.mc.study import layout_of
+def _own_schedule_file(tmp_path, study, rec, frame):
+    """A weights file whose schedule is realisation 0's own prior P, per epoch, in
+    ``frame``, and whose network is zero (ΔL = 0)."""
+    lay = layout_of(study.filter)
+    one = rec.runs(slice(0, 1))
+    schedule = train.covariance_schedule(one, nnkf.rotations(lay, frame), jitter=0.0)
+    params = train.init_params(lay.n, 4)
+    path = tmp_path / "own.npz"
+    train.save(path, params, train.feature_stats(rec.feat), schedule,
+               {"identity": nnkf.identity(study), "trained_duration_s": study.chain.duration_s,
+                "frame": frame})
+    return path, schedule, params
 
+
+@pytest.mark.parametrize("frame", ["slave", "enu"])
+def test_one_runs_schedule_replays_and_runs_that_runs_kf(tmp_path, recorded, frame):
+    """With the schedule of one realisation's own prior P (per epoch; φ to slave axes and
+    back, or μ, θ, θ̇ to ENU and back) and ΔL = 0, the NN-aided KF is that realisation's
+    KF: in the trainer's closed-loop replay the estimation errors are the engine's KF's to
+    round-off, and the engine's nnkf run gives the KF's errors and σ."""
     study, (rec, _, _) = recorded
-    fb = train.feedback_of(study, layout_of(study.filter))
-    assert fb == (slice(0, 3), slice(3, 6))
-    k = jnp.asarray(rec.gain.reshape(2, 20, 15, 6))
-    e = jax.vmap(lambda *a: train.replay(*a, feedback=fb))(k, rec.phi, rec.h, rec.w, rec.v)
-    scale = np.abs(rec.err).max()
-    assert np.abs(np.asarray(e) - rec.err).max() < 1e-9 * scale
-    lin = jax.vmap(train.replay)(k, rec.phi, rec.h, rec.w, rec.v)
-    assert np.abs(np.asarray(lin) - rec.err).max() > 1e-6 * scale
+    lay = layout_of(study.filter)
+    path, schedule, params = _own_schedule_file(tmp_path, study, rec, frame)
+    assert len(schedule[0]) == 20  # one bin per epoch in the first 10 s
+    one = rec.runs(slice(0, 1))
+    sd, chol = train.schedule_at(schedule, one.t)
+    stats = train.feature_stats(rec.feat)
+    k = train.epoch_gains(params, stats, sd, chol, one.feat, one.c_s_n, one.h, one.r, None,
+                          nnkf.rotations(lay, frame))
+    fb = train.feedback_of(study, lay)
+    e = jax.vmap(lambda *a: train.replay(*a, feedback=fb))(k, one.phi, one.h, one.w, one.v)
+    scale = np.abs(one.err).max(axis=(0, 1))
+    assert np.all(np.abs(np.asarray(e) - one.err).max(axis=(0, 1)) < 1e-6 * scale)
+    st = replace(study, filter=replace(study.filter, name="nnkf",
+                                       options={"weights": str(path)}))
+    r_nn = engine.run(st, 1, seed=5, progress=False)
+    r_kf = engine.run(study, 1, seed=5, progress=False)
+    assert not r_nn["diverged"].any()
+    per_state = np.abs(r_kf["err"]).max(axis=(0, 1))
+    assert np.all(np.abs(r_nn["err"] - r_kf["err"]).max(axis=(0, 1)) < 1e-6 * per_state)
+    np.testing.assert_allclose(r_nn["sigma"], r_kf["sigma"], rtol=1e-6)
 
 
-def _tiny_problem(seed=0, b=3, t=25, s=6, m=3):
-    """A random stable recursion of s states (δv, φ fed back), m rows, t epochs."""
-    rng = np.random.default_rng(seed)
-    phi = np.eye(s) + 0.05 * rng.standard_normal((b, t, s, s))
-    h = rng.standard_normal((b, t, m, s))
-    w = 1e-2 * rng.standard_normal((b, t, s))
-    v = 1e-3 * rng.standard_normal((b, t, m))
-    feat = rng.standard_normal((b, t, nnkf.N_FEATURES))
-    params, stats, _ = train.fit(feat.reshape(-1, nnkf.N_FEATURES),
-                                 0.1 * rng.standard_normal((b * t, s * m)), hidden=4,
-                                 steps=1, batch=8)
-    stats = (stats[0], stats[1], np.zeros(s * m), np.full(s * m, 0.1))
-    norm = np.full((t, s), 1e-2)
-    return params, stats, np.ones((t, s * m)), norm, np.ones(s), (feat, phi, h, w, v)
-
-
-def test_gradient_through_the_filter_scan_is_central_differences():
-    """jax.grad of the end-to-end loss through the closed-loop scan (the attitude reset
-    included) agrees with central finite differences along a random direction."""
-    params, stats, k_scale, norm, weight, data = _tiny_problem()
-    fb = (slice(0, 3), slice(3, 6))
+def test_gradient_through_the_closed_loop_is_central_differences(recorded):
+    """jax.grad of the end-to-end loss through the closed-loop scan (the gain formula, the
+    unrolled factor, the attitude reset) agrees with central differences along a random
+    direction."""
+    study, (rec, sigma_t, sigma) = recorded
+    lay = layout_of(study.filter)
+    sched = train.schedule_at(train.covariance_schedule(rec, nnkf.rotations(lay, "slave")), rec.t)
+    norm = np.sqrt(np.mean(rec.err ** 2, axis=0)) + 1e-300
+    params = _random_params(lay.n, out_scale=0.05)
+    stats = train.feature_stats(rec.feat)
+    fb = train.feedback_of(study, lay)
+    data = train._batch(rec)
+    weight = train.state_weights(lay)
 
     def loss(ps):
-        return train.e2e_loss(ps, stats, k_scale, norm, weight, data, fb)
+        return train.e2e_loss(ps, stats, sched, norm, weight, data, fb,
+                              nnkf.rotations(lay, "slave"))
 
     g = jax.grad(loss)(params)
     rng = np.random.default_rng(1)
@@ -178,51 +214,35 @@ def test_gradient_through_the_filter_scan_is_central_differences():
 
     numeric = (at(eps) - at(-eps)) / (2 * eps)
     assert abs(analytic) > 1e-3
-    assert analytic == pytest.approx(numeric, rel=1e-6)
+    assert analytic == pytest.approx(numeric, rel=1e-5)
 
 
 def test_end_to_end_training_reduces_the_loss_on_recorded_runs(recorded):
-    """A few Adam steps through the recursion lower the loss on the recorded set below the
-    warm start's, and the best validation parameters are the ones returned."""
-    from tacmc.mc.study import layout_of
-
-    study, (rec, sigma_t, sigma) = recorded
+    """From a schedule three times too wide (ΔL = 0 at the start), AdamW steps through the
+    closed loop lower the loss; the parameters returned are those of the best full-length
+    validation loss."""
+    study, (rec, _, _) = recorded
     lay = layout_of(study.filter)
+    rot = nnkf.rotations(lay, "slave")
+    sd, chol = train.schedule_at(train.covariance_schedule(rec, rot), rec.t)
+    sched = (3.0 * sd, chol)
+    norm = np.sqrt(np.mean(rec.err ** 2, axis=0)) + 1e-300
+    params = train.init_params(lay.n, 8)
+    stats = train.feature_stats(rec.feat)
     fb = train.feedback_of(study, lay)
-    k_scale = train.gain_schedule(rec)
-    scale = np.asarray(nnkf._last_at(k_scale[0], k_scale[1], jnp.asarray(rec.t)))
-    norm = np.asarray(nnkf._last_at(sigma_t, sigma, jnp.asarray(rec.t)))
-    rng = np.random.default_rng(2)
-    x = rec.feat.reshape(-1, nnkf.N_FEATURES)
-    # a poor warm start: random targets
-    params, stats, _ = train.fit(x, rng.standard_normal((x.shape[0], 90)), hidden=8, steps=5,
-                                 batch=16)
     weight = train.state_weights(lay)
-    data = (rec.feat, rec.phi, rec.h, rec.w, rec.v)
 
     def loss(ps):
-        return float(train.e2e_loss(ps, stats, scale, norm, weight, data, fb))
+        return float(train.e2e_loss(ps, stats, sched, norm, weight, train._batch(rec), fb,
+                                    nnkf.rotations(lay, "slave")))
 
     before = loss(params)
-    trained, hist = train.train_e2e(rec, params, stats, scale, norm, weight, 40, batch=2,
+    trained, hist = train.train_e2e(rec, params, stats, sched, norm, weight, 40, batch=2,
                                     lr=1e-2, windows=(0.5, 1.0), val=rec, val_every=5,
-                                    feedback=fb)
+                                    feedback=fb, rot=nnkf.rotations(lay, "slave"))
     after = loss(trained)
-    assert after < before - 0.5, (before, after)
-    assert hist[0]["window_s"] == pytest.approx(1.0) and hist[-1]["window_s"] == 2.0
+    assert after < before - 0.1, (before, after)
+    assert hist[0]["step"] == -1 and hist[0]["val_loss"] == pytest.approx(before, rel=1e-9)
+    assert hist[1]["window_s"] == pytest.approx(1.0) and hist[-1]["window_s"] == 2.0
     best = min(r["val_loss"] for r in hist if "val_loss" in r and r["window_s"] == 2.0)
     assert after == pytest.approx(best, rel=1e-9)
-
-
-def test_weights_of_the_right_identity_but_wrong_shapes_are_refused(tmp_path):
-    """A file trained for this study's filter but with a network of the wrong output size
-    stops at validation (it would otherwise fail deep inside the traced program)."""
-    study = Study(filter=FilterConfig(matching="vel_rate"))
-    path, *_ = _tiny_weights(tmp_path, study, 15 * 3)  # gains for 3 rows, not 6
-    with pytest.raises(ConfigError, match=r"gains out is 45, this study needs 90"):
-        engine.validate_study(Study(filter=FilterConfig(name="nnkf",
-                                                        options={"weights": str(path)})))
-    (tmp_path / "ok").mkdir()
-    good, *_ = _tiny_weights(tmp_path / "ok", study, 15 * 6)
-    engine.validate_study(Study(filter=FilterConfig(name="nnkf",
-                                                    options={"weights": str(good)})))

@@ -24,7 +24,7 @@ BASE = ["installation=paper", "matching=vel_att", f"chain.duration_s={T}", f"fil
 def _at_truth(overrides):
     _, s = compose([*BASE, *overrides])
 
-    def record(e, gain, x_meas, x_next, err):
+    def record(e, gain, x_meas, x_next, err, p_prior):
         return e.z - e.hx(x_meas), x_meas, x_next, e.phi, e.qd
 
     v, x_meas, x_next, phi, qd = engine.run_recorded(s, record, N, seed=3).aux

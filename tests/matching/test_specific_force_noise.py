@@ -26,7 +26,7 @@ def _residuals(overrides):
     _, s = compose(["installation=paper", "matching=vel_sf", f"chain.duration_s={T}",
                     f"filter.chunk_s={T}", *overrides])
 
-    def record(e, gain, x_meas, x_next, err):
+    def record(e, gain, x_meas, x_next, err, p_prior):
         return e.z - e.hx(x_meas), jnp.diag(e.r)
 
     aux = engine.run_recorded(s, record, N, seed=3).aux
@@ -66,7 +66,7 @@ def test_the_noise_the_row_shares_with_the_state_is_the_cross_covariance_the_fil
                     f"filter.chunk_s={T}"])
     assert s.filter.shared_noise == "all"
 
-    def record(e, gain, x_meas, x_next, err):
+    def record(e, gain, x_meas, x_next, err, p_prior):
         return e.z - e.hx(x_meas), x_meas, x_next, e.phi, e.cross
 
     v, x_meas, x_next, phi, cross = engine.run_recorded(s, record, N, seed=3).aux
@@ -91,7 +91,7 @@ def test_the_masters_specific_force_error_follows_the_model_the_filter_propagate
     _, s = compose(["installation=paper", "matching=vel_sf", f"chain.duration_s={T}",
                     f"filter.chunk_s={T}"])
 
-    def record(e, gain, x_meas, x_next, err):
+    def record(e, gain, x_meas, x_next, err, p_prior):
         return x_meas, x_next, e.phi, e.qd
 
     x_meas, x_next, phi, qd = engine.run_recorded(s, record, N, seed=3).aux
