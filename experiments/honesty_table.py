@@ -73,10 +73,7 @@ def table(paths) -> str:
     for (f, m), g in ts.groupby(["filter", "matching"], sort=False):
         v = honesty.honesty_verdict(g)
         cells.append((f, m, v, honesty.final_nees_per_dof(g)))
-    order = {k: i for i, k in enumerate(("kf", "fmkf", "ukf", "ssukf", "nnkf"))}
-    schemes = SCHEMES.split(",")
-    cells.sort(key=lambda c: (order.get(c[0], 9), schemes.index(c[1])
-                              if c[1] in schemes else 9))
+    cells.sort(key=lambda c: _row_order(c[:2]))
     for f, m, v, nd in cells:
         rows.append(f"| {f} | {m} | {v.verdict} | {_range(v.ratios, 'mu')} | "
                     f"{_range(v.ratios, 'theta')} | {_range(v.ratios, 'phi')} | "
@@ -84,18 +81,23 @@ def table(paths) -> str:
     return "\n".join(rows)
 
 
+def _row_order(cell):
+    """Sort key of a (filter, matching) cell: the family's order, then the schemes'."""
+    order = {k: i for i, k in enumerate(("kf", "fmkf", "ukf", "ssukf", "nnkf"))}
+    schemes = SCHEMES.split(",")
+    return (order.get(cell[0], 9), schemes.index(cell[1]) if cell[1] in schemes else 9)
+
+
 def merge_rows(old_table: str, new_table: str) -> str:
     """``old_table`` with the rows of ``new_table`` (keyed by filter and matching) in place of
-    its own; raises ValueError for a row it lacks."""
+    its own; a row it lacks (a cell new to the table) is added in the table's order."""
     def key(line):
         return tuple(c.strip() for c in line.strip().strip("|").split("|")[:2])
 
     new = {key(line): line for line in new_table.splitlines()[2:]}
     old = old_table.splitlines()
-    missing = set(new) - {key(line) for line in old[2:]}
-    if missing:
-        raise ValueError(f"rows not in the table: {sorted(missing)}")
-    return "\n".join(old[:2] + [new.get(key(line), line) for line in old[2:]])
+    rows = {key(line): new.get(key(line), line) for line in old[2:]} | new
+    return "\n".join(old[:2] + [rows[k] for k in sorted(rows, key=_row_order)])
 
 
 FILTERS = "kf,fmkf,ukf,ssukf"
