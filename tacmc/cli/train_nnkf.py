@@ -518,7 +518,8 @@ def main(argv=None) -> int:
             return {}
         import jax
 
-        k = epoch_gains(ps, stats, *sched_t, *_batch(val)[:2], *_batch(val)[3:6], rot)
+        k = epoch_gains(ps, stats, *sched_t, val.feat, val.c_s_n, val.h, val.r, val.cross,
+                        rot)
         ev = jax.jit(jax.vmap(lambda *z: replay(*z, feedback=fb)))(k, val.phi, val.h, val.w,
                                                                     val.v)
         rel = kf_relative(ev, val.err, tail)

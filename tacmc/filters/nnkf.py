@@ -162,17 +162,26 @@ class Network:
 
     def factor(self, feat, t, c_s_n, rot):
         """A with P̂⁻ = AAᵀ at time t (s) (JAX, traceable): :func:`prior_factor`."""
-        return prior_factor(self.weights, self.x_mean, self.x_std,
-                            _last_at(self.p_t, self.p_sd, t),
-                            _last_at(self.p_t, self.p_chol, t), feat, c_s_n, rot)
+        import jax.numpy as jnp
+
+        i = _last_index(self.p_t, t)
+        return prior_factor(self.weights, self.x_mean, self.x_std, jnp.asarray(self.p_sd)[i],
+                            jnp.asarray(self.p_chol)[i], feat, c_s_n, rot)
+
+
+def _last_index(times, t):
+    """The index of the last of times ≤ t (0 before them); JAX, traceable."""
+    import jax.numpy as jnp
+
+    return jnp.clip(jnp.searchsorted(jnp.asarray(times), t, side="right") - 1, 0,
+                    len(times) - 1)
 
 
 def _last_at(times, values, t):
     """values at the last of times ≤ t (the first before them); JAX, traceable."""
     import jax.numpy as jnp
 
-    i = jnp.clip(jnp.searchsorted(jnp.asarray(times), t, side="right") - 1, 0, len(times) - 1)
-    return jnp.asarray(values)[i]
+    return jnp.asarray(values)[_last_index(times, t)]
 
 
 def resolve(path: str) -> Path:
