@@ -20,7 +20,8 @@ def study():
 def test_the_recorded_run_is_the_studys_run(study):
     """Same realisations as engine.run with the seed (another path: blocks of 16 on the host
     devices, compiled programs with lifted constants), every epoch's record in time order."""
-    rec = engine.run_recorded(study, lambda e, gain, x_meas, x_next, err: (err, e.z), N, seed=4)
+    rec = engine.run_recorded(study, lambda e, gain, x_meas, x_next, err, p_prior: (err, e.z),
+                              N, seed=4)
     ref = engine.run(study, N, seed=4, progress=False)
     np.testing.assert_allclose(rec.t_s, ref["t_s"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(rec.hist.err, ref["err"], rtol=1e-9, atol=1e-15)
