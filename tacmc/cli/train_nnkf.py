@@ -92,9 +92,9 @@ class Recorded(NamedTuple):
                           for x in self))
 
 
-def collect(study, n: int, seed: int):
-    """Run the KF of ``study`` on n realisations (mc seed ``seed``); return
-    (:class:`Recorded`, σ time (T_s,), RMS KF σ (T_s, states))."""
+def collect(study, n: int, seed: int) -> Recorded:
+    """Run the KF of ``study`` on n realisations (mc seed ``seed``); return what they
+    recorded (:class:`Recorded`)."""
 
     from tacmc.mc import engine
 
@@ -102,11 +102,7 @@ def collect(study, n: int, seed: int):
     run = engine.run_recorded(kf_study, recorder(kf_study), n, seed)
     feat, phi, h, r, cross, c_s_n, v, x_meas, x_next, gain, err, p_prior = run.aux
     w = engine.process_noise(x_meas, x_next, phi)
-    sigma = run.hist.sigma  # (n, T_s, states)
-    # σ at t is the schedule's last entry ≤ t; t = 0 takes the first stored σ
-    rms = np.sqrt((np.concatenate([sigma[:, :1], sigma], axis=1) ** 2).mean(axis=0))
-    rec = Recorded(feat, phi, h, r, cross, c_s_n, w, v, p_prior, gain, err, run.t)
-    return rec, np.concatenate([[0.0], run.t_s]), rms
+    return Recorded(feat, phi, h, r, cross, c_s_n, w, v, p_prior, gain, err, run.t)
 
 
 def time_bins(t, dense_s: float = 10.0, mid_s: float = 60.0, mid_every_s: float = 1.0,
@@ -496,7 +492,7 @@ def main(argv=None) -> int:
 
     out = Path(a.out)
     t0 = time.perf_counter()
-    rec_all, _, _ = collect(study, a.n + a.val, a.seed)
+    rec_all = collect(study, a.n + a.val, a.seed)
     rec = rec_all.runs(slice(0, a.n))
     val = rec_all.runs(slice(a.n, None)) if a.val else None
     del rec_all

@@ -118,7 +118,7 @@ def recorded():
 def test_recorded_runs_are_the_engines_kf_epochs(recorded):
     """collect() returns, realisation by realisation and epoch by epoch, what the engine's
     KF epoch computes; the KF's own gain is the gain formula on its recorded prior P."""
-    study, (rec, _, _) = recorded
+    study, rec = recorded
     assert rec.feat.shape == (2, 20, nnkf.N_FEATURES) and rec.gain.shape == (2, 20, 15 * 6)
     assert rec.p_prior.shape == (2, 20, 15, 15) and rec.r.shape == (2, 20, 6, 6)
     assert rec.cross is None
@@ -160,7 +160,7 @@ def test_one_runs_schedule_replays_and_runs_that_runs_kf(tmp_path, recorded, fra
     back, or μ, θ, θ̇ to ENU and back) and ΔL = 0, the NN-aided KF is that realisation's
     KF: in the trainer's closed-loop replay the estimation errors are the engine's KF's to
     round-off, and the engine's nnkf run gives the KF's errors and σ."""
-    study, (rec, _, _) = recorded
+    study, rec = recorded
     lay = layout_of(study.filter)
     path, schedule, params = _own_schedule_file(tmp_path, study, rec, frame)
     assert len(schedule[0]) == 20  # one bin per epoch in the first 10 s
@@ -187,7 +187,7 @@ def test_gradient_through_the_closed_loop_is_central_differences(recorded):
     """jax.grad of the end-to-end loss through the closed-loop scan (the gain formula, the
     unrolled factor, the attitude reset) agrees with central differences along a random
     direction."""
-    study, (rec, sigma_t, sigma) = recorded
+    study, rec = recorded
     lay = layout_of(study.filter)
     sched = train.schedule_at(train.covariance_schedule(rec, nnkf.rotations(lay, "slave")), rec.t)
     norm = np.sqrt(np.mean(rec.err ** 2, axis=0)) + 1e-300
@@ -221,7 +221,7 @@ def test_end_to_end_training_reduces_the_loss_on_recorded_runs(recorded):
     """From a schedule three times too wide (ΔL = 0 at the start), AdamW steps through the
     closed loop lower the loss; the parameters returned are those of the best full-length
     validation loss."""
-    study, (rec, _, _) = recorded
+    study, rec = recorded
     lay = layout_of(study.filter)
     rot = nnkf.rotations(lay, "slave")
     sd, chol = train.schedule_at(train.covariance_schedule(rec, rot), rec.t)
