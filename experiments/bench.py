@@ -86,7 +86,8 @@ def _stage_fn(ch, stage: str):
     import jax.numpy as jnp
 
     import tacmc
-    from tacmc.nav import platform
+    from tacmc.frames import normals
+    from tacmc.frames.vec import V3
     from tacmc.sensors import imu as sensors
     from tacmc.truth import flexure, imu_truth
 
@@ -98,40 +99,43 @@ def _stage_fn(ch, stage: str):
     fp = flexure.FlexureParams(jnp.asarray(ec.flexure_sigma_arcmin) * tacmc.units.ARCMIN,
                                jnp.asarray(ec.flexure_tau_s, dtype=jnp.float64))
     disc = flexure.discretise(fp, h)
-    r0 = jnp.asarray(ec.lever_arm_m, dtype=jnp.float64)
     m_spec = sensors.preset(cfg.sensors.master_imu)
     s_spec = sensors.preset(cfg.sensors.slave_imu)
     n_imu = sensors.n_normals()
-    n_step = 6 + 2 * n_imu + platform.n_output_normals()  # the chain's draw per IMU step
 
     def fn(key):
         real = ch.draw(key)
         c0 = ch.init(real)
+        inst = imu_truth.installation(real.mount, real.lever_arm)
+        m_err = sensors.Errors.of(real.master_errors)
+        s_err = sensors.Errors.of(real.slave_errors)
 
         def epoch(carry, j):
-            z = jax.random.normal(jax.random.fold_in(real.noise_key, j),
-                                  (ch.steps_per_epoch, n_step))
-
-            def step(c, zz):
-                k, node, fl, mi, si, acc = c
-                fl1 = flexure.step(disc, fl, zz[:6].reshape(3, 2))
-                inc = imu_truth.interval(real.motion, real.mount, r0, ec.flexure_lever_arm,
-                                         node, k * h, h, fl.theta, fl.theta_dot, fl1.theta,
-                                         fl1.theta_dot)
+            def step(c, _):
+                k, node, th, thd, mi, si, acc = c
+                if stage == "truth":  # the flexure's normals only
+                    z = normals.draw(real.stream, k, 6, normals.domain(normals.STEP, 0))
+                else:  # the chain's draw per IMU step
+                    z = ch.step_normals(real.stream, k)
+                th1, thd1 = flexure.advance(disc, th, thd, z[:6])
+                inc = imu_truth.advance(real.motion, inst, ec.flexure_lever_arm, node, k * h,
+                                        h, th, thd, th1, thd1)
                 if stage == "truth":
                     acc = acc + inc.dtheta_s + inc.dv_s + inc.dtheta_m + inc.dv_m
                 else:
-                    a, b, mi = sensors.measure(m_spec, real.master_errors, mi, inc.dtheta_m,
-                                               inc.dv_m, h, zz[6:6 + n_imu])
-                    c_, d, si = sensors.measure(s_spec, real.slave_errors, si, inc.dtheta_s,
-                                                inc.dv_s, h, zz[6 + n_imu:6 + 2 * n_imu])
+                    a, b, mi = sensors.corrupt(m_spec, m_err, mi, inc.dtheta_m, inc.dv_m, h,
+                                               z[6:6 + n_imu])
+                    c_, d, si = sensors.corrupt(s_spec, s_err, si, inc.dtheta_s, inc.dv_s, h,
+                                                z[6 + n_imu:6 + 2 * n_imu])
                     acc = acc + a + b + c_ + d
-                return (k + 1, inc.end, fl1, mi, si, acc), None
+                return (k + 1, inc.end, th1, thd1, mi, si, acc), None
 
-            return jax.lax.scan(step, carry, z)[0], None
+            return jax.lax.scan(step, carry, None, length=ch.steps_per_epoch)[0], None
 
-        carry = (c0.k, c0.node, c0.flex, c0.master_imu, c0.slave_imu, jnp.zeros(3))
-        return jax.lax.scan(epoch, carry, jnp.arange(ch.n_epochs))[0][-1]
+        carry = (c0.k, imu_truth.Node.of(c0.node), V3.of(c0.flex.theta),
+                 V3.of(c0.flex.theta_dot), sensors.State.of(c0.master_imu),
+                 sensors.State.of(c0.slave_imu), V3.of(jnp.zeros(3)))
+        return jax.lax.scan(epoch, carry, jnp.arange(ch.n_epochs))[0][-1].arr()
 
     return fn
 

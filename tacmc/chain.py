@@ -11,9 +11,12 @@ of pure functions closed over the configuration:
   truth beside it;
 * ``run(key, record_every)`` — a whole run, recording every ``record_every``-th epoch.
 
-All of them batch with ``jax.vmap`` over keys and scan over time; noise is drawn per
-epoch from ``fold_in(noise_key, j)``, so realisation i is bit-identical in any batch and
-any chunking of the time axis.
+All of them batch with ``jax.vmap`` over keys and scan over time. The IMU-rate loop is
+written on components (:mod:`tacmc.frames.vec`: batched, each component one array over
+realisations) and draws its noise inside the step from a counter,
+``normals(stream, step, slot)`` (:mod:`tacmc.frames.normals`; the epoch's own normals
+from ``(stream, epoch, slot)``), so realisation i is bit-identical in any batch and any
+chunking of the time axis.
 """
 
 from __future__ import annotations
@@ -25,7 +28,9 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from tacmc.frames import normals
 from tacmc.frames.rotation import dcm_to_quat, quat_mul, rotvec_to_quat
+from tacmc.frames.vec import V3
 from tacmc.nav import platform, strapdown
 from tacmc.schema import ChainConfig, validate
 from tacmc.sensors import delay
@@ -53,7 +58,7 @@ class Realisation(NamedTuple):
     slave_imu0: sensors.ImuState
     platform_errors: platform.PlatformErrors
     platform0: platform.PlatformState
-    noise_key: Array
+    stream: Array  # uint64: the realisation's counter stream of per-step and per-epoch normals
     lever_arm: Array  # (3,) m, master axes: the true arm (surveyed lever_arm_m + its error)
     slave_att_error: Array  # (3,) rad, ENU: the slave's initial attitude error φ₀
 
@@ -78,6 +83,27 @@ class Carry(NamedTuple):
     # (3,) m/s: sum of the velocity corrections fed back into the slave INS, added to the
     # pushed velocity so that a delayed read minus the current offset is corrected like now
     slave_v_offset: Array
+
+
+class Loop(NamedTuple):
+    """The part of :class:`Carry` the IMU-rate loop advances, as components
+    (:mod:`tacmc.frames.vec`); the epoch converts to it and back once per filter epoch."""
+
+    k: Array
+    node: imu_truth.Node
+    theta: V3  # rad, flexure, slave axes
+    theta_dot: V3  # rad/s
+    master_imu: sensors.State
+    slave_imu: sensors.State
+    master_ins: strapdown.Ins
+    slave_ins: strapdown.Ins
+    platform: platform.PlatformState
+    line: delay.DelayLine
+    cum_m_th: V3  # rad, running sum of the master's measured Δθ
+    cum_m_v: V3  # m/s, and of its Δv
+    slave_line: delay.DelayLine
+    cum_s_th: V3
+    cum_s_v: V3
 
 
 class EpochOutput(NamedTuple):
@@ -122,6 +148,8 @@ class Chain(NamedTuple):
     epoch: Callable
     run: Callable
     imu_step: Callable  # (Realisation, Carry, normals (n_step,)) -> Carry: one IMU interval
+    # (stream, step k) -> the step's n_step standard normals (a tuple; the chain's own draw)
+    step_normals: Callable
 
 
 def _vec(x, unit=1.0):
@@ -154,6 +182,13 @@ def build(cfg: ChainConfig, slave_delay_line: bool = False) -> Chain:
     n_plat = platform.n_output_normals()
     # per IMU step: flexure (6) | master IMU | slave IMU | platform output
     n_step = 6 + 2 * n_imu + n_plat
+    # the step's normals by group, (count, drawn): flexure | master IMU white, Markov |
+    # slave IMU white, Markov | platform output (layout of tacmc.sensors.imu.n_normals)
+    step_groups = ((6, True),
+                   (6, sensors.has_white(master_spec)), (6, sensors.has_markov(master_spec)),
+                   (6, sensors.has_white(slave_spec)), (6, sensors.has_markov(slave_spec)),
+                   (n_plat, is_platform))
+    assert sum(n for n, _ in step_groups) == n_step
 
     # The configuration's numbers as arrays made here, before any tracing: a traced function
     # that reads them gets them as constants of its jaxpr, which tacmc.mc.programs passes to the
@@ -208,7 +243,7 @@ def build(cfg: ChainConfig, slave_delay_line: bool = False) -> Chain:
             slave_errors=sensors.draw_errors(slave_spec, z_imu[1, :ne]),
             slave_imu0=sensors.init_state(slave_spec, z_imu[1, ne:]),
             platform_errors=plat_err, platform0=plat0,
-            noise_key=jax.random.fold_in(key, _TAG_NOISE),
+            stream=normals.stream(jax.random.fold_in(key, _TAG_NOISE)),
             lever_arm=r0 + _vec(ec.lever_arm_sigma_m) * jax.random.normal(
                 jax.random.fold_in(key, _TAG_ARM), (3,)),
             slave_att_error=draw_att_error(jax.random.fold_in(key, _TAG_ATT)))
@@ -245,68 +280,132 @@ def build(cfg: ChainConfig, slave_delay_line: bool = False) -> Chain:
                      delay.init(jnp.concatenate([slave_ins.v, jnp.zeros(6)]), slave_capacity),
                      jnp.zeros(6), jnp.zeros(3))
 
-    def imu_step(real: Realisation, c: Carry, z) -> Carry:
-        """One IMU interval: flexure, truth, both IMUs, master then slave INS, delay line."""
-        flex1 = flexure.step(flex_disc, c.flex, z[0:6].reshape(3, 2))
-        inc = imu_truth.interval(real.motion, real.mount, real.lever_arm, ec.flexure_lever_arm,
-                                 c.node, c.k * h, h, c.flex.theta, c.flex.theta_dot, flex1.theta,
-                                 flex1.theta_dot)
-        z_m, z_s, z_p = z[6:6 + n_imu], z[6 + n_imu:6 + 2 * n_imu], z[6 + 2 * n_imu:]
+    class Const(NamedTuple):
+        """One realisation's constants as the IMU-rate loop reads them (components)."""
+
+        inst: imu_truth.Installation
+        master_errors: sensors.Errors
+        slave_errors: sensors.Errors
+
+    def constants(real: Realisation) -> Const:
+        return Const(imu_truth.installation(real.mount, real.lever_arm),
+                     sensors.Errors.of(real.master_errors), sensors.Errors.of(real.slave_errors))
+
+    def to_loop(c: Carry) -> Loop:
+        return Loop(c.k, imu_truth.Node.of(c.node), V3.of(c.flex.theta),
+                    V3.of(c.flex.theta_dot), sensors.State.of(c.master_imu),
+                    sensors.State.of(c.slave_imu), strapdown.Ins.of(c.master_ins),
+                    strapdown.Ins.of(c.slave_ins), c.platform, c.line,
+                    V3.of(c.cum_m[:3]), V3.of(c.cum_m[3:]), c.slave_line, V3.of(c.cum_s[:3]),
+                    V3.of(c.cum_s[3:]))
+
+    def from_loop(lp: Loop, c: Carry) -> Carry:
+        return c._replace(
+            k=lp.k, node=lp.node.kinematics(),
+            flex=flexure.FlexureState(lp.theta.arr(), lp.theta_dot.arr()),
+            master_imu=lp.master_imu.state(), slave_imu=lp.slave_imu.state(),
+            master_ins=lp.master_ins.state(), slave_ins=lp.slave_ins.state(),
+            platform=lp.platform, line=lp.line,
+            cum_m=jnp.concatenate([lp.cum_m_th.arr(), lp.cum_m_v.arr()]),
+            slave_line=lp.slave_line,
+            cum_s=jnp.concatenate([lp.cum_s_th.arr(), lp.cum_s_v.arr()]))
+
+    def step_normals(stream, k):
+        """The n_step standard normals of IMU step k (:mod:`tacmc.frames.normals`), by group;
+        a group the configuration does not use (a Markov bias of σ 0, the platform's output
+        noise under a strapdown master) is not drawn (zeros), and no group's draws depend on
+        whether another is drawn."""
+        z = []
+        for g, (n, used) in enumerate(step_groups):
+            if used:
+                z += normals.draw(stream, k, n, normals.domain(normals.STEP, g))
+            else:
+                z += [jnp.zeros(jnp.shape(stream))] * n
+        return z
+
+    def loop_step(real: Realisation, k: Const, c: Loop, slave_v_offset, z=None) -> Loop:
+        """One IMU interval on components: flexure, truth, both IMUs, master then slave INS,
+        delay line. ``z``: the interval's n_step standard normals (a sequence; drawn from
+        the realisation's stream at the step when None)."""
+        if z is None:
+            z = step_normals(real.stream, c.k)
+        theta1, theta_dot1 = flexure.advance(flex_disc, c.theta, c.theta_dot, z[0:6])
+        inc = imu_truth.advance(real.motion, k.inst, ec.flexure_lever_arm, c.node, c.k * h,
+                                h, c.theta, c.theta_dot, theta1, theta_dot1)
+        z_m, z_s = z[6:6 + n_imu], z[6 + n_imu:6 + 2 * n_imu]
         if is_platform:
+            z_p = jnp.stack(list(z[6 + 2 * n_imu:]), axis=-1)
             plat = platform.step(plat_disc, real.platform_errors, c.platform)
-            c_ind, v_ind = platform.output(plat_spec, plat, inc.end.c_m_n, inc.end.v_m, z_p)
+            c_ind, v_ind = platform.output(plat_spec, plat, inc.end.c_m_n.arr(),
+                                           inc.end.v_m.arr(), z_p)
             # no body-rate output: the rate stream is NaN so that any use of it shows
             master_imu, master_ins = c.master_imu, c.master_ins
-            cum = jnp.full(6, jnp.nan)
-            sample = jnp.concatenate([dcm_to_quat(c_ind), v_ind, cum[:3], cum[:3], cum[3:]])
+            nan3 = V3(*(jnp.full_like(x, jnp.nan) for x in c.cum_m_th))
+            cum_th, cum_v = nan3, nan3
+            sample = jnp.concatenate([dcm_to_quat(c_ind), v_ind, jnp.full(9, jnp.nan)])
             master_llh = inc.end.llh_m  # the platform model carries no position error
         else:
-            dth_m, dv_m, master_imu = sensors.measure(master_spec, real.master_errors,
-                                                      c.master_imu, inc.dtheta_m, inc.dv_m, h,
-                                                      z_m)
-            master_ins = strapdown.step(c.master_ins, dth_m, dv_m, h)
+            dth_m, dv_m, master_imu = sensors.corrupt(master_spec, k.master_errors,
+                                                      c.master_imu, inc.dtheta_m, inc.dv_m,
+                                                      h, z_m)
+            master_ins = strapdown.advance(c.master_ins, dth_m, dv_m, h)
             plat = c.platform
-            cum = c.cum_m + jnp.concatenate([dth_m, dv_m])
-            rate = (3.0 * dth_m - c.master_ins.dtheta_prev) / (2.0 * h)  # ω at t_k, O(h²)
-            # (its white-noise variance: RATE_NOISE_GAIN q/h for Δθ noise of variance q h)
-            sample = jnp.concatenate([master_ins.q, master_ins.v, cum[:3], rate, cum[3:]])
+            cum_th, cum_v = c.cum_m_th + dth_m, c.cum_m_v + dv_m
+            # ω at t_k, O(h²) (its white-noise variance: RATE_NOISE_GAIN q/h for Δθ noise of
+            # variance q h)
+            rate = (3.0 * dth_m - c.master_ins.dtheta_prev) / (2.0 * h)
+            sample = jnp.stack([*master_ins.q, *master_ins.v, *cum_th, *rate, *cum_v],
+                               axis=-1)
             master_llh = master_ins.llh
-        dth_s, dv_s, slave_imu = sensors.measure(slave_spec, real.slave_errors, c.slave_imu,
+        dth_s, dv_s, slave_imu = sensors.corrupt(slave_spec, k.slave_errors, c.slave_imu,
                                                  inc.dtheta_s, inc.dv_s, h, z_s)
-        slave_ins = strapdown.step(c.slave_ins, dth_s, dv_s, h)
+        slave_ins = strapdown.advance(c.slave_ins, dth_s, dv_s, h)
         if cfg.slave_position == "slaved":  # master position + nominal rigid lever arm
-            slave_ins = strapdown.slave_position(
-                slave_ins, lever_arm.slave_position(master_llh, inc.end.c_m_n, r0))
-        cum_s, slave_line = c.cum_s, c.slave_line
+            slave_ins = slave_ins._replace(llh=V3.of(lever_arm.slave_position(
+                master_llh.arr(), inc.end.c_m_n.arr(), r0)))
+        cum_s_th, cum_s_v, slave_line = c.cum_s_th, c.cum_s_v, c.slave_line
         if slave_delay_line:
-            cum_s = cum_s + jnp.concatenate([dth_s, dv_s])
-            slave_line = delay.push(slave_line, jnp.concatenate(
-                [slave_ins.v + c.slave_v_offset, cum_s]))
-        return Carry(c.k + 1, inc.end, flex1, master_imu, slave_imu, master_ins, slave_ins,
-                     plat, delay.push(c.line, sample), cum, c.prev_delayed_cum, slave_line,
-                     cum_s, c.slave_v_offset)
+            cum_s_th, cum_s_v = cum_s_th + dth_s, cum_s_v + dv_s
+            slave_line = delay.push(slave_line, jnp.stack(
+                [*(slave_ins.v + slave_v_offset), *cum_s_th, *cum_s_v], axis=-1))
+        return Loop(c.k + 1, inc.end, theta1, theta_dot1, master_imu, slave_imu, master_ins,
+                    slave_ins, plat, delay.push(c.line, sample), cum_th, cum_v, slave_line,
+                    cum_s_th, cum_s_v)
+
+    def imu_step(real: Realisation, c: Carry, z) -> Carry:
+        """One IMU interval on arrays (:func:`loop_step`), z the (n_step,) normals."""
+        lp = loop_step(real, constants(real), to_loop(c), V3.of(c.slave_v_offset),
+                       [z[i] for i in range(n_step)])
+        return from_loop(lp, c)
 
     def epoch(real: Realisation, c: Carry, j, slave_delay_s=0.0) -> tuple[Carry, EpochOutput]:
         """Advance from epoch j to j + 1 and return the output at epoch j + 1.
 
         ``slave_delay_s``: with a slave delay line, the ``slave_*_delayed`` outputs are read
         this late (s, ≥ 0, may be traced)."""
-        key = jax.random.fold_in(real.noise_key, j)
-        z = jax.random.normal(key, (m_steps, n_step))
-        jitter = jax.random.normal(jax.random.fold_in(key, 1), ())
+        # the epoch's own normals: the latency's jitter, the aided master's velocity noise
+        jitter, *n_aid = normals.draw(real.stream, jnp.asarray(j), 4,
+                                      normals.domain(normals.EPOCH, 0))
 
-        def body(cc, zz):
-            c1, acc, _ = cc
-            c2 = imu_step(real, c1, zz)
-            inc = jnp.concatenate([c2.slave_ins.dtheta_prev, c2.slave_ins.dv_prev])
-            return (c2, acc + inc, c1.slave_ins.dtheta_prev), None
+        k = constants(real)
+        offset = V3.of(c.slave_v_offset)
 
-        (c, slave_sum, prev_slave_dth), _ = jax.lax.scan(
-            body, (c, jnp.zeros(6), c.slave_ins.dtheta_prev), z)
+        def body(cc, _):
+            c1, acc_th, acc_v, _ = cc
+            c2 = loop_step(real, k, c1, offset)
+            return (c2, acc_th + c2.slave_ins.dtheta_prev, acc_v + c2.slave_ins.dv_prev,
+                    c1.slave_ins.dtheta_prev), None
+
+        zero = V3(*(jnp.zeros_like(x) for x in offset))
+        lp = to_loop(c)
+        (lp, sum_th, sum_v, prev_th), _ = jax.lax.scan(
+            body, (lp, zero, zero, lp.slave_ins.dtheta_prev), None, length=m_steps)
+        c = from_loop(lp, c)
+        slave_sum = jnp.concatenate([sum_th.arr(), sum_v.arr()])
+        prev_slave_dth = prev_th.arr()
         if aided:  # log/GNSS-aided master: velocity and position held at truth + noise
-            n_aid = jax.random.normal(jax.random.fold_in(key, 2), (3,))
             c = c._replace(master_ins=c.master_ins._replace(
-                v=c.node.v_m + aiding_noise * n_aid, llh=c.node.llh_m))
+                v=c.node.v_m + aiding_noise * jnp.stack(n_aid, axis=-1), llh=c.node.llh_m))
         d_s = delay.jittered_delay(delay_s, jitter_s, jitter)
         m = delay.read(c.line, d_s / h)
         st = imu_truth.slave_truth(c.node, real.mount, real.lever_arm, ec.flexure_lever_arm,
@@ -351,5 +450,5 @@ def build(cfg: ChainConfig, slave_delay_line: bool = False) -> Chain:
 
         return jax.lax.scan(block, c0, jnp.arange(n_epochs // every))
 
-    return Chain(cfg, h, m_steps, n_epochs, draw, init, epoch, run, imu_step)
+    return Chain(cfg, h, m_steps, n_epochs, draw, init, epoch, run, imu_step, step_normals)
 

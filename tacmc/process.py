@@ -94,6 +94,18 @@ def _usable(cache_dir: str | None) -> str | None:
     return cache_dir
 
 
+# XLA's CPU code generation as the chain's component-wise loop needs it (docs/speed.md,
+# "XLA options"): fusions with several outputs, so that a value read by several consumers is
+# computed once and stored instead of recomputed in each, and 512-bit vectors
+CPU_FLAGS = ("--xla_backend_extra_options=xla_cpu_use_multi_output_fusion",
+             "--xla_cpu_prefer_vector_width=512")
+
+
+def cpu_flags() -> tuple[str, ...]:
+    """The XLA CPU flags :func:`setup_process` adds (``TACMC_XLA_CPU_FLAGS=0``: none)."""
+    return () if _os.environ.get("TACMC_XLA_CPU_FLAGS", "").strip() == "0" else CPU_FLAGS
+
+
 def setup_process(host_devices: int | None = None, cache: bool = True) -> dict:
     """Prepare this process for tacmc's Monte Carlo runs; call before JAX computes anything.
 
@@ -105,6 +117,9 @@ def setup_process(host_devices: int | None = None, cache: bool = True) -> dict:
       they were before tacmc added to them, so every process derives its own count. XLA
       reads the flags when JAX first computes: if that has happened already, the split
       cannot apply and a warning says so.
+    * XLA's CPU options of :data:`CPU_FLAGS` (multi-output fusion, 512-bit vectors) are
+      added to ``XLA_FLAGS`` unless it sets them already; ``TACMC_XLA_CPU_FLAGS=0`` leaves
+      them out.
     * A persistent compilation cache per machine (``~/.cache/tacmc/jax/<host>-<cpu hash>``,
       thresholds 0 so small programs are cached too; a CPU cache is never shared between
       machines); ``TACMC_COMPILATION_CACHE=0`` turns it off, any other value is the
@@ -127,6 +142,9 @@ def setup_process(host_devices: int | None = None, cache: bool = True) -> dict:
     flags = base
     if host_devices > 1 and "xla_force_host_platform_device_count" not in base:
         flags = f"{base} --xla_force_host_platform_device_count={host_devices}".strip()
+    for flag in cpu_flags():
+        if flag.split("=")[0] not in base:
+            flags = f"{flags} {flag}".strip()
     _os.environ["XLA_FLAGS"] = flags
     cache_dir = _usable(_cache_dir()) if cache else None
     if cache_dir:

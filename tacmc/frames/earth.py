@@ -17,6 +17,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
+from tacmc.frames import vec
 from tacmc.frames.sincos import sincos
 
 A = 6378137.0  # semi-major axis (m)
@@ -155,10 +156,10 @@ def local_near(base: Local, lat_base, llh) -> Local:
     return Local(sl, cl, llh[2], w, A * (1.0 - E2) / w**3, A / w)
 
 
-def llh_rate_local(loc: Local, v_n) -> Array:
-    """:func:`llh_rate` (rad/s, rad/s, m/s) at ``loc`` for ground velocity v_n (ENU, m/s)."""
-    return jnp.stack([v_n[1] / (loc.rm + loc.h), v_n[0] / ((loc.rn + loc.h) * loc.cos_lat),
-                      v_n[2]])
+def llh_rate_local(loc: Local, v_n) -> vec.V3:
+    """:func:`llh_rate` (rad/s, rad/s, m/s) at ``loc`` for ground velocity v_n (ENU, m/s;
+    components, :class:`tacmc.frames.vec.V3`, or a (3,) array)."""
+    return vec.V3(v_n[1] / (loc.rm + loc.h), v_n[0] / ((loc.rn + loc.h) * loc.cos_lat), v_n[2])
 
 
 def gravity_local(loc: Local):
@@ -179,18 +180,28 @@ def gravity_local(loc: Local):
     return g_surf * poly, dg_dlat, dg_dh
 
 
-def frame_rates_local(loc: Local, v_n, v_dot, llh_dot):
+def frame_rates_local(loc: Local, v_n):
+    """Earth and transport rates in n (rad/s) for ground velocity v_n (ENU, m/s):
+    (ω_ie^n, ω_en^n) as :class:`tacmc.frames.vec.V3`."""
+    rn_h = loc.rn + loc.h
+    a = v_n[0] / rn_h
+    w_ie = vec.V3(jnp.zeros_like(loc.sin_lat), OMEGA_IE * loc.cos_lat, OMEGA_IE * loc.sin_lat)
+    return w_ie, vec.V3(-v_n[1] / (loc.rm + loc.h), a, a * (loc.sin_lat / loc.cos_lat))
+
+
+def frame_rates_and_derivatives_local(loc: Local, v_n, v_dot, llh_dot):
     """Earth and transport rates in n and their time derivatives (rad/s, rad/s²).
 
-    Returns (ω_ie^n, ω_en^n, ω̇_ie^n, ω̇_en^n) for ground velocity v_n, its rate v̇_n (ENU,
-    m/s, m/s²) and the position rate llh_dot = [laṫ, loṅ, ḣ] (the derivative follows the
-    point moving at llh_dot; chain rule through sin/cos lat and the radii).
+    Returns (ω_ie^n, ω_en^n, ω̇_ie^n, ω̇_en^n) as :class:`tacmc.frames.vec.V3` for ground
+    velocity v_n, its rate v̇_n (ENU, m/s, m/s²) and the position rate
+    llh_dot = [laṫ, loṅ, ḣ] (the derivative follows the point moving at llh_dot; chain rule
+    through sin/cos lat and the radii).
     """
     sl, cl = loc.sin_lat, loc.cos_lat
     lat_dot, h_dot = llh_dot[0], llh_dot[2]
     zero = jnp.zeros_like(sl)
-    w_ie = OMEGA_IE * jnp.stack([zero, cl, sl])
-    w_ie_dot = (OMEGA_IE * lat_dot) * jnp.stack([zero, -sl, cl])
+    w_ie = vec.V3(zero, OMEGA_IE * cl, OMEGA_IE * sl)
+    w_ie_dot = vec.V3(zero, -(OMEGA_IE * lat_dot) * sl, (OMEGA_IE * lat_dot) * cl)
     rm_h, rn_h = loc.rm + loc.h, loc.rn + loc.h
     tan = sl / cl
     # d/dt of R_N = A/w and R_M = A(1 − e²)/w³ through w = √(1 − e² sin² lat)
@@ -199,7 +210,7 @@ def frame_rates_local(loc: Local, v_n, v_dot, llh_dot):
     rn_h_dot = loc.rn * q + h_dot
     a = v_n[0] / rn_h
     a_dot = v_dot[0] / rn_h - v_n[0] * rn_h_dot / rn_h**2
-    w_en = jnp.stack([-v_n[1] / rm_h, a, a * tan])
-    w_en_dot = jnp.stack([-v_dot[1] / rm_h + v_n[1] * rm_h_dot / rm_h**2, a_dot,
-                          a_dot * tan + a * lat_dot / cl**2])
+    w_en = vec.V3(-v_n[1] / rm_h, a, a * tan)
+    w_en_dot = vec.V3(-v_dot[1] / rm_h + v_n[1] * rm_h_dot / rm_h**2, a_dot,
+                      a_dot * tan + a * lat_dot / cl**2)
     return w_ie, w_en, w_ie_dot, w_en_dot

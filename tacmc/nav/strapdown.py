@@ -37,15 +37,11 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from tacmc.frames import earth
+from tacmc.frames import earth, vec
 from tacmc.frames.rotation import (
     dcm_to_quat,
     euler_to_dcm,
-    quat_mul,
-    quat_normalize,
     quat_to_dcm,
-    rotvec_to_quat,
-    skew,
 )
 
 
@@ -77,25 +73,56 @@ def attitude(state: InsState) -> Array:
     return quat_to_dcm(state.q)
 
 
-def step(state: InsState, dtheta, dv, h) -> InsState:
-    """Advance by one IMU interval h (s) with increments Δθ (rad) and Δv (m/s)."""
-    v_mid = state.v + 0.5 * state.dvn_prev
-    llh_mid = state.llh + 0.5 * h * earth.llh_rate(state.llh, v_mid)
-    w_ie = earth.omega_ie_n(llh_mid)
-    w_en = earth.omega_en_n(llh_mid, v_mid)
+class Ins(NamedTuple):
+    """:class:`InsState` as components (:mod:`tacmc.frames.vec`), the form the IMU-rate loop
+    advances: each field a :class:`~tacmc.frames.vec.Q4` or :class:`~tacmc.frames.vec.V3`
+    of arrays (one realisation: scalars; a batch: (N,) arrays). Same units and frames."""
+
+    q: vec.Q4
+    v: vec.V3
+    llh: vec.V3
+    dtheta_prev: vec.V3
+    dv_prev: vec.V3
+    dvn_prev: vec.V3
+
+    @staticmethod
+    def of(state: InsState) -> Ins:
+        return Ins(vec.Q4.of(state.q), *(vec.V3.of(a) for a in state[1:]))
+
+    def state(self) -> InsState:
+        return InsState(*(f.arr() for f in self))
+
+
+def advance(s: Ins, dtheta: vec.V3, dv: vec.V3, h) -> Ins:
+    """Advance by one IMU interval h (s) with increments Δθ (rad) and Δv (m/s), body axes
+    (module docstring); the earth terms at the interval's midpoint from one sin/cos of
+    latitude (:func:`tacmc.frames.earth.local` at the start, :func:`~tacmc.frames.earth.
+    local_near` at the midpoint)."""
+    v_mid = s.v + 0.5 * s.dvn_prev
+    loc0 = earth.local(s.llh)
+    llh_mid = s.llh + (0.5 * h) * earth.llh_rate_local(loc0, v_mid)
+    loc = earth.local_near(loc0, s.llh.x, llh_mid)
+    w_ie, w_en = earth.frame_rates_local(loc, v_mid)
     w_in = w_ie + w_en
-    rot = jnp.cross(dtheta, dv)
-    dv_b = (dv + 0.5 * rot + jnp.cross(dtheta, rot) / 6.0
-            + (jnp.cross(state.dtheta_prev, dv) + jnp.cross(state.dv_prev, dtheta)) / 12.0)
-    phi = dtheta + jnp.cross(state.dtheta_prev, dtheta) / 12.0
-    c = quat_to_dcm(state.q)
-    dv_sf = (jnp.eye(3) - 0.5 * h * skew(w_in)) @ (c @ dv_b)
-    dvn = dv_sf + (earth.gravity_n(llh_mid) - jnp.cross(2.0 * w_ie + w_en, v_mid)) * h
-    v_new = state.v + dvn
-    llh_new = state.llh + h * earth.llh_rate(llh_mid, 0.5 * (state.v + v_new))
-    q_new = quat_normalize(quat_mul(quat_mul(rotvec_to_quat(-w_in * h), state.q),
-                                    rotvec_to_quat(phi)))
-    return InsState(q_new, v_new, llh_new, dtheta, dv, dvn)
+    rot = vec.cross(dtheta, dv)
+    dv_b = (dv + 0.5 * rot + vec.cross(dtheta, rot) / 6.0
+            + (vec.cross(s.dtheta_prev, dv) + vec.cross(s.dv_prev, dtheta)) / 12.0)
+    phi = dtheta + vec.cross(s.dtheta_prev, dtheta) / 12.0
+    dv_n = vec.mv(vec.q_to_dcm(s.q), dv_b)
+    dv_sf = dv_n - (0.5 * h) * vec.cross(w_in, dv_n)
+    g = earth.gravity_local(loc)[0]
+    cor = vec.cross(2.0 * w_ie + w_en, v_mid)
+    dvn = dv_sf + vec.V3(-cor.x * h, -cor.y * h, (-g - cor.z) * h)
+    v_new = s.v + dvn
+    llh_new = s.llh + h * earth.llh_rate_local(loc, 0.5 * (s.v + v_new))
+    q_new = vec.qnormalize(vec.qmul(vec.qmul(vec.rotvec_to_quat(-h * w_in), s.q),
+                                    vec.rotvec_to_quat(phi)))
+    return Ins(q_new, v_new, llh_new, dtheta, dv, dvn)
+
+
+def step(state: InsState, dtheta, dv, h) -> InsState:
+    """:func:`advance` on arrays: Δθ (3,) rad, Δv (3,) m/s over one interval of h s."""
+    return advance(Ins.of(state), vec.V3.of(dtheta), vec.V3.of(dv), h).state()
 
 
 class Trajectory(NamedTuple):

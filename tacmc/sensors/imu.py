@@ -51,6 +51,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from tacmc.frames import vec
+from tacmc.frames.vec import M3, V3
 from tacmc.units import ARCSEC, DEG_PER_H, DEG_PER_SQRT_H, MRAD, PPM, UG, UG_PER_SQRT_HZ, G
 
 __all__ = [
@@ -67,6 +69,9 @@ __all__ = [
     "draw_errors",
     "init_state",
     "measure",
+    "corrupt",
+    "Errors",
+    "State",
 ]
 
 
@@ -275,6 +280,17 @@ def n_normals() -> int:
     return 12
 
 
+def has_white(spec: ImuSpec) -> bool:
+    """Whether :func:`measure` reads its white-noise normals ([0:6]) for this grade."""
+    return bool(np.any(np.asarray(spec.gyro_arw) > 0) or np.any(np.asarray(spec.accel_vrw) > 0))
+
+
+def has_markov(spec: ImuSpec) -> bool:
+    """Whether :func:`measure` reads its Markov-drive normals ([6:12]) for this grade."""
+    return bool(np.any(np.asarray(spec.gyro_bias_instability) > 0)
+                or np.any(np.asarray(spec.accel_bias_instability) > 0))
+
+
 def n_error_normals() -> int:
     """Standard normals consumed by :func:`draw_errors` per realisation.
 
@@ -309,9 +325,13 @@ def _six(m) -> Array:
 
 def _matrix(sf, off) -> Array:
     """I + diag(sf) + off-diagonal terms ``off`` (order [xy, xz, yx, yz, zx, zy])."""
-    m = jnp.diag(sf)
-    m = m.at[_OFF_ROWS, _OFF_COLS].set(off)
-    return jnp.eye(3, dtype=jnp.float64) + m
+    # built entry by entry: no scatter in the program (XLA's CPU multi-output fusion cannot
+    # emit two fused scatters, openxla/xla#47367)
+    one = jnp.ones_like(sf[0])
+    e = {(i, i): one + sf[i] for i in range(3)}
+    e.update({(int(r), int(c)): off[k] for k, (r, c) in enumerate(zip(_OFF_ROWS, _OFF_COLS,
+                                                                      strict=True))})
+    return jnp.stack([jnp.stack([e[i, j] for j in range(3)]) for i in range(3)])
 
 
 def draw_errors(spec: ImuSpec, normals) -> ImuErrors:
@@ -373,8 +393,83 @@ def _quantise(x, residual, quantum):
     return out, jnp.where(on, total - out, 0.0)
 
 
+class Errors(NamedTuple):
+    """:class:`ImuErrors` as components (:mod:`tacmc.frames.vec`)."""
+
+    gyro_bias: V3
+    accel_bias: V3
+    gyro_matrix: M3
+    accel_matrix: M3
+
+    @staticmethod
+    def of(e: ImuErrors) -> Errors:
+        return Errors(V3.of(e.gyro_bias), V3.of(e.accel_bias), M3.of(e.gyro_matrix),
+                      M3.of(e.accel_matrix))
+
+
+class State(NamedTuple):
+    """:class:`ImuState` as components."""
+
+    gyro_markov: V3
+    accel_markov: V3
+    gyro_residual: V3
+    accel_residual: V3
+
+    @staticmethod
+    def of(s: ImuState) -> State:
+        return State(*(V3.of(a) for a in s))
+
+    def state(self) -> ImuState:
+        return ImuState(*(f.arr() for f in self))
+
+
+def _per_axis(f, *args: V3) -> V3:
+    """f applied to each axis's components of the arguments (f returns one array)."""
+    return V3(*(f(*xs) for xs in zip(*args, strict=True)))
+
+
+def _spec3(a) -> V3:
+    return V3.of(jnp.asarray(a, jnp.float64))
+
+
+def corrupt(spec: ImuSpec, errors: Errors, state: State, dtheta: V3, dv: V3, dt, normals):
+    """Corrupt one interval's ideal increments, on components; return
+    ``(dtheta_meas, dv_meas, new_state)`` (:class:`~tacmc.frames.vec.V3`, :class:`State`).
+
+    ``normals``: a sequence of ``n_normals()`` standard normals (arrays of the components'
+    shape) in the layout of :func:`n_normals`; the rest as :func:`measure`.
+    """
+    z = list(normals)
+    if len(z) != n_normals():
+        raise ValueError(f"corrupt: {n_normals()} normals expected, got {len(z)}")
+    sqrt_dt = jnp.sqrt(jnp.asarray(dt, jnp.float64))
+    arw, vrw = _spec3(spec.gyro_arw) * sqrt_dt, _spec3(spec.accel_vrw) * sqrt_dt
+    dth = (vec.mv(errors.gyro_matrix, dtheta) + (errors.gyro_bias + state.gyro_markov) * dt
+           + V3(arw.x * z[0], arw.y * z[1], arw.z * z[2]))
+    dvel = (vec.mv(errors.accel_matrix, dv) + (errors.accel_bias + state.accel_markov) * dt
+            + V3(vrw.x * z[3], vrw.y * z[4], vrw.z * z[5]))
+    qg = _per_axis(lambda x, r, q: _quantise(x, r, q), dth, state.gyro_residual,
+                   _spec3(spec.gyro_quantum))
+    qa = _per_axis(lambda x, r, q: _quantise(x, r, q), dvel, state.accel_residual,
+                   _spec3(spec.accel_quantum))
+    first = V3(*(x[0] for x in qg)), V3(*(x[0] for x in qa))
+    residual = V3(*(x[1] for x in qg)), V3(*(x[1] for x in qa))
+    new_state = State(
+        gyro_markov=_per_axis(lambda b, sg, tau, w: _markov_step(b, sg, tau, dt, w),
+                              state.gyro_markov, _spec3(spec.gyro_bias_instability),
+                              _spec3(spec.gyro_bi_tau), V3(*z[6:9])),
+        accel_markov=_per_axis(lambda b, sg, tau, w: _markov_step(b, sg, tau, dt, w),
+                               state.accel_markov, _spec3(spec.accel_bias_instability),
+                               _spec3(spec.accel_bi_tau), V3(*z[9:12])),
+        gyro_residual=residual[0],
+        accel_residual=residual[1],
+    )
+    return first[0], first[1], new_state
+
+
 def measure(spec: ImuSpec, errors: ImuErrors, state: ImuState, dtheta, dv, dt, normals):
-    """Corrupt one interval's ideal increments; return ``(dtheta_meas, dv_meas, new_state)``.
+    """Corrupt one interval's ideal increments; return ``(dtheta_meas, dv_meas, new_state)``
+    (:func:`corrupt` on arrays).
 
     Args:
       spec: the grade (noise densities, Markov σ/τ, quanta are read from it).
@@ -390,27 +485,8 @@ def measure(spec: ImuSpec, errors: ImuErrors, state: ImuState, dtheta, dv, dt, n
       quantised axes) and the state for the next interval.
     """
     z = _flat_normals(normals, n_normals(), "measure")
-    dt = jnp.asarray(dt, jnp.float64)
-    sqrt_dt = jnp.sqrt(dt)
-    dtheta = jnp.asarray(dtheta, jnp.float64)
-    dv = jnp.asarray(dv, jnp.float64)
-
-    dth = (errors.gyro_matrix @ dtheta
-           + (errors.gyro_bias + state.gyro_markov) * dt
-           + jnp.asarray(spec.gyro_arw, jnp.float64) * sqrt_dt * z[0:3])
-    dvel = (errors.accel_matrix @ dv
-            + (errors.accel_bias + state.accel_markov) * dt
-            + jnp.asarray(spec.accel_vrw, jnp.float64) * sqrt_dt * z[3:6])
-    dth_q, res_g = _quantise(dth, state.gyro_residual, spec.gyro_quantum)
-    dv_q, res_a = _quantise(dvel, state.accel_residual, spec.accel_quantum)
-
-    new_state = ImuState(
-        gyro_markov=_markov_step(state.gyro_markov, spec.gyro_bias_instability,
-                                 spec.gyro_bi_tau, dt, z[6:9]),
-        accel_markov=_markov_step(state.accel_markov, spec.accel_bias_instability,
-                                  spec.accel_bi_tau, dt, z[9:12]),
-        gyro_residual=res_g,
-        accel_residual=res_a,
-    )
-    return dth_q, dv_q, new_state
-
+    dth, dvel, new = corrupt(spec, Errors.of(errors), State.of(state),
+                             V3.of(jnp.asarray(dtheta, jnp.float64)),
+                             V3.of(jnp.asarray(dv, jnp.float64)), dt,
+                             [z[i] for i in range(n_normals())])
+    return dth.arr(), dvel.arr(), new.state()

@@ -213,6 +213,20 @@ def step(disc: FlexureDiscrete, state: FlexureState, normals: Array) -> FlexureS
     return FlexureState(theta=new[..., 0], theta_dot=new[..., 1])
 
 
+def advance(disc: FlexureDiscrete, theta, theta_dot, normals):
+    """:func:`step` on components: θ, θ̇ as :class:`tacmc.frames.vec.V3` (rad, rad/s, slave
+    axes), ``normals`` a sequence of 6 standard normals, axis i's pair at 2i, 2i + 1.
+    Returns (θ, θ̇) after the step."""
+    th, thd = [], []
+    for i in range(3):
+        x0, x1 = theta[i], theta_dot[i]
+        n0, n1 = normals[2 * i], normals[2 * i + 1]
+        p, c = disc.phi[i], disc.chol_q[i]
+        th.append((p[0, 0] * x0 + p[0, 1] * x1) + (c[0, 0] * n0 + c[0, 1] * n1))
+        thd.append((p[1, 0] * x0 + p[1, 1] * x1) + (c[1, 0] * n0 + c[1, 1] * n1))
+    return type(theta)(*th), type(theta)(*thd)
+
+
 def autocorrelation(params: FlexureParams, lag) -> Array:
     """R(lag) = E[θ(t) θ(t+lag)] = σ² (1 + β|lag|) e^(−β|lag|) (rad²), (3,); lag in s."""
     sigma = jnp.asarray(params.sigma, dtype=jnp.float64)

@@ -19,22 +19,28 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import Array
 
-from tacmc.frames import earth
+from tacmc.frames import earth, vec
 
 
-def offset(r0, theta_m) -> Array:
-    """r = r₀ + θ^m × r₀ (m), lever arm with flexure-induced displacement."""
-    return r0 + jnp.cross(theta_m, r0)
+def _cross(a, b):
+    """a × b of two (3,) arrays or of two :class:`tacmc.frames.vec.V3`."""
+    return vec.cross(a, b) if isinstance(a, vec.V3) else jnp.cross(a, b)
 
 
-def offset_rate(r0, theta_dot_m) -> Array:
+def offset(r0, theta_m):
+    """r = r₀ + θ^m × r₀ (m), lever arm with flexure-induced displacement (arrays or
+    components, both arguments alike)."""
+    return r0 + _cross(theta_m, r0)
+
+
+def offset_rate(r0, theta_dot_m):
     """ṙ = θ̇^m × r₀ (m/s)."""
-    return jnp.cross(theta_dot_m, r0)
+    return _cross(theta_dot_m, r0)
 
 
-def acceleration(w, w_dot, r, r_dot) -> Array:
+def acceleration(w, w_dot, r, r_dot):
     """Lever-arm specific-force terms ω̇×r + ω×(ω×r) + 2ω×ṙ (m/s², master axes), all but r̈."""
-    return jnp.cross(w_dot, r) + jnp.cross(w, jnp.cross(w, r)) + 2.0 * jnp.cross(w, r_dot)
+    return _cross(w_dot, r) + _cross(w, _cross(w, r)) + 2.0 * _cross(w, r_dot)
 
 
 def gravitation_e(llh) -> Array:
@@ -71,21 +77,19 @@ def gravitation_gradient_n(llh) -> Array:
     neglected second-order term is ~3e-10 m/s² for a 20 m lever arm.
     """
     loc = earth.local(llh)
-    return gravitation_gradient_local(loc, *earth.gravity_local(loc))
+    return gravitation_gradient_local(loc, *earth.gravity_local(loc)).arr()
 
 
-def gravitation_gradient_local(loc: earth.Local, g, dg_dlat, dg_dh) -> Array:
+def gravitation_gradient_local(loc: earth.Local, g, dg_dlat, dg_dh) -> vec.M3:
     """:func:`gravitation_gradient_n` (s⁻²) from ``earth.local`` and
     ``earth.gravity_local`` (γ m/s², ∂γ/∂lat m/s²/rad, ∂γ/∂h s⁻²) at the same position;
     [Ω^n×]² written out for Ω^n = Ω_ie [0, cos lat, sin lat]."""
     rm_h, rn_h = loc.rm + loc.h, loc.rn + loc.h
     y, z = earth.OMEGA_IE * loc.cos_lat, earth.OMEGA_IE * loc.sin_lat
     o = jnp.zeros_like(g)
-    return jnp.stack([
-        jnp.stack([-g / rn_h - (z * z + y * y), o, o]),
-        jnp.stack([o, -g / rm_h - z * z, y * z]),
-        jnp.stack([o, -dg_dlat / rm_h + y * z, -dg_dh - y * y]),
-    ])
+    return vec.M3(-g / rn_h - (z * z + y * y), o, o,
+                  o, -g / rm_h - z * z, y * z,
+                  o, -dg_dlat / rm_h + y * z, -dg_dh - y * y)
 
 
 def gravitation_difference_m(llh_m, llh_s, c_m_n) -> Array:

@@ -31,7 +31,8 @@ import jax.numpy as jnp
 from jax import Array
 
 from tacmc.frames.rotation import euler_to_dcm
-from tacmc.frames.sincos import sincos
+from tacmc.frames.sincos import polynomial_sincos
+from tacmc.frames.vec import V3
 
 
 class MotionParams(NamedTuple):
@@ -90,15 +91,35 @@ def attitude_velocity(p: MotionParams, t):
 
 
 class MotionState(NamedTuple):
-    """The ship's closed-form kinematics at one instant (rad, rad/s, rad/s², m/s, m/s²)."""
+    """The ship's closed-form kinematics at one instant (rad, rad/s, rad/s², m/s, m/s²), as
+    components (:class:`tacmc.frames.vec.V3`)."""
 
-    euler: Array  # (3,) [pitch, roll, yaw] of m relative to ENU, rad
-    euler_dot: Array  # (3,) rad/s
-    euler_ddot: Array  # (3,) rad/s²
-    v: Array  # (3,) ground velocity v^n, ENU, m/s
-    v_dot: Array  # (3,) dv^n/dt, m/s² (ENU components; not the inertial acceleration)
-    sin_euler: Array  # (3,) sin of ``euler``
-    cos_euler: Array  # (3,) cos of ``euler``
+    euler: V3  # [pitch, roll, yaw] of m relative to ENU, rad
+    euler_dot: V3  # rad/s
+    euler_ddot: V3  # rad/s²
+    v: V3  # ground velocity v^n, ENU, m/s
+    v_dot: V3  # dv^n/dt, m/s² (ENU components; not the inertial acceleration)
+    sin_euler: V3  # sin of ``euler``
+    cos_euler: V3  # cos of ``euler``
+
+
+def _sway_axis(amp, freq, phase, t):
+    """One axis's Σ a sin(ωt + ψ), Σ aω cos, −Σ aω² sin over its K harmonics ((K,) arrays,
+    or scalars under ``vmap``): written out term by term for K ≤ 16, so that batched each
+    term is one array over realisations; a reduction over the last axis above that."""
+    w = 2.0 * jnp.pi * freq
+    k = amp.shape[-1]
+    if k <= 16:
+        acc = None
+        for j in range(k):
+            sn, cs = polynomial_sincos(w[..., j] * t + phase[..., j])
+            a, wj = amp[..., j], w[..., j]
+            term = (a * sn, (a * wj) * cs, -(a * (wj * wj)) * sn)
+            acc = term if acc is None else tuple(x + y for x, y in zip(acc, term, strict=True))
+        return acc
+    sn, cs = polynomial_sincos(w * t + phase)
+    return (jnp.sum(amp * sn, axis=-1), jnp.sum(amp * w * cs, axis=-1),
+            -jnp.sum(amp * (w * w) * sn, axis=-1))
 
 
 def state(p: MotionParams, t) -> MotionState:
@@ -106,38 +127,29 @@ def state(p: MotionParams, t) -> MotionState:
 
     Same formulas as :func:`euler` and :func:`velocity`, derivatives analytic: each sway
     harmonic's sin and cos, the turn's sin/cos(2πs), the heave's, then those of the Euler
-    angles and of the course, once each (:func:`tacmc.frames.sincos.sincos`, two calls). The
-    turn's rate Δψ/T (1 − cos 2πs) and acceleration 2πΔψ/T² sin 2πs are zero outside the
-    turn (s clipped to [0, 1]).
+    angles and of the course, once each (the vectorisable
+    :func:`tacmc.frames.sincos.polynomial_sincos`). The turn's rate Δψ/T (1 − cos 2πs) and
+    acceleration 2πΔψ/T² sin 2πs are zero outside the turn (s clipped to [0, 1]).
     """
-    w = 2.0 * jnp.pi * p.sway_freq
-    arg = w * t + p.sway_phase
-    nk = arg.size
+    sway = [_sway_axis(p.sway_amp[..., i, :], p.sway_freq[..., i, :], p.sway_phase[..., i, :],
+                       t) for i in range(3)]
     u = (t - p.turn_start) / p.turn_duration
     st = jnp.clip(u, 0.0, 1.0)
     in_turn = (u > 0.0) & (u < 1.0)
     wh = 2.0 * jnp.pi * p.heave_freq
-    # stage 1: sway harmonics, the turn's 2πs and the heave phase, one sin/cos each
-    sn, cs = sincos(jnp.concatenate([arg.reshape(-1), jnp.stack([2.0 * jnp.pi * st,
-                                                                 wh * t + p.heave_phase])]))
-    s, c = sn[:nk].reshape(arg.shape), cs[:nk].reshape(arg.shape)
-    s_t, c_t, s_h, c_h = sn[nk], cs[nk], sn[nk + 1], cs[nk + 1]
-    sway_v = jnp.sum(p.sway_amp * s, axis=1)
-    sway_d = jnp.sum(p.sway_amp * w * c, axis=1)
-    sway_dd = -jnp.sum(p.sway_amp * (w * w) * s, axis=1)
+    s_t, c_t = polynomial_sincos(2.0 * jnp.pi * st)
+    s_h, c_h = polynomial_sincos(wh * t + p.heave_phase)
     # course: raised-cosine turn
     psi = p.course0 + p.turn_angle * (st - s_t / (2.0 * jnp.pi))
     rate = p.turn_angle / p.turn_duration
     psi_d = jnp.where(in_turn, rate * (1.0 - c_t), 0.0)
     psi_dd = jnp.where(in_turn, rate * (2.0 * jnp.pi / p.turn_duration) * s_t, 0.0)
-    zero = 0.0 * t
-    e = sway_v + jnp.stack([zero, zero, psi])
-    e_d = sway_d + jnp.stack([zero, zero, psi_d])
-    e_dd = sway_dd + jnp.stack([zero, zero, psi_dd])
-    # stage 2: Euler angles and course
-    sn2, cs2 = sincos(jnp.concatenate([e, psi[None]]))
-    s_c, c_c = sn2[3], cs2[3]
-    v = jnp.stack([-p.speed * s_c, p.speed * c_c, p.heave_amp * wh * c_h])
-    v_d = jnp.stack([-p.speed * c_c * psi_d, -p.speed * s_c * psi_d,
-                     -p.heave_amp * (wh * wh) * s_h])
-    return MotionState(e, e_d, e_dd, v, v_d, sn2[:3], cs2[:3])
+    e = V3(sway[0][0], sway[1][0], sway[2][0] + psi)
+    e_d = V3(sway[0][1], sway[1][1], sway[2][1] + psi_d)
+    e_dd = V3(sway[0][2], sway[1][2], sway[2][2] + psi_dd)
+    sc = [polynomial_sincos(a) for a in (*e, psi)]
+    s_c, c_c = sc[3]
+    v = V3(-p.speed * s_c, p.speed * c_c, p.heave_amp * wh * c_h)
+    v_d = V3(-p.speed * c_c * psi_d, -p.speed * s_c * psi_d, -p.heave_amp * (wh * wh) * s_h)
+    return MotionState(e, e_d, e_dd, v, v_d, V3(*(x[0] for x in sc[:3])),
+                       V3(*(x[1] for x in sc[:3])))

@@ -216,9 +216,11 @@ def test_earth_local_terms_and_their_derivatives_against_ad():
             for a, b in zip(near, direct, strict=True):
                 assert abs(float(a - b)) <= 4e-16 * max(abs(float(b)), 1.0), (d_lat, a, b)
         (w_ie, w_en), (d_ie, d_en) = jax.jvp(rates, (0.0,), (1.0,))
-        out = earth.frame_rates_local(loc, v, v_dot, llh_dot)
+        out = earth.frame_rates_and_derivatives_local(loc, v, v_dot, llh_dot)
         for a, b in zip(out, (w_ie, w_en, d_ie, d_en), strict=True):
             assert _rel(a, b) < 1e-12
+        for a, b in zip(earth.frame_rates_local(loc, v), (w_ie, w_en), strict=True):
+            assert _rel(a, b) < 1e-15
 
 
 def _ulps(a, ref):
