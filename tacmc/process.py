@@ -94,11 +94,9 @@ def _usable(cache_dir: str | None) -> str | None:
     return cache_dir
 
 
-# XLA's CPU code generation as the chain's component-wise loop needs it (docs/speed.md,
-# "XLA options"): fusions with several outputs, so that a value read by several consumers is
-# computed once and stored instead of recomputed in each, and 512-bit vectors
-CPU_FLAGS = ("--xla_backend_extra_options=xla_cpu_use_multi_output_fusion",
-             "--xla_cpu_prefer_vector_width=512")
+# XLA's CPU code generation as the chain's component-wise loop needs it: 512-bit vectors
+# (AVX-512 where the CPU has it), which halve the IMU step's time (docs/speed.md)
+CPU_FLAGS = ("--xla_cpu_prefer_vector_width=512",)
 
 
 def cpu_flags() -> tuple[str, ...]:
@@ -117,9 +115,8 @@ def setup_process(host_devices: int | None = None, cache: bool = True) -> dict:
       they were before tacmc added to them, so every process derives its own count. XLA
       reads the flags when JAX first computes: if that has happened already, the split
       cannot apply and a warning says so.
-    * XLA's CPU options of :data:`CPU_FLAGS` (multi-output fusion, 512-bit vectors) are
-      added to ``XLA_FLAGS`` unless it sets them already; ``TACMC_XLA_CPU_FLAGS=0`` leaves
-      them out.
+    * XLA's CPU options of :data:`CPU_FLAGS` (512-bit vectors) are added to ``XLA_FLAGS``
+      unless it sets them already; ``TACMC_XLA_CPU_FLAGS=0`` leaves them out.
     * A persistent compilation cache per machine (``~/.cache/tacmc/jax/<host>-<cpu hash>``,
       thresholds 0 so small programs are cached too; a CPU cache is never shared between
       machines); ``TACMC_COMPILATION_CACHE=0`` turns it off, any other value is the

@@ -86,3 +86,19 @@ def _sincos_jvp(primals, tangents):
     (x,), (dx,) = primals, tangents
     s, c = sincos(x)
     return (s, c), (c * dx, -s * dx)
+
+
+@jax.custom_jvp
+def sincos_inline(x):
+    """(sin x, cos x) of an array x (rad) by :func:`polynomial_sincos`, computed where it is
+    used (no loop: the component-wise IMU step calls it per scalar), with the derivative
+    rule of :func:`sincos` so that JAX differentiates the pair, not its polynomials and
+    quadrant selects."""
+    return polynomial_sincos(x)
+
+
+@sincos_inline.defjvp
+def _sincos_inline_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    s, c = sincos_inline(x)
+    return (s, c), (c * dx, -s * dx)

@@ -27,7 +27,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
-from tacmc.frames.sincos import polynomial_sincos
+from tacmc.frames.sincos import sincos_inline
 
 
 class V3(NamedTuple):
@@ -177,7 +177,7 @@ def exp_so3(phi: V3) -> M3:
     small = t2 < 1e-8
     t2s = jnp.where(small, 1.0, t2)
     t = jnp.sqrt(t2s)
-    s, c = polynomial_sincos(t)
+    s, c = sincos_inline(t)
     a = jnp.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, s / t)
     b = jnp.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, (1.0 - c) / t2s)
     k = skew(phi)
@@ -190,7 +190,7 @@ def right_jacobian(phi: V3) -> M3:
     small = t2 < 1e-6
     t2s = jnp.where(small, 1.0, t2)
     t = jnp.sqrt(t2s)
-    s, c = polynomial_sincos(t)
+    s, c = sincos_inline(t)
     a = jnp.where(small, 0.5 - t2 / 24.0, (1.0 - c) / t2s)
     b = jnp.where(small, 1.0 / 6.0 - t2 / 120.0, (t - s) / (t2s * t))
     k = skew(phi)
@@ -225,7 +225,7 @@ def rotvec_to_quat(phi: V3) -> Q4:
     t2 = dot(phi, phi)
     small = t2 < 1e-8
     t = jnp.sqrt(jnp.where(small, 1.0, t2))
-    s, c = polynomial_sincos(0.5 * t)
+    s, c = sincos_inline(0.5 * t)
     half_sinc = jnp.where(small, 0.5 - t2 / 48.0, s / t)
     w = jnp.where(small, 1.0 - t2 / 8.0 + t2 * t2 / 384.0, c)
     return Q4(w, half_sinc * phi.x, half_sinc * phi.y, half_sinc * phi.z)

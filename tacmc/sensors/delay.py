@@ -40,7 +40,6 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -88,11 +87,7 @@ def push(line: DelayLine, sample) -> DelayLine:
     """Append ``sample`` (d,) as the newest entry (overwrites the oldest)."""
     cap = line.buffer.shape[0]
     head = (line.head + 1) % cap
-    # a dynamic-update-slice, not a scatter, also when batched (the head is every
-    # realisation's own): XLA's CPU multi-output fusion cannot emit fused scatters
-    # (openxla/xla#47367)
-    buffer = jax.lax.dynamic_update_slice_in_dim(
-        line.buffer, jnp.asarray(sample, dtype=line.buffer.dtype)[None], head, axis=0)
+    buffer = line.buffer.at[head].set(jnp.asarray(sample, dtype=line.buffer.dtype))
     return DelayLine(buffer=buffer, head=head.astype(jnp.int32))
 
 

@@ -325,8 +325,7 @@ def _six(m) -> Array:
 
 def _matrix(sf, off) -> Array:
     """I + diag(sf) + off-diagonal terms ``off`` (order [xy, xz, yx, yz, zx, zy])."""
-    # built entry by entry: no scatter in the program (XLA's CPU multi-output fusion cannot
-    # emit two fused scatters, openxla/xla#47367)
+    # built entry by entry (a stack, not a scatter into an identity)
     one = jnp.ones_like(sf[0])
     e = {(i, i): one + sf[i] for i in range(3)}
     e.update({(int(r), int(c)): off[k] for k, (r, c) in enumerate(zip(_OFF_ROWS, _OFF_COLS,

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from tacmc.frames.rotation import euler_to_dcm
-from tacmc.frames.sincos import polynomial_sincos
+from tacmc.frames.sincos import sincos_inline
 from tacmc.frames.vec import V3
 
 
@@ -112,12 +112,12 @@ def _sway_axis(amp, freq, phase, t):
     if k <= 16:
         acc = None
         for j in range(k):
-            sn, cs = polynomial_sincos(w[..., j] * t + phase[..., j])
+            sn, cs = sincos_inline(w[..., j] * t + phase[..., j])
             a, wj = amp[..., j], w[..., j]
             term = (a * sn, (a * wj) * cs, -(a * (wj * wj)) * sn)
             acc = term if acc is None else tuple(x + y for x, y in zip(acc, term, strict=True))
         return acc
-    sn, cs = polynomial_sincos(w * t + phase)
+    sn, cs = sincos_inline(w * t + phase)
     return (jnp.sum(amp * sn, axis=-1), jnp.sum(amp * w * cs, axis=-1),
             -jnp.sum(amp * (w * w) * sn, axis=-1))
 
@@ -128,7 +128,7 @@ def state(p: MotionParams, t) -> MotionState:
     Same formulas as :func:`euler` and :func:`velocity`, derivatives analytic: each sway
     harmonic's sin and cos, the turn's sin/cos(2πs), the heave's, then those of the Euler
     angles and of the course, once each (the vectorisable
-    :func:`tacmc.frames.sincos.polynomial_sincos`). The turn's rate Δψ/T (1 − cos 2πs) and
+    :func:`tacmc.frames.sincos.sincos_inline`). The turn's rate Δψ/T (1 − cos 2πs) and
     acceleration 2πΔψ/T² sin 2πs are zero outside the turn (s clipped to [0, 1]).
     """
     sway = [_sway_axis(p.sway_amp[..., i, :], p.sway_freq[..., i, :], p.sway_phase[..., i, :],
@@ -137,8 +137,8 @@ def state(p: MotionParams, t) -> MotionState:
     st = jnp.clip(u, 0.0, 1.0)
     in_turn = (u > 0.0) & (u < 1.0)
     wh = 2.0 * jnp.pi * p.heave_freq
-    s_t, c_t = polynomial_sincos(2.0 * jnp.pi * st)
-    s_h, c_h = polynomial_sincos(wh * t + p.heave_phase)
+    s_t, c_t = sincos_inline(2.0 * jnp.pi * st)
+    s_h, c_h = sincos_inline(wh * t + p.heave_phase)
     # course: raised-cosine turn
     psi = p.course0 + p.turn_angle * (st - s_t / (2.0 * jnp.pi))
     rate = p.turn_angle / p.turn_duration
@@ -147,7 +147,7 @@ def state(p: MotionParams, t) -> MotionState:
     e = V3(sway[0][0], sway[1][0], sway[2][0] + psi)
     e_d = V3(sway[0][1], sway[1][1], sway[2][1] + psi_d)
     e_dd = V3(sway[0][2], sway[1][2], sway[2][2] + psi_dd)
-    sc = [polynomial_sincos(a) for a in (*e, psi)]
+    sc = [sincos_inline(a) for a in (*e, psi)]
     s_c, c_c = sc[3]
     v = V3(-p.speed * s_c, p.speed * c_c, p.heave_amp * wh * c_h)
     v_d = V3(-p.speed * c_c * psi_d, -p.speed * s_c * psi_d, -p.heave_amp * (wh * wh) * s_h)
