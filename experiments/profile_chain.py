@@ -65,8 +65,8 @@ def main(argv=None):
         r.motion, r.mount, r0, True, t + c, llh + c, z, z + c, z))
     bench("truth interval (2 nodes, Simpson)", lambda r, c0_, t, c: imu_truth.interval(
         r.motion, r.mount, r0, True, c0_.node, t + c, 0.01, z, z, z, z).dv_s)
-    bench("30 standard normals (threefry)", lambda r, c0_, t, c: jax.random.normal(
-        jax.random.fold_in(r.noise_key, (t * 100).astype(int)), (30,)) + c)
+    bench("the step's normals (counter)", lambda r, c0_, t, c: jnp.stack(ch.step_normals(
+        r.stream, (t * 100).astype(jnp.int64))) + c)
     bench("IMU error model (one IMU)", lambda r, c0_, t, c: sensors.measure(
         spec, r.slave_errors, c0_.slave_imu, z + c, z + c, 0.01, jnp.zeros(12) + c)[0])
     bench("strapdown step (one INS)", lambda r, c0_, t, c: strapdown.step(
