@@ -21,6 +21,7 @@ chunking of the time axis.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -152,6 +153,122 @@ class Chain(NamedTuple):
     step_normals: Callable
 
 
+class ImuLoop(NamedTuple):
+    """What one IMU interval of the chain reads of its configuration (built once by
+    :func:`build`; arrays are the configuration's numbers, the rest shapes the program)."""
+
+    h: float  # s, IMU interval
+    flex_disc: flexure.FlexureDiscrete  # the flexure's exact step over h
+    flexure_lever_arm: bool  # the lever arm moves with the flexure
+    master_spec: sensors.ImuSpec
+    slave_spec: sensors.ImuSpec
+    plat_spec: object  # platform.PlatformSpec of the grade (a platform master)
+    plat_disc: object  # its discretisation over h
+    is_platform: bool  # the master is a platform INS (no body-rate output)
+    slaved: bool  # the slave's position is slaved to the master's + the surveyed arm
+    r0: Array  # (3,) m, master axes: the surveyed lever arm
+    slave_delay_line: bool  # the slave's stream is pushed for a late read (latency state)
+    # the step's normals by group, (count, drawn): flexure | master IMU white, Markov |
+    # slave IMU white, Markov | platform output (layout of tacmc.sensors.imu.n_normals)
+    step_groups: tuple
+
+
+class Const(NamedTuple):
+    """One realisation's constants as the IMU-rate loop reads them (components)."""
+
+    inst: imu_truth.Installation
+    master_errors: sensors.Errors
+    slave_errors: sensors.Errors
+
+def constants(real: Realisation) -> Const:
+    return Const(imu_truth.installation(real.mount, real.lever_arm),
+                 sensors.Errors.of(real.master_errors), sensors.Errors.of(real.slave_errors))
+
+def to_loop(c: Carry) -> Loop:
+    return Loop(c.k, imu_truth.Node.of(c.node), V3.of(c.flex.theta),
+                V3.of(c.flex.theta_dot), sensors.State.of(c.master_imu),
+                sensors.State.of(c.slave_imu), strapdown.Ins.of(c.master_ins),
+                strapdown.Ins.of(c.slave_ins), c.platform, c.line,
+                V3.of(c.cum_m[:3]), V3.of(c.cum_m[3:]), c.slave_line, V3.of(c.cum_s[:3]),
+                V3.of(c.cum_s[3:]))
+
+def from_loop(lp: Loop, c: Carry) -> Carry:
+    return c._replace(
+        k=lp.k, node=lp.node.kinematics(),
+        flex=flexure.FlexureState(lp.theta.arr(), lp.theta_dot.arr()),
+        master_imu=lp.master_imu.state(), slave_imu=lp.slave_imu.state(),
+        master_ins=lp.master_ins.state(), slave_ins=lp.slave_ins.state(),
+        platform=lp.platform, line=lp.line,
+        cum_m=jnp.concatenate([lp.cum_m_th.arr(), lp.cum_m_v.arr()]),
+        slave_line=lp.slave_line,
+        cum_s=jnp.concatenate([lp.cum_s_th.arr(), lp.cum_s_v.arr()]))
+
+def step_normals(lm: ImuLoop, stream, k):
+    """The n_step standard normals of IMU step k (:mod:`tacmc.frames.normals`), by group;
+    a group the configuration does not use (a Markov bias of σ 0, the platform's output
+    noise under a strapdown master) is not drawn (zeros), and no group's draws depend on
+    whether another is drawn."""
+    z = []
+    for g, (n, used) in enumerate(lm.step_groups):
+        if used:
+            z += normals.draw(stream, k, n, normals.domain(normals.STEP, g))
+        else:
+            z += [jnp.zeros(jnp.shape(stream))] * n
+    return z
+
+
+def loop_step(lm: ImuLoop, real: Realisation, k: Const, c: Loop, slave_v_offset,
+              z=None) -> Loop:
+    """One IMU interval on components: flexure, truth, both IMUs, master then slave INS,
+    delay line. ``z``: the interval's n_step standard normals (a sequence; drawn from
+    the realisation's stream at the step when None)."""
+    if z is None:
+        z = step_normals(lm, real.stream, c.k)
+    theta1, theta_dot1 = flexure.advance(lm.flex_disc, c.theta, c.theta_dot, z[0:6])
+    inc = imu_truth.advance(real.motion, k.inst, lm.flexure_lever_arm, c.node,
+                            c.k * lm.h, lm.h, c.theta, c.theta_dot, theta1, theta_dot1)
+    n_imu = sensors.n_normals()
+    z_m, z_s = z[6:6 + n_imu], z[6 + n_imu:6 + 2 * n_imu]
+    if lm.is_platform:
+        z_p = jnp.stack(list(z[6 + 2 * n_imu:]), axis=-1)
+        plat = platform.step(lm.plat_disc, real.platform_errors, c.platform)
+        c_ind, v_ind = platform.output(lm.plat_spec, plat, inc.end.c_m_n.arr(),
+                                       inc.end.v_m.arr(), z_p)
+        # no body-rate output: the rate stream is NaN so that any use of it shows
+        master_imu, master_ins = c.master_imu, c.master_ins
+        nan3 = V3(*(jnp.full_like(x, jnp.nan) for x in c.cum_m_th))
+        cum_th, cum_v = nan3, nan3
+        sample = jnp.concatenate([dcm_to_quat(c_ind), v_ind, jnp.full(9, jnp.nan)])
+        master_llh = inc.end.llh_m  # the platform model carries no position error
+    else:
+        dth_m, dv_m, master_imu = sensors.corrupt(lm.master_spec, k.master_errors,
+                                                  c.master_imu, inc.dtheta_m, inc.dv_m,
+                                                  lm.h, z_m)
+        master_ins = strapdown.advance(c.master_ins, dth_m, dv_m, lm.h)
+        plat = c.platform
+        cum_th, cum_v = c.cum_m_th + dth_m, c.cum_m_v + dv_m
+        # ω at t_k, O(h²) (its white-noise variance: RATE_NOISE_GAIN q/h for Δθ noise of
+        # variance q h)
+        rate = (3.0 * dth_m - c.master_ins.dtheta_prev) / (2.0 * lm.h)
+        sample = jnp.stack([*master_ins.q, *master_ins.v, *cum_th, *rate, *cum_v],
+                           axis=-1)
+        master_llh = master_ins.llh
+    dth_s, dv_s, slave_imu = sensors.corrupt(lm.slave_spec, k.slave_errors, c.slave_imu,
+                                             inc.dtheta_s, inc.dv_s, lm.h, z_s)
+    slave_ins = strapdown.advance(c.slave_ins, dth_s, dv_s, lm.h)
+    if lm.slaved:  # master position + nominal rigid lever arm
+        slave_ins = slave_ins._replace(llh=V3.of(lever_arm.slave_position(
+            master_llh.arr(), inc.end.c_m_n.arr(), lm.r0)))
+    cum_s_th, cum_s_v, slave_line = c.cum_s_th, c.cum_s_v, c.slave_line
+    if lm.slave_delay_line:
+        cum_s_th, cum_s_v = cum_s_th + dth_s, cum_s_v + dv_s
+        slave_line = delay.push(slave_line, jnp.stack(
+            [*(slave_ins.v + slave_v_offset), *cum_s_th, *cum_s_v], axis=-1))
+    return Loop(c.k + 1, inc.end, theta1, theta_dot1, master_imu, slave_imu, master_ins,
+                slave_ins, plat, delay.push(c.line, sample), cum_th, cum_v, slave_line,
+                cum_s_th, cum_s_v)
+
+
 def _vec(x, unit=1.0):
     return jnp.asarray(x, dtype=jnp.float64) * unit
 
@@ -182,13 +299,14 @@ def build(cfg: ChainConfig, slave_delay_line: bool = False) -> Chain:
     n_plat = platform.n_output_normals()
     # per IMU step: flexure (6) | master IMU | slave IMU | platform output
     n_step = 6 + 2 * n_imu + n_plat
-    # the step's normals by group, (count, drawn): flexure | master IMU white, Markov |
-    # slave IMU white, Markov | platform output (layout of tacmc.sensors.imu.n_normals)
     step_groups = ((6, True),
                    (6, sensors.has_white(master_spec)), (6, sensors.has_markov(master_spec)),
                    (6, sensors.has_white(slave_spec)), (6, sensors.has_markov(slave_spec)),
                    (n_plat, is_platform))
     assert sum(n for n, _ in step_groups) == n_step
+    lm = ImuLoop(h, flex_disc, ec.flexure_lever_arm, master_spec, slave_spec, plat_spec,
+                 plat_disc, is_platform, cfg.slave_position == "slaved", r0, slave_delay_line,
+                 step_groups)
 
     # The configuration's numbers as arrays made here, before any tracing: a traced function
     # that reads them gets them as constants of its jaxpr, which tacmc.mc.programs passes to the
@@ -280,101 +398,9 @@ def build(cfg: ChainConfig, slave_delay_line: bool = False) -> Chain:
                      delay.init(jnp.concatenate([slave_ins.v, jnp.zeros(6)]), slave_capacity),
                      jnp.zeros(6), jnp.zeros(3))
 
-    class Const(NamedTuple):
-        """One realisation's constants as the IMU-rate loop reads them (components)."""
-
-        inst: imu_truth.Installation
-        master_errors: sensors.Errors
-        slave_errors: sensors.Errors
-
-    def constants(real: Realisation) -> Const:
-        return Const(imu_truth.installation(real.mount, real.lever_arm),
-                     sensors.Errors.of(real.master_errors), sensors.Errors.of(real.slave_errors))
-
-    def to_loop(c: Carry) -> Loop:
-        return Loop(c.k, imu_truth.Node.of(c.node), V3.of(c.flex.theta),
-                    V3.of(c.flex.theta_dot), sensors.State.of(c.master_imu),
-                    sensors.State.of(c.slave_imu), strapdown.Ins.of(c.master_ins),
-                    strapdown.Ins.of(c.slave_ins), c.platform, c.line,
-                    V3.of(c.cum_m[:3]), V3.of(c.cum_m[3:]), c.slave_line, V3.of(c.cum_s[:3]),
-                    V3.of(c.cum_s[3:]))
-
-    def from_loop(lp: Loop, c: Carry) -> Carry:
-        return c._replace(
-            k=lp.k, node=lp.node.kinematics(),
-            flex=flexure.FlexureState(lp.theta.arr(), lp.theta_dot.arr()),
-            master_imu=lp.master_imu.state(), slave_imu=lp.slave_imu.state(),
-            master_ins=lp.master_ins.state(), slave_ins=lp.slave_ins.state(),
-            platform=lp.platform, line=lp.line,
-            cum_m=jnp.concatenate([lp.cum_m_th.arr(), lp.cum_m_v.arr()]),
-            slave_line=lp.slave_line,
-            cum_s=jnp.concatenate([lp.cum_s_th.arr(), lp.cum_s_v.arr()]))
-
-    def step_normals(stream, k):
-        """The n_step standard normals of IMU step k (:mod:`tacmc.frames.normals`), by group;
-        a group the configuration does not use (a Markov bias of σ 0, the platform's output
-        noise under a strapdown master) is not drawn (zeros), and no group's draws depend on
-        whether another is drawn."""
-        z = []
-        for g, (n, used) in enumerate(step_groups):
-            if used:
-                z += normals.draw(stream, k, n, normals.domain(normals.STEP, g))
-            else:
-                z += [jnp.zeros(jnp.shape(stream))] * n
-        return z
-
-    def loop_step(real: Realisation, k: Const, c: Loop, slave_v_offset, z=None) -> Loop:
-        """One IMU interval on components: flexure, truth, both IMUs, master then slave INS,
-        delay line. ``z``: the interval's n_step standard normals (a sequence; drawn from
-        the realisation's stream at the step when None)."""
-        if z is None:
-            z = step_normals(real.stream, c.k)
-        theta1, theta_dot1 = flexure.advance(flex_disc, c.theta, c.theta_dot, z[0:6])
-        inc = imu_truth.advance(real.motion, k.inst, ec.flexure_lever_arm, c.node, c.k * h,
-                                h, c.theta, c.theta_dot, theta1, theta_dot1)
-        z_m, z_s = z[6:6 + n_imu], z[6 + n_imu:6 + 2 * n_imu]
-        if is_platform:
-            z_p = jnp.stack(list(z[6 + 2 * n_imu:]), axis=-1)
-            plat = platform.step(plat_disc, real.platform_errors, c.platform)
-            c_ind, v_ind = platform.output(plat_spec, plat, inc.end.c_m_n.arr(),
-                                           inc.end.v_m.arr(), z_p)
-            # no body-rate output: the rate stream is NaN so that any use of it shows
-            master_imu, master_ins = c.master_imu, c.master_ins
-            nan3 = V3(*(jnp.full_like(x, jnp.nan) for x in c.cum_m_th))
-            cum_th, cum_v = nan3, nan3
-            sample = jnp.concatenate([dcm_to_quat(c_ind), v_ind, jnp.full(9, jnp.nan)])
-            master_llh = inc.end.llh_m  # the platform model carries no position error
-        else:
-            dth_m, dv_m, master_imu = sensors.corrupt(master_spec, k.master_errors,
-                                                      c.master_imu, inc.dtheta_m, inc.dv_m,
-                                                      h, z_m)
-            master_ins = strapdown.advance(c.master_ins, dth_m, dv_m, h)
-            plat = c.platform
-            cum_th, cum_v = c.cum_m_th + dth_m, c.cum_m_v + dv_m
-            # ω at t_k, O(h²) (its white-noise variance: RATE_NOISE_GAIN q/h for Δθ noise of
-            # variance q h)
-            rate = (3.0 * dth_m - c.master_ins.dtheta_prev) / (2.0 * h)
-            sample = jnp.stack([*master_ins.q, *master_ins.v, *cum_th, *rate, *cum_v],
-                               axis=-1)
-            master_llh = master_ins.llh
-        dth_s, dv_s, slave_imu = sensors.corrupt(slave_spec, k.slave_errors, c.slave_imu,
-                                                 inc.dtheta_s, inc.dv_s, h, z_s)
-        slave_ins = strapdown.advance(c.slave_ins, dth_s, dv_s, h)
-        if cfg.slave_position == "slaved":  # master position + nominal rigid lever arm
-            slave_ins = slave_ins._replace(llh=V3.of(lever_arm.slave_position(
-                master_llh.arr(), inc.end.c_m_n.arr(), r0)))
-        cum_s_th, cum_s_v, slave_line = c.cum_s_th, c.cum_s_v, c.slave_line
-        if slave_delay_line:
-            cum_s_th, cum_s_v = cum_s_th + dth_s, cum_s_v + dv_s
-            slave_line = delay.push(slave_line, jnp.stack(
-                [*(slave_ins.v + slave_v_offset), *cum_s_th, *cum_s_v], axis=-1))
-        return Loop(c.k + 1, inc.end, theta1, theta_dot1, master_imu, slave_imu, master_ins,
-                    slave_ins, plat, delay.push(c.line, sample), cum_th, cum_v, slave_line,
-                    cum_s_th, cum_s_v)
-
     def imu_step(real: Realisation, c: Carry, z) -> Carry:
         """One IMU interval on arrays (:func:`loop_step`), z the (n_step,) normals."""
-        lp = loop_step(real, constants(real), to_loop(c), V3.of(c.slave_v_offset),
+        lp = loop_step(lm, real, constants(real), to_loop(c), V3.of(c.slave_v_offset),
                        [z[i] for i in range(n_step)])
         return from_loop(lp, c)
 
@@ -392,7 +418,7 @@ def build(cfg: ChainConfig, slave_delay_line: bool = False) -> Chain:
 
         def body(cc, _):
             c1, acc_th, acc_v, _ = cc
-            c2 = loop_step(real, k, c1, offset)
+            c2 = loop_step(lm, real, k, c1, offset)
             return (c2, acc_th + c2.slave_ins.dtheta_prev, acc_v + c2.slave_ins.dv_prev,
                     c1.slave_ins.dtheta_prev), None
 
@@ -450,5 +476,6 @@ def build(cfg: ChainConfig, slave_delay_line: bool = False) -> Chain:
 
         return jax.lax.scan(block, c0, jnp.arange(n_epochs // every))
 
-    return Chain(cfg, h, m_steps, n_epochs, draw, init, epoch, run, imu_step, step_normals)
+    return Chain(cfg, h, m_steps, n_epochs, draw, init, epoch, run, imu_step,
+                 functools.partial(step_normals, lm))
 
