@@ -66,11 +66,11 @@ def record(study: Study, n: int):
 def replay_fn(eng):
     def one(real, c0, outs):
         def step(f, out):
-            f, _, err, sig, ne, _ = eng.filter_epoch(real, f, c0, out)
-            return f, ne
+            f, _, err, sig, _ = eng.filter_epoch(real, f, c0, out)
+            return f, err
 
-        f, nees = jax.lax.scan(step, eng.filter_init(c0), outs)
-        return f.state.x, nees[-1]
+        f, err = jax.lax.scan(step, eng.filter_init(c0), outs)
+        return f.state.x, eng.stored_check(f, err[-1])[1]
 
     return jax.jit(jax.vmap(one))
 
@@ -84,9 +84,18 @@ def main(argv=None) -> int:
     ap.add_argument("--matching", default="vel_rate")
     ap.add_argument("--nnkf-weights", default="nnkf_weights/vel_rate.npz")
     ap.add_argument("--out", default="bench_results/filter_cost.json")
+    ap.add_argument("--study", default=None,
+                    help="the study of `python -m tacmc OVERRIDES` instead of the library's "
+                         "default (comma-separated overrides; '' for the command's default)")
     a = ap.parse_args(argv)
-    base = Study(ChainConfig(duration_s=a.duration),
-                 FilterConfig(matching=a.matching, chunk_s=a.duration))
+    if a.study is not None:
+        from tacmc import api
+        ovr = [o for o in a.study.split(",") if o]
+        _, base = api.compose(ovr + [f"chain.duration_s={a.duration}"])
+        base = replace(base, filter=replace(base.filter, chunk_s=a.duration))
+    else:
+        base = Study(ChainConfig(duration_s=a.duration),
+                     FilterConfig(matching=a.matching, chunk_s=a.duration))
     t0 = time.perf_counter()
     real, c0, outs = jax.block_until_ready(record(base, a.n))
     print(f"recorded {a.n} × {a.duration:g} s of chain outputs in "

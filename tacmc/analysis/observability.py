@@ -52,7 +52,7 @@ def riccati(su: tm.Setup, mot, prm: tm.Params) -> Riccati:
         t = kk * su.dt
         fe = tm.filter_epoch(su, tm.kinematics(su, mot, prm, t), prm)
         prior = kalman.predict(kalman.init(jnp.zeros(nf), p), fe.phi, fe.qd)
-        post = kalman.update_factor(prior, jnp.zeros(fe.h.shape[0]), fe.h, fe.r, fe.cross)[0]
+        post = kalman.update(prior, jnp.zeros(fe.h.shape[0]), fe.h, fe.r, fe.cross)[0]
         p_new = post.p
         if su.latency:
             p_new = jnp.where(t > su.skip_until, p_new, prior.p)

@@ -11,8 +11,8 @@ engine feeds the closed-loop corrections back through ``x`` and reads σ and NEE
 A state may also carry ``chol`` (n, n), the lower Cholesky factor of ``p`` exactly as
 :func:`tacmc.filters.linalg.cholesky` gives it (NaN where it fails; the unscented filters',
 :class:`tacmc.filters.sigma_point.FactoredState`): the engine then refactors where it changes
-``p`` after the step (the φ reset) and takes the NEES from ``chol``, and its ``Step.chol``
-must be None.
+``p`` after the step (the φ reset) and takes the full check and the NEES of a stored epoch
+from ``chol``; otherwise it factorises ``p`` at the stored epochs for both.
 """
 
 from __future__ import annotations
@@ -48,10 +48,6 @@ class Step(NamedTuple):
 
     prior: Any  # state after the prediction only (kept while master data are held off)
     posterior: Any  # state after the update
-    # lower Cholesky factor of the posterior P where the update computed it (the engine then
-    # reuses it for the NEES and checks a held-off prior's P the same way); None otherwise,
-    # and for a state that carries its own factor
-    chol: Array | None
 
 
 class Built(NamedTuple):

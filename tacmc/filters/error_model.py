@@ -50,6 +50,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from tacmc.frames.rotation import exp_so3, log_so3, skew
@@ -129,7 +130,10 @@ def transition(lay: Layout, f_n, w_in_n, c_s_n, flex_disc: flexure.FlexureDiscre
         if lay.has(MASTER_BIAS_GROUP):
             f = f.at[pm, lay.sl(MASTER_BIAS_GROUP)].set(-c_m_n)
     ft = f * dt
-    phi_m = jnp.eye(n) + ft + 0.5 * (ft @ ft)
+    # only the δv, φ (and φ_m) rows of F are non-zero: F² contracts over them alone
+    rows = np.concatenate([np.arange(n)[lay.sl(g)] for g in ("dv", "phi", MASTER_ATT_GROUP)
+                           if lay.has(g)])
+    phi_m = jnp.eye(n) + ft + 0.5 * (ft[:, rows] @ ft[rows, :])
     # flexure block: exact (axis-wise 2×2 blocks of [θ, θ̇])
     p = flex_disc.phi
     phi_m = phi_m.at[th, th].set(jnp.diag(p[:, 0, 0])).at[th, thd].set(jnp.diag(p[:, 0, 1]))

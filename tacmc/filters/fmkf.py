@@ -77,9 +77,9 @@ def build(study, o: Options, lay) -> Built:
             d = jnp.where(faded, jnp.sqrt(lam), 1.0)
             lam = jnp.outer(d, d)
         prior = kalman.predict(ks, e.phi, e.qd, lam)
-        post, _, chol = kalman.update_factor(prior, e.z, e.h, e.r, e.cross)
+        post, _ = kalman.update(prior, e.z, e.h, e.r, e.cross)
         k = s.k + 1.0
-        return Step(State(*prior, innov_cov, k), State(*post, innov_cov, k), chol)
+        return Step(State(*prior, innov_cov, k), State(*post, innov_cov, k))
 
     return Built(init, step)
 

@@ -4,13 +4,12 @@ Joseph-form update, NEES.
 Pure functions for one realisation (batch with vmap). The covariance is symmetrised after
 every step. ``diverged`` is sticky: set when P or x stop being finite or P stops being
 positive definite; from then on the realisation's estimate is frozen, so it never turns the
-ensemble statistics into NaN — the engine excludes and counts it. The full check (the
-Cholesky factor of P finite: JAX reports a failed factorisation as NaN rather than raising)
-is made once per epoch, after the update, and its factor is returned for the NEES; after
-predict only the necessary conditions are checked (finite, positive diagonal), which is
-what a propagation ΦPΦᵀ + Q_d of a positive-definite P can lose to round-off or a bad Q_d.
-(On CPU a batch of small factorisations runs as a loop over the batch: three per epoch were
-~2 µs of the KF's ~10 µs per realisation-epoch.)
+ensemble statistics into NaN — the engine excludes and counts it. Predict and update check
+the necessary conditions (x and P finite, a positive diagonal: what a propagation
+ΦPΦᵀ + Q_d or an update can lose to round-off or a bad Q_d); the full check (P's Cholesky
+factor finite: JAX reports a failed factorisation as NaN rather than raising) is the
+engine's, at every stored epoch, where the NEES reads the same factor
+(:func:`tacmc.mc.engine.build`, ``stored_check``).
 """
 
 from __future__ import annotations
@@ -35,11 +34,6 @@ def init(x0, p0) -> KfState:
 
 def _sym(p):
     return 0.5 * (p + p.T)
-
-
-def healthy(x, p) -> Array:
-    """Finite, and P positive definite (its Cholesky factor finite)."""
-    return healthy_factor(x, linalg.cholesky(p))
 
 
 def healthy_factor(x, chol) -> Array:
@@ -92,24 +86,20 @@ def fading_factor(s: KfState, phi, qd, z, h, r, innov_cov, k, forgetting,
 
 def gain(p, h, r, c=None) -> tuple[Array, Array]:
     """K = (P Hᵀ + C) S⁻¹ with S = HPHᵀ + R (+ HC + CᵀHᵀ), through the Cholesky factor of S
-    (no explicit inverse); returns (K, lower Cholesky factor of S)."""
+    (no explicit inverse; S is m × m, m the rows of a scheme, factorised and solved in
+    elementwise operations unrolled over m: no LAPACK call per realisation); returns
+    (K, lower Cholesky factor of S)."""
     pht = p @ h.T
     if c is not None:
         pht = pht + c
         s_mat = _sym(h @ pht + c.T @ h.T + r)
     else:
         s_mat = _sym(h @ pht + r)
-    chol = linalg.cholesky(s_mat)
-    return linalg.cho_solve(chol, pht.T).T, chol
+    chol = linalg.cholesky_unrolled(s_mat)
+    return linalg.cho_solve_unrolled(chol, pht.T).T, chol
 
 
 def update(s: KfState, z, h, r, c=None) -> tuple[KfState, Array]:
-    """As :func:`update_factor`, without the factor: (new state, NIS)."""
-    s_new, nis, _ = update_factor(s, z, h, r, c)
-    return s_new, nis
-
-
-def update_factor(s: KfState, z, h, r, c=None) -> tuple[KfState, Array, Array]:
     """Joseph-form update with measurement z = H x + v, v ~ N(0, R).
 
     ``c`` (n×m, optional) is the cross-covariance E[e⁻ vᵀ] of the prior error e⁻ = x − x̂⁻
@@ -119,33 +109,35 @@ def update_factor(s: KfState, z, h, r, c=None) -> tuple[KfState, Array, Array]:
     K = (PHᵀ + C) S⁻¹ and P⁺ = (I−KH)P(I−KH)ᵀ + KRKᵀ − (I−KH)CKᵀ − KCᵀ(I−KH)ᵀ, which is
     the covariance of e⁺ = (I−KH)e⁻ − Kv for any K. ``c=None`` is the ordinary update.
 
-    Returns the new state, the normalised innovation squared νᵀ S⁻¹ ν, and the lower
-    Cholesky factor of the new state's P (for :func:`nees_factor`; the positive-definiteness
-    check's; of the frozen P's update when the realisation diverges, hence not finite).
+    Returns the new state (checked for the necessary conditions, :func:`plausible`; the
+    engine factorises P at the stored epochs) and the normalised innovation squared
+    νᵀ S⁻¹ ν.
     """
     nu = z - h @ s.x
     k, chol = gain(s.p, h, r, c)
-    a = jnp.eye(s.x.shape[0]) - k @ h
-    p = a @ s.p @ a.T + k @ r @ k.T
+    # (I−KH)P(I−KH)ᵀ as AP = P − K(HP), then AP − (APHᵀ)Kᵀ: products of rank m, not n × n
+    ap = s.p - k @ (h @ s.p)
+    p = ap - (ap @ h.T) @ k.T + (k @ r) @ k.T
     if c is not None:
-        cross = a @ c @ k.T
+        cross = (c - k @ (h @ c)) @ k.T  # (I−KH) C Kᵀ
         p = p - cross - cross.T
     p = _sym(p)
     x = s.x + k @ nu
-    w = linalg.solve_lower(chol, nu)
-    chol_p = linalg.cholesky(p)
-    return freeze(s, x, p, healthy_factor(x, chol_p)), w @ w, chol_p
+    w = linalg.solve_lower_unrolled(chol, nu)
+    return freeze(s, x, p, plausible(x, p)), w @ w
+
+
+def transform_block(p, j, sl: slice):
+    """G P Gᵀ for G the identity but for its diagonal block G[sl, sl] = j (k × k): the rows
+    and columns of the block transformed, O(k n²) instead of two n × n products."""
+    p = p.at[sl, :].set(j @ p[sl, :])
+    return p.at[:, sl].set(p[:, sl] @ j.T)
 
 
 def freeze(old: KfState, x, p, ok) -> KfState:
     """The new (x, P) where ``ok`` and not diverged before; else the old ones, diverged."""
     ok = ok & ~old.diverged
     return KfState(jnp.where(ok, x, old.x), jnp.where(ok, p, old.p), ~ok)
-
-
-def _guard(old: KfState, x, p) -> KfState:
-    """:func:`freeze` with the full check (a Cholesky factorisation of P)."""
-    return freeze(old, x, p, healthy(x, p))
 
 
 def nees(err, p) -> Array:

@@ -20,8 +20,8 @@ def build(study, opts: Options, lay) -> Built:
 
     def step(s: kalman.KfState, e: EpochModel) -> Step:
         prior = kalman.predict(s, e.phi, e.qd)
-        post, _, chol = kalman.update_factor(prior, e.z, e.h, e.r, e.cross)
-        return Step(prior, post, chol)
+        post, _ = kalman.update(prior, e.z, e.h, e.r, e.cross)
+        return Step(prior, post)
 
     def gain(prior: kalman.KfState, e: EpochModel):
         return kalman.gain(prior.p, e.h, e.r, e.cross)[0]

@@ -100,13 +100,21 @@ def cholesky_unrolled(a):
                       for i in range(m)], axis=-2)
 
 
-def cho_solve_unrolled(l, b):
-    """x with (L Lᵀ) x = b, L (m, m) from :func:`cholesky_unrolled`, b (m, k): forward and
-    back substitution unrolled over m, elementwise (no LAPACK)."""
+def solve_lower_unrolled(l, b):
+    """x with L x = b, L (m, m) lower triangular, b (m,) or (m, k): forward substitution
+    unrolled over m, elementwise (no LAPACK)."""
     m = l.shape[-1]
     y = []
     for i in range(m):
         y.append((b[i] - sum(l[i, k] * y[k] for k in range(i))) / l[i, i])
+    return jnp.stack(y)
+
+
+def cho_solve_unrolled(l, b):
+    """x with (L Lᵀ) x = b, L (m, m) from :func:`cholesky_unrolled`, b (m,) or (m, k):
+    forward and back substitution unrolled over m, elementwise (no LAPACK)."""
+    m = l.shape[-1]
+    y = solve_lower_unrolled(l, b)
     x = [None] * m
     for i in reversed(range(m)):
         x[i] = (y[i] - sum(l[k, i] * x[k] for k in range(i + 1, m))) / l[i, i]

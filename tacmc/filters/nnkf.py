@@ -117,7 +117,7 @@ def gain_and_posterior(a, h, r, c=None):
     it: (K (n, m), P⁺). S is factorised by :func:`tacmc.filters.linalg.cholesky_unrolled`
     (no LAPACK call: see there why training needs that). c (n, m): the prior error's
     cross-covariance with the measurement noise, as for
-    :func:`tacmc.filters.kalman.update_factor` (None: none)."""
+    :func:`tacmc.filters.kalman.update` (None: none)."""
     import jax.numpy as jnp
 
     from tacmc.filters.linalg import cho_solve_unrolled, cholesky_unrolled
@@ -265,7 +265,7 @@ def build(study, o: Options, lay):
         ok = jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.isfinite(p_new)) & ~s.diverged
         prior = kalman.KfState(jnp.where(ok, x_pred, s.x), jnp.where(ok, a @ a.T, s.p), ~ok)
         post = kalman.KfState(jnp.where(ok, x_new, s.x), jnp.where(ok, p_new, s.p), ~ok)
-        return Step(prior, post, None)
+        return Step(prior, post)
 
     return Built(init, step)
 

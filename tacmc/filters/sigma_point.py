@@ -239,7 +239,7 @@ def built(sp: SigmaPoints):
     def step(s: FactoredState, e) -> Step:
         prior = predict(s, e.fx, e.qd, sp)
         post, _ = update(prior, e.z, e.hx, e.r, sp, e.cross)
-        return Step(prior, post, None)  # the factor of P is the state's own
+        return Step(prior, post)
 
     return Built(start, step)
 

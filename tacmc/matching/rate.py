@@ -91,7 +91,7 @@ def increment(lay, slave_q, master_q, c_s0_m, x):
     return r, g
 
 
-def delayed_state(r_now, g_now, r_prev, g_prev, phi, qd, r_master, x_prior):
+def delayed_state(r_now, g_now, r_prev, g_prev, phi, phi_back, qd, r_master, x_prior):
     """The increment-form row as an ordinary measurement of the prior state with noise
     correlated to the process noise (Brown & Hwang's delayed-state measurement).
 
@@ -99,29 +99,28 @@ def delayed_state(r_now, g_now, r_prev, g_prev, phi, qd, r_master, x_prior):
     ν = (G_k − A) e⁻ + A w + n, A = G_{k−1} Φ⁻¹: H = G_k − A, R = A Q_d Aᵀ + R_m,
     C = E[e⁻ (A w + n)ᵀ] = Q_d Aᵀ. Returns (z, H, R, C) with z = ν + H x̂⁻, so that a filter's
     z − H x̂⁻ is ν. Exact for the linear model: e⁺_{k−1} and the earlier rows' noise are
-    independent of w and n."""
-    a = solve_unit_diagonal(phi.T, g_prev.T).T
+    independent of w and n. ``phi_back``: the transition over −T, the approximate Φ⁻¹ that
+    :func:`left_solve` refines."""
+    a = left_solve(g_prev, phi, phi_back)
     h = g_now - a
     return (r_now - r_prev) + h @ x_prior, h, a @ qd @ a.T + jnp.diag(r_master), qd @ a.T
 
 
-def solve_unit_diagonal(a, b):
-    """X with A X = B (A (n, n), B (n, m)) by Gauss–Jordan elimination without pivoting.
+# refinement sweeps of left_solve: its error shrinks by ε = ‖I − ΦX‖ per sweep, ε ≈ 1.5e-12
+# for the default 0.1 s interval and 1.5e-8 at 1 s (the second-order series over −T against
+# the inverse of the one over T; the flexure blocks are exact): three leave ε⁴
+REFINE_SWEEPS = 3
 
-    For matrices whose pivots stay near their diagonal (a transition matrix Φ = I + O(F dt)
-    and its transpose: unit diagonal up to the flexure's decay, couplings in triangular
-    blocks). It is plain array arithmetic: the batched LAPACK LU that ``jnp.linalg.solve``
-    calls on CPU splits its batch over XLA's intra-op thread pool and waits, and with two
-    host devices both pool threads ended up waiting so (a run that hung for good)."""
-    n = a.shape[0]
-    m = jnp.concatenate([a, b], axis=1)
 
-    def eliminate(k, m):
-        row = m[k] / m[k, k]
-        m = m - jnp.outer(m[:, k], row)
-        return m.at[k].set(row)
-
-    return jax.lax.fori_loop(0, n, eliminate, m)[:, n:]
+def left_solve(g, phi, x_inv, sweeps: int = REFINE_SWEEPS):
+    """A with A Φ = G (G (m, n), Φ (n, n)) by iterative refinement from an approximate inverse
+    X ≈ Φ⁻¹: A₀ = G X, A ← A + (G − A Φ) X. Each sweep is two m × n by n × n products (no
+    n × n elimination: the m = 3 rows of an increment row are all that is solved for); the
+    error of A shrinks by ‖I − ΦX‖ per sweep."""
+    a = g @ x_inv
+    for _ in range(sweeps):
+        a = a + (g - a @ phi) @ x_inv
+    return a
 
 
 def _rows(ctx: Context) -> Rows:

@@ -119,6 +119,7 @@ def build(study: Study, record=None):
     dt = 1.0 / cfg.filter_rate_hz
     tun = tuning.PRESETS[fc.tuning](lay, cfg, dt, fc)
     flex_disc = flexure.discretise(tun.q.flexure, dt)
+    flex_back = flexure.discretise(tun.q.flexure, -dt)  # its Φ: the exact inverse of Φ's
     if fc.shared_noise != "all":
         tun = tun._replace(shared_gyro=jnp.zeros(3), shared_accel=jnp.zeros(3))
     # beside the increment rate row the attitude row is left out: it reads the same two INS
@@ -181,6 +182,9 @@ def build(study: Study, record=None):
         f_n = (v - fcar.v_prev) / dt - earth.gravity_n(llh) + jnp.cross(2 * w_ie + w_en, v)
         c_m_n = quat_to_dcm(out.master_q)  # read by the master's own states
         phi_m = error_model.transition(lay, f_n, w_ie + w_en, c_s_n, flex_disc, dt, c_m_n)
+        # the transition over −T: the approximate Φ⁻¹ the increment rows refine
+        phi_back = error_model.transition(lay, f_n, w_ie + w_en, c_s_n, flex_back, -dt,
+                                          c_m_n) if any(incr) else None
         qd = error_model.process_noise(lay, tun.q, c_s_n, flex_disc, dt, c_m_n) \
             if plugin.covariance or any(incr) else None
         # the master gyro's scale factor and misalignment times its attitude change over
@@ -211,8 +215,8 @@ def build(study: Study, record=None):
             if inc:  # the delayed-state row, as a row of the prior with correlated noise
                 r_now, g_now = chan.increment(lay, out_m.slave_q, out_m.master_q, c_s0_m,
                                               x_prior)
-                z, h, r, cc = delayed_state(r_now, g_now, *prev, phi_m, qd,
-                                                          tun.r["rate_increment"], x_prior)
+                z, h, r, cc = delayed_state(r_now, g_now, *prev, phi_m, phi_back, qd,
+                                            tun.r["rate_increment"], x_prior)
                 if lay.has("eps_m"):  # the master's drift over T, −Δφ_m = Ĉ_m^n ε_m T
                     h = h.at[:, lay.sl("eps_m")].set(c_m_n * dt)
                 if gyro_matrix is not None:  # its scale factor and misalignment
@@ -252,23 +256,11 @@ def build(study: Study, record=None):
         res = filt.step(fcar.state, e)
         gain = filt.gain(res.prior, e) if record is not None else None
         c_meas = c  # the chain as the epoch's measurements saw it, before the feedback
-        chol_p = res.chol  # the Cholesky factor of the final P, where the update made it
         # a state that carries the factor of its P (tacmc.filters.base): kept with P below
         factored = "chol" in getattr(type(res.posterior), "_fields", ())
-        if factored and chol_p is not None:
-            raise ValueError(f"filter {fc.name!r}: a state carrying its factor returns no "
-                             "Step.chol")
         if latency:  # the first master windows reach before t = 0, where it sent nothing
             s = jax.tree.map(lambda a, b: jnp.where(out.t > skip_until, a, b), res.posterior,
                              res.prior)
-            if chol_p is not None:
-                # while held off, only predict's weak check has seen P: the full one here,
-                # its factor serving the NEES
-                chol_p = linalg.cholesky(s.p)
-                old = fcar.state
-                fz = kalman.freeze(kalman.KfState(old.x, old.p, old.diverged), s.x, s.p,
-                                   kalman.healthy_factor(s.x, chol_p) & ~s.diverged)
-                s = s._replace(x=fz.x, p=fz.p, diverged=fz.diverged)
         else:
             s = res.posterior
         ins = c.slave_ins
@@ -291,12 +283,10 @@ def build(study: Study, record=None):
             ins = ins._replace(q=quat_normalize(quat_mul(rotvec_to_quat(x[lay.sl("phi")]),
                                                          ins.q)))
             if reset_jacobian:  # the error after the reset, φ' = J_l(φ̂) (φ − φ̂): P ← G P Gᵀ
-                ph = lay.sl("phi")
-                g = jnp.eye(lay.n).at[ph, ph].set(right_jacobian(x[ph]).T)
-                s = s._replace(p=g @ s.p @ g.T)
-                if factored:  # the factor follows P: the NEES's and the next epoch's
+                s = s._replace(p=kalman.transform_block(s.p, right_jacobian(x[lay.sl("phi")]).T,
+                                                  lay.sl("phi")))
+                if factored:  # the factor follows P: the next epoch's sigma points
                     s = s._replace(chol=linalg.cholesky(s.p))
-                chol_p = None  # the update's factor is of P before the reset: not the NEES's
             x = x.at[lay.sl("phi")].set(0.0)
         c = c._replace(slave_ins=ins)
         out = out._replace(slave_v=ins.v, slave_q=ins.q)
@@ -309,12 +299,6 @@ def build(study: Study, record=None):
         err = s.x - _truth_state(lay, real, c, out, r_surveyed,
                                  delay_s - delay_hat, dt)
         sigma = jnp.sqrt(jnp.diag(s.p))
-        # the KF's factor of its final P (the update's, or the hold-off check's), or the
-        # factor a state carries of its P
-        if factored:
-            chol_p = s.chol
-        ne = kalman.nees(err, s.p) if chol_p is None else kalman.nees_factor(err, chol_p)
-        ne = jnp.where(s.diverged, jnp.nan, ne)  # a diverged realisation has no NEES
         aux = None
         if record is not None:
             # the true error state the epoch's rows measured (before the feedback), and
@@ -322,7 +306,18 @@ def build(study: Study, record=None):
             truth_meas = _truth_state(lay, real, c_meas, e_out, r_surveyed,
                                       delay_s - fcar.delay_hat, dt)
             aux = record(e, gain, truth_meas, s.x - err, err, res.prior.p)
-        return (FilterCarry(s, ins.v, master_rate, delay_hat, prev), c, err, sigma, ne, aux)
+        return (FilterCarry(s, ins.v, master_rate, delay_hat, prev), c, err, sigma, aux)
+
+    def stored_check(fcar: FilterCarry, err):
+        """The full check and the NEES of a stored epoch: P positive definite (its Cholesky
+        factor finite; the state's own factor where it carries one), else the realisation
+        is marked diverged from here on; eᵀP⁻¹e, NaN for a diverged realisation. Returns
+        (the filter carry with the flag, NEES)."""
+        s = fcar.state
+        chol = s.chol if "chol" in getattr(type(s), "_fields", ()) else linalg.cholesky(s.p)
+        diverged = s.diverged | ~kalman.healthy_factor(s.x, chol)
+        ne = jnp.where(diverged, jnp.nan, kalman.nees_factor(err, chol))
+        return fcar._replace(state=s._replace(diverged=diverged)), ne
 
     class Carry(NamedTuple):
         real: chain.Realisation
@@ -339,18 +334,22 @@ def build(study: Study, record=None):
     def advance_one(carry: Carry, j0, n_store: int):
         def one(cc, j):
             c, out = ch.epoch(cc.real, cc.chain, j, cc.filt.delay_hat)
-            f, c, err, sig, ne, aux = filter_epoch(cc.real, cc.filt, c, out)
-            return Carry(cc.real, c, f), ((err, sig, ne, f.state.diverged), aux)
+            f, c, err, sig, aux = filter_epoch(cc.real, cc.filt, c, out)
+            return Carry(cc.real, c, f), ((err, sig), aux)
 
         def block(cc, b):
-            cc, (hist, aux) = jax.lax.scan(one, cc, j0 + b * every + jnp.arange(every))
-            last = Histories(*jax.tree.map(lambda x: x[-1], hist))
-            return cc, ((last, aux) if record is not None else last)
+            # every epoch checks the necessary conditions (finite, positive diagonal: the
+            # filters' freeze); the stored one also factorises P, for the full check and
+            # the NEES
+            cc, ((err, sig), aux) = jax.lax.scan(one, cc, j0 + b * every + jnp.arange(every))
+            f, ne = stored_check(cc.filt, err[-1])
+            last = Histories(err[-1], sig[-1], ne, f.state.diverged)
+            return cc._replace(filt=f), ((last, aux) if record is not None else last)
 
         return jax.lax.scan(block, carry, jnp.arange(n_store))
 
     return Engine(study, ch, lay, dt, every, init_one, advance_one, filter_init, filter_epoch,
-                  epoch_model)
+                  stored_check, epoch_model)
 
 
 class Engine(NamedTuple):
@@ -363,9 +362,10 @@ class Engine(NamedTuple):
     advance_one: object
     # the filter alone (benchmarks): filter_init(chain carry) -> FilterCarry;
     # filter_epoch(real, FilterCarry, chain carry, EpochOutput) -> (FilterCarry, chain carry,
-    # err, σ, NEES, aux)
+    # err, σ, aux); stored_check(FilterCarry, err) -> (FilterCarry, NEES) at a stored epoch
     filter_init: object
     filter_epoch: object
+    stored_check: object
     # epoch_model(real, FilterCarry, EpochOutput) -> (tacmc.filters.base.EpochModel, the
     # master rate the rows used): the error model and the scheme's measurements of one epoch
     epoch_model: object

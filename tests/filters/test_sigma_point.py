@@ -292,11 +292,13 @@ def test_the_engine_keeps_the_factor_with_p_through_its_reset():
     f = eng.filter_init(c)
     step = jax.jit(lambda c, j, d: eng.chain.epoch(real, c, j, d))
     filt = jax.jit(lambda f, c, out: eng.filter_epoch(real, f, c, out))
+    check = jax.jit(eng.stored_check)
     afresh = jax.jit(linalg.cholesky)
     nees = jax.jit(kf.nees)
     for j in range(6):
         c, out = step(c, j, f.delay_hat)
-        f, c, err, _, ne, _ = filt(f, c, out)
+        f, c, err, _, _ = filt(f, c, out)
+        f, ne = check(f, err)
         s = f.state
         assert not bool(s.diverged)
         np.testing.assert_array_equal(s.chol, afresh(s.p))

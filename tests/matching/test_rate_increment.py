@@ -62,7 +62,8 @@ def test_delayed_state_row_equals_the_joint_gaussian_posterior():
         x_pr = np.asarray(prior.x)
         nu = z_obs[(k - 1) * m:k * m] - gs[k] @ x_pr + gs[k - 1] @ x_post_prev
         z, h, r, c = delayed_state(jnp.asarray(nu), jnp.asarray(gs[k]), jnp.zeros(m),
-                                   jnp.asarray(gs[k - 1]), jnp.asarray(phi), jnp.asarray(qd),
+                                   jnp.asarray(gs[k - 1]), jnp.asarray(phi),
+                                   jnp.asarray(np.linalg.inv(phi)), jnp.asarray(qd),
                                    jnp.asarray(np.diag(rn)), jnp.asarray(x_pr))
         s = kf.update(prior, z, h, r, c)[0]
         x_post_prev = np.asarray(s.x)
@@ -103,30 +104,36 @@ def test_increment_row_keeps_phi_honest_where_the_nominal_row_does_not():
     assert np.any((ratios["nominal"] < 0.8) | (ratios["nominal"] > 1.25)), ratios
 
 
-def test_solve_without_lapack_equals_numpy_on_the_transition_matrix():
-    """The increment row's A = G Φ⁻¹ comes from a pivot-free elimination (no batched LAPACK
-    LU, which deadlocked two host devices): on the transition matrices of 21- and 24-state
-    models at the paper's sway it must equal NumPy's LU solve to round-off."""
+def test_left_solve_equals_numpy_on_the_transition_matrix():
+    """The increment row's A = G Φ⁻¹ comes from iterative refinement of the transition over
+    −T (no n × n elimination per realisation): on the transition matrices of the 21-, 24-
+    (the default's master bias) and lever-arm models at the paper's sway, at the default
+    0.1 s interval and at 1 s, it must equal NumPy's LU solve to round-off."""
     import numpy as np
 
     from tacmc.filters import error_model
     from tacmc.frames.rotation import euler_to_dcm
-    from tacmc.matching.rate import solve_unit_diagonal
+    from tacmc.matching.rate import left_solve
     from tacmc.mc.study import layout_of
     from tacmc.schema import FilterConfig
     from tacmc.truth import flexure as fx
 
     rng = np.random.default_rng(3)
-    flex = fx.discretise(fx.FlexureParams(jnp.full(3, 10 * 2.9e-4), jnp.full(3, 60.0)), 0.1)
+    params = fx.FlexureParams(jnp.full(3, 10 * 2.9e-4), jnp.array([60.0, 30.0, 10.0]))
     for fc in (FilterConfig(bias_states=True), FilterConfig(bias_states=True,
-                                                            lever_arm_states=True)):
+                                                            lever_arm_states=True),
+               FilterConfig(bias_states=True, master_bias_states=True)):
         lay = layout_of(fc)
-        for _ in range(5):
-            f_n = jnp.asarray(rng.normal(0, 1.0, 3) + [0, 0, 9.8])
-            w_in = jnp.asarray(rng.normal(0, 1e-4, 3))
-            c_s_n = euler_to_dcm(jnp.asarray(rng.normal(0, 0.2, 3)))
-            phi = error_model.transition(lay, f_n, w_in, c_s_n, flex, 0.1)
-            g = jnp.asarray(rng.normal(size=(3, lay.n)))
-            got = np.asarray(solve_unit_diagonal(phi.T, g.T).T)
-            want = np.linalg.solve(np.asarray(phi).T, np.asarray(g).T).T
-            assert np.max(np.abs(got - want)) <= 1e-12 * np.max(np.abs(want))
+        for dt in (0.1, 1.0):
+            flex, back = fx.discretise(params, dt), fx.discretise(params, -dt)
+            for _ in range(5):
+                f_n = jnp.asarray(rng.normal(0, 1.0, 3) + [0, 0, 9.8])
+                w_in = jnp.asarray(rng.normal(0, 1e-4, 3))
+                c_s_n = euler_to_dcm(jnp.asarray(rng.normal(0, 0.2, 3)))
+                c_m_n = euler_to_dcm(jnp.asarray(rng.normal(0, 0.2, 3)))
+                phi = error_model.transition(lay, f_n, w_in, c_s_n, flex, dt, c_m_n)
+                x = error_model.transition(lay, f_n, w_in, c_s_n, back, -dt, c_m_n)
+                g = jnp.asarray(rng.normal(size=(3, lay.n)))
+                got = np.asarray(left_solve(g, phi, x))
+                want = np.linalg.solve(np.asarray(phi).T, np.asarray(g).T).T
+                assert np.max(np.abs(got - want)) <= 1e-12 * np.max(np.abs(want)), (lay.n, dt)

@@ -58,10 +58,12 @@ def test_the_nees_after_the_reset_is_the_one_of_the_reset_p():
     f = eng.filter_init(c)
     step = jax.jit(lambda c, j, d: eng.chain.epoch(real, c, j, d))
     filt = jax.jit(lambda f, c, out: eng.filter_epoch(real, f, c, out))
+    check = jax.jit(eng.stored_check)
     nees = jax.jit(kalman.nees)
     for j in range(6):
         c, out = step(c, j, f.delay_hat)
-        f, c, err, sigma, ne, _ = filt(f, c, out)
+        f, c, err, sigma, _ = filt(f, c, out)
+        f, ne = check(f, err)
         assert not bool(f.state.diverged)
         np.testing.assert_array_equal(sigma, np.sqrt(np.diag(f.state.p)))
         np.testing.assert_array_equal(ne, nees(err, f.state.p))
