@@ -177,8 +177,12 @@ def main(argv=None) -> int:
         sweep(out / "family", a.n, [inst, f"filter={a.filters}", f"matching={SCHEMES}",
                                     f"model={a.model}"], a.resume)
         if a.model == "rigid" and "nnkf" not in a.filters:  # the only model with weights
+            # the shipped weights were trained on the paper's installation: elsewhere they
+            # run only when asked to (what this table measures is how they fare there)
+            other = ["filter.options.allow_other_setup=true"] \
+                if a.installation != "paper" else []
             sweep(out / "nnkf", a.n, [inst, "filter=nnkf", "matching=vel_rate,vel_att",
-                                      "model=rigid"], a.resume)
+                                      "model=rigid", *other], a.resume)
     doc.write_text(document(a.n, a.model, table([out]), installation=a.installation,
                             filters=a.filters))
     print(doc)

@@ -148,9 +148,10 @@ def setup_process(host_devices: int | None = None, cache: bool = True) -> dict:
         _jax.config.update("jax_compilation_cache_dir", cache_dir)
         _jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
         _jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    shared = bool(cache_dir) and _jax.default_backend() == "cpu" and _one_key_for_all_devices()
+    backend = _backend()
+    shared = bool(cache_dir) and backend == "cpu" and _one_key_for_all_devices()
     applied = True
-    if host_devices > 1 and _jax.default_backend() == "cpu":
+    if host_devices > 1 and backend == "cpu":
         have = _jax.local_device_count()
         applied = have == host_devices or "xla_force_host_platform_device_count" in base
         if not applied:
@@ -160,6 +161,37 @@ def setup_process(host_devices: int | None = None, cache: bool = True) -> dict:
     PROCESS = {"host_devices": host_devices, "xla_flags": flags, "applied": applied,
                "compilation_cache": cache_dir, "one_compilation_for_all_devices": shared}
     return PROCESS
+
+
+def _backend() -> str:
+    """JAX's default backend, started here; a backend that cannot start (``JAX_PLATFORMS``
+    naming a platform this machine or this JAX lacks) is a
+    :class:`tacmc.schema.ConfigError` naming the variable, not JAX's traceback."""
+    from tacmc.schema import ConfigError
+
+    try:
+        return _jax.default_backend()
+    except Exception as e:  # noqa: BLE001 - JAX raises RuntimeError or AssertionError here
+        platforms = _os.environ.get("JAX_PLATFORMS", "")
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0][:200]
+        where = (f"environment variable JAX_PLATFORMS={platforms!r}" if platforms
+                 else "JAX's default backend")
+        raise ConfigError(f"{where}: JAX cannot start it on this machine "
+                          f"({first or type(e).__name__}); available here: "
+                          f"{_available_platforms()} (JAX_PLATFORMS=cpu runs on the CPU)"
+                          ) from None
+
+
+def _available_platforms() -> str:
+    """The platforms whose JAX plugin is installed, said as a list (cpu always)."""
+    import importlib.util
+
+    have = ["cpu"]
+    for name, mod in (("cuda", "jax_cuda12_plugin"), ("cuda", "jax_cuda13_plugin"),
+                      ("rocm", "jax_rocm60_plugin"), ("tpu", "libtpu")):
+        if name not in have and importlib.util.find_spec(mod) is not None:
+            have.append(name)
+    return ", ".join(have)
 
 
 def _one_key_for_all_devices() -> bool:

@@ -122,8 +122,8 @@ def job(cfg) -> None:
     import tacmc
     from tacmc.analysis import truth_model as tm
 
-    tacmc.setup_process()
     try:
+        tacmc.setup_process()  # a no-op after main's
         app, study = cli.to_study(cfg)
         tm.setup(study)  # the truth model's coverage, before any compute
     except ConfigError as e:
@@ -213,6 +213,13 @@ def main(argv=None) -> None:
             return
         argv = [analysis, *args]
     sys.argv = [sys.argv[0], *with_model(_parse(argv))]
+    import tacmc
+
+    try:
+        tacmc.setup_process()  # before Hydra makes the output folder: a refusal leaves none
+    except ConfigError as e:
+        print(f"tacmc.analysis: bad configuration: {e}", file=sys.stderr)
+        sys.exit(2)
     job()
 
 

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import tempfile
@@ -48,6 +49,7 @@ from tacmc.filters.nnkf import (
     prior_factor,
     rotations,
 )
+from tacmc.filters.nnkf import setup as nnkf_setup
 from tacmc.schema import ConfigError
 
 
@@ -400,17 +402,30 @@ def schedule_at(schedule, t):
 
 
 def compose_study(overrides: list):
-    """The study of ``python -m tacmc OVERRIDES`` (composed and validated by Hydra)."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
+    """``(AppConfig, Study)`` of ``python -m tacmc OVERRIDES``, validated as the command
+    validates it (:func:`tacmc.api.compose`: an unknown key, group option or malformed
+    override is a :class:`tacmc.schema.ConfigError`)."""
+    from tacmc import api
 
-    from tacmc.cli import app as cli
+    return api.compose(overrides)
 
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=cli.CONF_DIR, version_base=None, job_name="nnkf"):
-        cfg = compose(config_name="config", overrides=list(overrides))
-    GlobalHydra.instance().clear()
-    return cli.to_study(cfg)
+
+def writable_target(out: Path) -> None:
+    """Refuse, before any training, a weights path that names a folder or a place this
+    process cannot write (its folder is made if missing)."""
+    if out.is_dir():
+        raise ConfigError(f"--out={str(out)!r}: is a folder; allowed: a file path ending "
+                          "in .npz")
+    if out.suffix != ".npz":
+        raise ConfigError(f"--out={str(out)!r}: a weights file ends in .npz")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".probe")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise ConfigError(f"--out={str(out)!r}: cannot write there "
+                          f"({e.strerror or e})") from None
 
 
 def final_rms(res: dict) -> dict:
@@ -433,7 +448,8 @@ def main(argv=None) -> int:
                                  "filter's closed loop on recorded KF runs, evaluate on fresh "
                                  "runs.")
     tr = ap
-    tr.add_argument("--out", default="nnkf_weights/vel_rate.npz", help="weights file")
+    tr.add_argument("--out", default=None, help="weights file (default: "
+                    "nnkf_weights/<matching>.npz, the file filter=nnkf reads for the scheme)")
     tr.add_argument("--n", type=int, default=64, help="training realisations")
     tr.add_argument("--val", type=int, default=16, help="validation realisations (the next "
                     "ones of the training seed; they select the parameters)")
@@ -456,15 +472,23 @@ def main(argv=None) -> int:
     tr.add_argument("overrides", nargs="*", help="Hydra overrides of the study, as for "
                     "python -m tacmc (the filter is forced to the KF for training)")
     a = ap.parse_args(argv)
-    for k in ("n", "hidden", "batch"):
-        if getattr(a, k) < 1:
-            print(f"tacmc.cli.train_nnkf: --{k}={getattr(a, k)}: must be >= 1", file=sys.stderr)
+    bounds = {"n": (1, "an integer >= 1"), "hidden": (1, "an integer >= 1"),
+              "batch": (1, "an integer >= 1"), "val": (0, "an integer >= 0"),
+              "eval": (0, "an integer >= 0"), "e2e_steps": (0, "an integer >= 0"),
+              "seed": (0, "an integer >= 0")}
+    for k, (lo, what) in bounds.items():
+        if getattr(a, k) < lo:
+            print(f"tacmc.cli.train_nnkf: --{k.replace('_', '-')}={getattr(a, k)}: must be "
+                  f"{what}", file=sys.stderr)
+            return 2
+    for k, positive in (("lr", True), ("weight_decay", False), ("worse", False)):
+        v = getattr(a, k)
+        if not math.isfinite(v) or v < 0 or (positive and v == 0):
+            print(f"tacmc.cli.train_nnkf: --{k.replace('_', '-')}={v}: must be a finite "
+                  f"number {'> 0' if positive else '>= 0'}", file=sys.stderr)
             return 2
     if not 0 < a.tail <= 1:
         print(f"tacmc.cli.train_nnkf: --tail={a.tail}: must be in (0, 1]", file=sys.stderr)
-        return 2
-    if a.e2e_steps < 0:
-        print(f"tacmc.cli.train_nnkf: --e2e-steps={a.e2e_steps}: must be >= 0", file=sys.stderr)
         return 2
     try:
         windows = tuple(float(w) for w in a.windows.split(","))
@@ -485,12 +509,15 @@ def main(argv=None) -> int:
             raise ConfigError("the closed loop of tacmc.filters.nnkf is trained for the "
                               "small-misalignment model without latency; allowed: "
                               "filter.misalignment=small, no delay")
+        out = Path(a.out) if a.out else Path("nnkf_weights") / f"{study.filter.matching}.npz"
+        writable_target(out)
     except ConfigError as e:
         print(f"tacmc.cli.train_nnkf: bad configuration: {e}", file=sys.stderr)
         return 2
     from tacmc.filters import error_model
 
-    out = Path(a.out)
+    print(f"tacmc.cli.train_nnkf: training for matching={study.filter.matching}, "
+          f"writing {out}", flush=True)
     t0 = time.perf_counter()
     rec_all = collect(study, a.n + a.val, a.seed)
     rec = rec_all.runs(slice(0, a.n))
@@ -540,7 +567,8 @@ def main(argv=None) -> int:
     t_e2e = time.perf_counter() - t0 - t_collect - t_sched
     rel_e2e = report("end to end", params)
     full = [r for r in hist if "val_loss" in r and r["window_s"] == float(rec.t[-1])]
-    meta = {"identity": identity(study), "trained_duration_s": study.chain.duration_s,
+    meta = {"identity": identity(study), "setup": nnkf_setup(study),
+            "trained_duration_s": study.chain.duration_s,
             "training": "end-to-end through the closed loop (the network's ΔL starts at 0: "
                         "the covariance schedule alone)",
             "frame": a.frame, "n_train": a.n, "n_val": a.val, "train_seed": a.seed,
@@ -583,5 +611,19 @@ def main(argv=None) -> int:
     return 0
 
 
+def entry() -> int:
+    """``python -m tacmc.cli.train_nnkf``: the process set up as for a study (one XLA
+    device per core, the compilation cache; a JAX backend that cannot start is one line),
+    then :func:`main`."""
+    import tacmc
+
+    try:
+        tacmc.setup_process()
+    except ConfigError as e:
+        print(f"tacmc.cli.train_nnkf: bad configuration: {e}", file=sys.stderr)
+        return 2
+    return main()
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry())

@@ -146,6 +146,37 @@ def identity(study) -> dict:
             "filter_rate_hz": float(c.filter_rate_hz)}
 
 
+# filter keys that are not the trained setup: which filter runs, its own options, and how
+# the outputs are stored (the network sees neither)
+_NOT_SETUP = ("name", "options", "store_every_s", "chunk_s", "converged_arcmin")
+
+
+def setup(study) -> dict:
+    """The configuration the network learnt from, flattened to ``chain.…`` and ``filter.…``
+    keys: the whole chain but its duration (the file records that apart), and the filter's
+    model, scheme and tuning. A weights file is refused under any other (:func:`check`)."""
+    import dataclasses
+
+    def flat(prefix, obj):
+        out = {}
+        for k, v in (dataclasses.asdict(obj) if dataclasses.is_dataclass(obj) else obj).items():
+            key = f"{prefix}.{k}"
+            out.update(flat(key, v) if isinstance(v, dict) else
+                       {key: list(v) if isinstance(v, (list, tuple)) else v})
+        return out
+
+    chain = {k: v for k, v in flat("chain", study.chain).items() if k != "chain.duration_s"}
+    filt = {k: v for k, v in flat("filter", study.filter).items()
+            if k.split(".")[1] not in _NOT_SETUP}
+    return json.loads(json.dumps({**chain, **filt}))  # the values as a JSON file holds them
+
+
+def trained_setup(net) -> dict | None:
+    """The setup a weights file records (:func:`setup` of its training study; None for a
+    file written before the record)."""
+    return net.meta.get("setup")
+
+
 class Network:
     """The trained network (NumPy arrays), its input normalisation and the covariance
     schedule it adapts."""
@@ -203,8 +234,10 @@ def load(path: str) -> Network:
                           f"({e})") from None
 
 
-def check(study, weights: str) -> Network:
-    """The weights file loads and was trained for this study's filter."""
+def check(study, weights: str, allow_other_setup: bool = False) -> Network:
+    """The weights file loads, was trained for this study's filter (its states, scheme and
+    rows: always) and on this study's setup (:func:`setup`: the chain, the sensors, the
+    installation; unless ``allow_other_setup``)."""
     net = load(weights)
     want, have = identity(study), net.meta["identity"]
     diff = {k: (have.get(k), v) for k, v in want.items() if have.get(k) != v}
@@ -215,6 +248,24 @@ def check(study, weights: str) -> Network:
         raise ConfigError(f"filter.options.weights={weights!r}: trained for "
                           f"{k}={h!r}, the study has {k}={w!r}; allowed: {hint}retrain with "
                           f"`python -m tacmc.cli.train_nnkf` for this filter")
+    if not allow_other_setup:
+        have, want = trained_setup(net), setup(study)
+        if have is None:
+            raise ConfigError(f"filter.options.weights={weights!r}: the file does not record "
+                              "the setup it was trained on; allowed: weights written by "
+                              "`python -m tacmc.cli.train_nnkf`, or "
+                              "filter.options.allow_other_setup=true")
+        diff = [k for k in sorted(set(have) | set(want)) if have.get(k) != want.get(k)]
+        if diff:
+            k = diff[0]
+            more = f" (and {len(diff) - 1} more keys)" if len(diff) > 1 else ""
+            raise ConfigError(
+                f"filter.options.weights={weights!r}: trained with {k}={have.get(k)!r} "
+                f"(training overrides: {' '.join(net.meta.get('overrides', [])) or 'none'}), "
+                f"the study has {k}={want.get(k)!r}{more}; allowed: the setup "
+                "it was trained on, weights trained on this one (`python -m "
+                "tacmc.cli.train_nnkf --out FILE OVERRIDES`), or "
+                "filter.options.allow_other_setup=true to run it here anyway")
     return net
 
 
@@ -230,12 +281,15 @@ class Options:
     # weights file (.npz) written by ``python -m tacmc.cli.train_nnkf``; an input file: its
     # SHA-256 is part of the cell's identity
     weights: str = field(default="", metadata=INPUT_FILE)
+    # run the weights under a setup (chain, sensors, installation, tuning) other than the one
+    # they were trained on: the filter's states and rows must still be theirs
+    allow_other_setup: bool = False
 
 
 def validate(study, o: Options, lay) -> None:
     """The file loads, was trained for this study's filter, and its shapes fit the study:
     17 features in, n(n+1)/2 outputs, a covariance schedule of n states."""
-    net = check(study, o.weights)
+    net = check(study, o.weights, o.allow_other_setup)
     n_in, n_out = net.weights[0][0].shape[0], net.weights[-1][0].shape[-1]
     want = {"features in": (n_in, N_FEATURES), "outputs": (n_out, n_outputs(lay.n)),
             "covariance schedule states": (net.p_sd.shape[-1], lay.n)}
@@ -250,7 +304,7 @@ def build(study, o: Options, lay):
     """x⁻ = Φx, x⁺ = x⁻ + K(z − Hx⁻) with the KF's gain on the network's P̂⁻."""
     import jax.numpy as jnp
 
-    net = check(study, o.weights)
+    net = check(study, o.weights, o.allow_other_setup)
     t_train = net.meta["trained_duration_s"]
     rot = rotations(lay, net.meta.get("frame", "slave"))
 

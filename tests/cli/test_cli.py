@@ -68,7 +68,8 @@ def test_a_cell_is_recomputed_when_its_weights_file_changes_and_kept_across_code
     weights, run = tmp_path / "w.npz", tmp_path / "run"
     shipped = Path(__file__).resolve().parents[2] / "nnkf_weights" / "vel_rate.npz"
     _retrain(shipped, weights, 1.0)
-    args = ["filter=nnkf", "model=rigid", f"filter.options.weights={weights}", *TINY,
+    args = ["filter=nnkf", "model=rigid", "installation=paper",
+            f"filter.options.weights={weights}", *TINY,
             f"hydra.run.dir={run}"]
 
     def final_errors():
@@ -207,13 +208,24 @@ def test_summary_prints_never_for_a_convergence_that_did_not_happen(tmp_path, mo
     assert not any("inf" in cell for r in rows.values() for cell in r)
 
 
-@pytest.mark.parametrize("name,value", [("TACMC_HOST_DEVICES", "abc"),
-                                        ("TACMC_HOST_DEVICES", "100000"),
-                                        ("TACMC_BLOCK", "0"), ("TACMC_BLOCK", "sixteen")])
-def test_a_bad_environment_variable_stops_with_one_line(tmp_path, name, value):
+@pytest.mark.parametrize("name,value,module", [
+    ("TACMC_HOST_DEVICES", "abc", "tacmc"), ("TACMC_HOST_DEVICES", "100000", "tacmc"),
+    ("TACMC_BLOCK", "0", "tacmc"), ("TACMC_BLOCK", "sixteen", "tacmc"),
+    # a backend this machine lacks (this CPU-only test machine: no CUDA plugin)
+    ("JAX_PLATFORMS", "cuda", "tacmc"), ("JAX_PLATFORMS", "cuda", "tacmc.analysis"),
+    ("JAX_PLATFORMS", "cuda", "tacmc.cli.train_nnkf")])
+def test_a_bad_environment_variable_stops_with_one_line(tmp_path, name, value, module):
+    if name == "JAX_PLATFORMS":
+        import importlib.util
+        if any(importlib.util.find_spec(m) for m in ("jax_cuda12_plugin",
+                                                      "jax_cuda13_plugin")):
+            pytest.skip("a CUDA plugin is installed here")
     env = {**os.environ, name: value}
-    p = subprocess.run([sys.executable, "-m", "tacmc", "mc=smoke",
-                        f"hydra.run.dir={tmp_path / 'run'}"], cwd=tmp_path, env=env,
+    args = ["mc=smoke", f"hydra.run.dir={tmp_path / 'run'}"] \
+        if module != "tacmc.cli.train_nnkf" else ["--out", str(tmp_path / "run" / "w.npz")]
+    if module == "tacmc.analysis":
+        args = ["covariance", *args]
+    p = subprocess.run([sys.executable, "-m", module, *args], cwd=tmp_path, env=env,
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 2, p.stderr[-2000:]
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]

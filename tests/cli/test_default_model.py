@@ -79,7 +79,8 @@ def test_an_explicit_master_state_choice_beside_the_default_model_is_kept(key):
 def test_the_nnkf_weights_say_which_model_they_were_trained_for():
     with pytest.raises(ConfigError, match=r"allowed: model=rigid"):
         compose(["filter=nnkf"])
-    assert compose(["filter=nnkf", "model=rigid"])[1].filter.model == "rigid"
+    study = compose(["filter=nnkf", "model=rigid", "installation=paper"])[1]
+    assert study.filter.model == "rigid"
 
 
 def test_installation_paper_is_one_mounting_and_fleet_draws_it_from_the_prior():

@@ -39,7 +39,8 @@ def _study(name, duration=2.0):
     opts = {k: v for k, v in (c.get("options") or {}).items()
             if not (isinstance(v, str) and "${" in v)}
     if name == "nnkf":
-        opts["weights"] = "nnkf_weights/vel_rate.npz"
+        # the shipped file, on the library's default setup (not the one it was trained on)
+        opts["weights"], opts["allow_other_setup"] = "nnkf_weights/vel_rate.npz", True
     f = FilterConfig(name=name, options=opts, misalignment=c.get("misalignment", "small"),
                      chunk_s=duration)
     return Study(ChainConfig(duration_s=duration), f)

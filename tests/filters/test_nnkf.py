@@ -50,7 +50,8 @@ def _file(tmp_path, study, n_states=N_STATES, name="w.npz"):
     stats = (np.zeros(nnkf.N_FEATURES), np.ones(nnkf.N_FEATURES))
     path = tmp_path / name
     train.save(path, params, stats, _schedule(n_states),
-               {"identity": nnkf.identity(study), "trained_duration_s": 600.0})
+               {"identity": nnkf.identity(study), "setup": nnkf.setup(study),
+                "trained_duration_s": 600.0})
     return path, params, stats
 
 
@@ -246,3 +247,82 @@ def test_end_to_end_training_reduces_the_loss_on_recorded_runs(recorded):
     assert hist[1]["window_s"] == pytest.approx(1.0) and hist[-1]["window_s"] == 2.0
     best = min(r["val_loss"] for r in hist if "val_loss" in r and r["window_s"] == 2.0)
     assert after == pytest.approx(best, rel=1e-9)
+
+
+def test_weights_are_refused_outside_the_setup_they_were_trained_on(tmp_path):
+    """The file records the whole setup it was trained on (chain, sensors, installation,
+    tuning): another is refused before any compute, in one line naming the file and the
+    first key that differs, unless filter.options.allow_other_setup says so; a file that
+    records no setup is refused too."""
+    import json
+
+    study = Study(filter=FilterConfig(matching="vel_rate"))
+    path, _, _ = _file(tmp_path, study)
+    ok = Study(filter=FilterConfig(name="nnkf", options={"weights": str(path)}))
+    engine.validate_study(ok)
+    sway = Study(ChainConfig(), FilterConfig(name="nnkf", options={"weights": str(path)}))
+    sway.chain.motion.heave_amp_m = 2.0
+    with pytest.raises(ConfigError) as e:
+        engine.validate_study(sway)
+    msg = str(e.value)
+    assert "\n" not in msg and str(path) in msg and "chain.motion.heave_amp_m" in msg, msg
+    assert "allow_other_setup=true" in msg
+    sway.filter.options["allow_other_setup"] = True
+    engine.validate_study(sway)
+    # the filter's states are always checked, allowed or not
+    other = Study(filter=FilterConfig(name="nnkf", matching="vel_att",
+                                      options={"weights": str(path),
+                                               "allow_other_setup": True}))
+    with pytest.raises(ConfigError, match="trained for matching='vel_rate'"):
+        engine.validate_study(other)
+    # a file without the record
+    with np.load(path, allow_pickle=False) as d:
+        data = {k: d[k] for k in d.files}
+    meta = json.loads(str(data["meta"]))
+    del meta["setup"]
+    data["meta"] = np.asarray(json.dumps(meta))
+    old = tmp_path / "old.npz"
+    np.savez(old, **data)
+    with pytest.raises(ConfigError, match="does not record the setup"):
+        engine.validate_study(Study(filter=FilterConfig(name="nnkf",
+                                                        options={"weights": str(old)})))
+
+
+def test_the_shipped_weights_run_on_the_paper_installation_only():
+    """The shipped files were trained with installation=paper model=rigid: that study
+    composes, the command's default installation (the fleet) is refused naming μ."""
+    from tacmc.api import compose
+
+    for m in ("vel_rate", "vel_att"):
+        compose(["filter=nnkf", "model=rigid", "installation=paper", f"matching={m}"])
+        with pytest.raises(ConfigError, match=r"chain\.errors\.mu_arcmin"):
+            compose(["filter=nnkf", "model=rigid", f"matching={m}"])
+    compose(["filter=nnkf", "model=rigid", "filter.options.allow_other_setup=true"])
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--val", "-1"], "--val=-1: must be an integer >= 0"),
+    (["--lr", "nan"], "--lr=nan: must be a finite number > 0"),
+    (["--weight-decay", "-1"], "--weight-decay=-1.0: must be a finite number >= 0"),
+    (["--eval", "-2"], "--eval=-2: must be an integer >= 0"),
+    (["nosuchkey=1"], "nosuchkey: unknown key"),
+    (["matching=nosuch"], "no such option of the config group 'matching'"),
+    (["chain.duration_s"], "an override is 'key=value'"),
+])
+def test_the_trainer_refuses_bad_arguments_before_training(args, says, capsys):
+    assert train.main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert says in err and "\n" not in err, err
+
+
+def test_the_trainer_checks_its_output_before_training(tmp_path, capsys):
+    """--out naming a folder, a place it cannot write, or not a .npz file is refused before
+    the runs are recorded; nothing is written."""
+    blocked = tmp_path / "file"
+    blocked.write_text("x")
+    for out, says in ((tmp_path, "is a folder"), (blocked / "w.npz", "cannot write there"),
+                      (tmp_path / "w.txt", "ends in .npz")):
+        assert train.main(["--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert says in err and "\n" not in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
