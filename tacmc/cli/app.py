@@ -933,6 +933,7 @@ def preflight(argv: list, warn=None) -> int:
         validated: dict = {}
         warnings: dict = {}  # message -> the cells it concerns
         dirs, dir_error = [], None
+        same: dict = {}  # a cell's whole configuration -> the first cell that has it
         for i, (ov, cfg) in enumerate(cells):
             if mode == RunMode.MULTIRUN and dir_error is None:
                 try:
@@ -949,6 +950,15 @@ def preflight(argv: list, warn=None) -> int:
                 raise ConfigError(f"{e}{where}") from None
             except Exception as e:  # noqa: BLE001 - e.g. a missing mandatory value
                 raise ConfigError(one_line(e)) from None
+            if mode == RunMode.MULTIRUN:
+                whole = json.dumps(asdict(app), sort_keys=True, default=str)
+                if whole in same:
+                    j = same[whole]
+                    raise ConfigError(
+                        f"sweep cells {_where(j, cells[j][0])} and {_where(i, ov)} are the "
+                        "same study (the same configuration): a sweep computes each cell "
+                        "once; allowed: values that differ between the cells")
+                same[whole] = i
         if mode == RunMode.MULTIRUN:
             if dir_error is not None:
                 raise dir_error

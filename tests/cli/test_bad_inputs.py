@@ -267,3 +267,17 @@ def test_sweep_cells_nested_in_one_another_are_refused(tmp_path):
                        r"\(x=a/b\) would write .*inside the folder .* of sweep cell #0 \(x=a\)"):
         cli.check_cell_dirs(master, cells, dirs)
     cli.check_cell_dirs(master, cells[:2], dirs[:2])  # side by side: fine
+
+
+@pytest.mark.parametrize("swept", ["mc.seed=1,1", "filter=kf,kf matching=vel,vel_rate"])
+def test_the_same_cell_twice_in_a_sweep_is_refused(swept, tmp_path):
+    """Two cells with the same whole configuration would compute the same study twice and
+    put every realisation twice in the sweep's dataset: refused at the preflight, naming
+    both cells; nothing is written."""
+    with pytest.raises(cli.ConfigError, match=r"^sweep cells #\d .* and #\d .* are the same "
+                                              r"study") as e:
+        cli.preflight(["-m", *swept.split(), "chain.duration_s=1",
+                       f"hydra.sweep.dir={tmp_path / 's'}"])
+    assert "\n" not in str(e.value) and not (tmp_path / "s").exists()
+    assert cli.preflight(["-m", "mc.seed=1,2", "chain.duration_s=1",
+                          f"hydra.sweep.dir={tmp_path / 's'}"]) == 2
