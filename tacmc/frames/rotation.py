@@ -11,21 +11,24 @@ Conventions (docs/conventions.md, pinned by tests/frames/test_conventions.py):
   coordinates into n: ``v^n = q ⊗ v^b ⊗ q*``.
 * ``exp_so3(φ)`` is the rotation matrix of rotation vector φ (rad): ``R = exp([φ×])``.
 
-All functions are pure, float64-ready, for single vectors; batch with ``jax.vmap``.
+All functions are pure, float64-ready, on arrays whose last axes are the vector's (3,),
+the matrix's (3, 3) or the quaternion's (4,); the formulas are those of
+:mod:`tacmc.frames.vec`, on components (one implementation of each), with the vectorisable
+sin/cos of :mod:`tacmc.frames.sincos`.
 """
 
 from __future__ import annotations
 
 import jax.numpy as jnp
 
+from tacmc.frames import vec
+from tacmc.frames.sincos import sincos_inline
+from tacmc.frames.vec import Q4, V3
+
 
 def skew(v):
     """[v×]: the 3×3 matrix with skew(v) @ u == cross(v, u)."""
-    x, y, z = v[0], v[1], v[2]
-    o = jnp.zeros_like(x)
-    return jnp.stack(
-        [jnp.stack([o, -z, y]), jnp.stack([z, o, -x]), jnp.stack([-y, x, o])]
-    )
+    return vec.skew(V3.of(v)).arr()
 
 
 def mv3(c, x):
@@ -69,19 +72,13 @@ def euler_to_dcm(att):
     Written out entry by entry: under vmap this is ~5× faster on CPU than the product of
     the three stacked rotation matrices (tests/frames/test_conventions.py checks it is the same).
     """
-    return euler_sincos_to_dcm(jnp.sin(att), jnp.cos(att))
+    return euler_sincos_to_dcm(*sincos_inline(att))
 
 
 def euler_sincos_to_dcm(s, c):
     """:func:`euler_to_dcm` from s = sin(att), c = cos(att) (each (3,), [pitch, roll, yaw]),
     for callers that already have them."""
-    sp, sr, sy = s[0], s[1], s[2]
-    cp, cr, cy = c[0], c[1], c[2]
-    return jnp.stack([
-        cy * cr - sy * sp * sr, -sy * cp, cy * sr + sy * sp * cr,
-        sy * cr + cy * sp * sr, cy * cp, sy * sr - cy * sp * cr,
-        -cp * sr, sp, cp * cr,
-    ]).reshape(3, 3)
+    return vec.euler_sincos_to_dcm(V3.of(s), V3.of(c)).arr()
 
 
 def dcm_to_euler(c_b_n):
@@ -94,14 +91,7 @@ def dcm_to_euler(c_b_n):
 
 def exp_so3(phi):
     """exp([φ×]) by Rodrigues' formula, with a series near φ = 0 (accurate to 1e-16)."""
-    t2 = phi @ phi
-    small = t2 < 1e-8
-    t2s = jnp.where(small, 1.0, t2)
-    t = jnp.sqrt(t2s)
-    a = jnp.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, jnp.sin(t) / t)
-    b = jnp.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, (1.0 - jnp.cos(t)) / t2s)
-    k = skew(phi)
-    return jnp.eye(3, dtype=phi.dtype) + a * k + b * (k @ k)
+    return vec.exp_so3(V3.of(phi)).arr()
 
 
 def log_so3(r):
@@ -117,23 +107,12 @@ def log_so3(r):
 
 def right_jacobian(phi):
     """J_r(φ): body angular rate ω = J_r(φ) φ̇ of R(t) = exp([φ(t)×]) (Rᵀ Ṙ = [ω×])."""
-    t2 = phi @ phi
-    small = t2 < 1e-6
-    t2s = jnp.where(small, 1.0, t2)
-    t = jnp.sqrt(t2s)
-    a = jnp.where(small, 0.5 - t2 / 24.0, (1.0 - jnp.cos(t)) / t2s)
-    b = jnp.where(small, 1.0 / 6.0 - t2 / 120.0, (t - jnp.sin(t)) / (t2s * t))
-    k = skew(phi)
-    return jnp.eye(3, dtype=phi.dtype) - a * k + b * (k @ k)
+    return vec.right_jacobian(V3.of(phi)).arr()
 
 
 def quat_mul(p, q):
     """Hamilton product p ⊗ q, scalar first."""
-    p0, pv = p[0], p[1:]
-    q0, qv = q[0], q[1:]
-    return jnp.concatenate(
-        [jnp.stack([p0 * q0 - pv @ qv]), p0 * qv + q0 * pv + jnp.cross(pv, qv)]
-    )
+    return vec.qmul(Q4.of(p), Q4.of(q)).arr()
 
 
 def quat_conj(q):
@@ -146,27 +125,12 @@ def quat_normalize(q):
 
 def rotvec_to_quat(phi):
     """Quaternion of rotation vector φ: [cos(|φ|/2), sin(|φ|/2) φ/|φ|]."""
-    t2 = phi @ phi
-    small = t2 < 1e-8
-    t = jnp.sqrt(jnp.where(small, 1.0, t2))
-    half_sinc = jnp.where(small, 0.5 - t2 / 48.0, jnp.sin(0.5 * t) / t)
-    c = jnp.where(small, 1.0 - t2 / 8.0 + t2 * t2 / 384.0, jnp.cos(0.5 * t))
-    return jnp.concatenate([jnp.stack([c]), half_sinc * phi])
+    return vec.rotvec_to_quat(V3.of(phi)).arr()
 
 
 def quat_to_dcm(q):
     """C_b^n of q_b^n."""
-    q0, q1, q2, q3 = q[0], q[1], q[2], q[3]
-    return jnp.stack(
-        [
-            jnp.stack([q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3, 2 * (q1 * q2 - q0 * q3),
-                       2 * (q1 * q3 + q0 * q2)]),
-            jnp.stack([2 * (q1 * q2 + q0 * q3), q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3,
-                       2 * (q2 * q3 - q0 * q1)]),
-            jnp.stack([2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1),
-                       q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3]),
-        ]
-    )
+    return vec.q_to_dcm(Q4.of(q)).arr()
 
 
 def dcm_to_quat(c):
