@@ -91,18 +91,22 @@ def run(overrides=(), out=None, progress: bool = False, quiet: bool = True) -> R
 
     ``out``: the run directory (created; a complete run of the same configuration there is
     not recomputed by the command line, but is here — this call always runs); default a new
-    temporary directory. ``quiet``: keep the command line's summary off stdout. Prepares the
-    process first (:func:`tacmc.setup_process`: one XLA device per core, compilation cache),
-    with a warning if JAX had already started."""
+    temporary directory. A sweep's folder is refused (:class:`ConfigError`), and so is a
+    folder another run holds (:class:`tacmc.results.lock.CellBusy`: the command line's cell
+    lock, taken here too), before anything is written. ``quiet``: keep the command line's
+    summary off stdout. Prepares the process first (:func:`tacmc.setup_process`: one XLA
+    device per core, compilation cache), with a warning if JAX had already started."""
     from tacmc.cli import app as cli
     from tacmc.process import setup_process
+    from tacmc.results.lock import cell_lock
 
     setup_process()
     app, study = compose(overrides)
     app.progress = "auto" if progress else "never"
     out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="tacmc-run-"))
-    out.mkdir(parents=True, exist_ok=True)
+    cli.refuse_sweep_folder("out", out)
     sink = io.StringIO() if quiet else None
-    with contextlib.redirect_stdout(sink) if quiet else contextlib.nullcontext():
-        cli.run(app, study, out)
+    with cell_lock(out):
+        with contextlib.redirect_stdout(sink) if quiet else contextlib.nullcontext():
+            cli.run(app, study, out)
     return load(out)

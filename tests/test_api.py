@@ -66,3 +66,25 @@ def test_import_changes_only_float64_and_a_late_split_warns():
                            text=True, timeout=300)
         assert p.returncode == 0, p.stderr[-2000:]
         assert p.stdout.strip() == "1"
+
+
+def test_run_takes_the_cell_lock_and_refuses_a_sweep_folder(tmp_path):
+    """tacmc.run writes a folder only under the command line's cell lock: while another
+    run holds it, the call is refused (CellBusy) and the folder is left as it was; a sweep's
+    folder is refused in one line before anything is written."""
+    import tacmc
+    from tacmc.results.lock import CellBusy, cell_lock
+    from tacmc.schema import ConfigError
+
+    held = tmp_path / "held"
+    with cell_lock(held):
+        before = sorted(p.name for p in held.iterdir())
+        with pytest.raises(CellBusy):
+            tacmc.run(["chain.duration_s=1", "mc.n_realisations=2"], out=held)
+        assert sorted(p.name for p in held.iterdir()) == before
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    (sweep / "sweep.json").write_text("{}")
+    with pytest.raises(ConfigError, match=r"^out=.*a sweep folder \(it holds sweep.json\)"):
+        tacmc.run(["chain.duration_s=1", "mc.n_realisations=2"], out=sweep)
+    assert sorted(p.name for p in sweep.iterdir()) == ["sweep.json"]

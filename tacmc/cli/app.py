@@ -613,6 +613,20 @@ def one_line(exc: BaseException) -> str:
     return text
 
 
+def refuse_sweep_folder(setting: str, path) -> None:
+    """A single run's folder must not be a sweep's: its tables would land at the sweep's top,
+    where a folder with tables is a run and its cells are no longer searched (tacmc.load,
+    gather, report). ConfigError in one line naming the setting and the marker found."""
+    from tacmc.results.dataset import SWEEP_FILE
+
+    p = Path(path)
+    marker = next((m for m in (SWEEP_FILE, "multirun.yaml") if (p / m).is_file()), None)
+    if marker is not None:
+        raise ConfigError(f"{setting}={str(path)!r}: a sweep folder (it holds {marker}); a "
+                          "single run there would hide the sweep's cells from tacmc.load, "
+                          "gather and report; allowed: a folder of its own")
+
+
 def _check_output_dir(setting: str, path: str) -> None:
     """The nearest existing ancestor of ``path`` must be a writable directory (a temp file
     is created and removed there: nothing else is written)."""
@@ -919,6 +933,7 @@ def preflight(argv: list, warn=None) -> int:
             raise _not_schema(args.config_name or "config")
         if mode == RunMode.RUN:
             _check_output_dir("hydra.run.dir", str(master.hydra.run.dir))
+            refuse_sweep_folder("hydra.run.dir", str(master.hydra.run.dir))
             cells = [([], master)]
         else:
             _check_output_dir("hydra.sweep.dir", str(master.hydra.sweep.dir))

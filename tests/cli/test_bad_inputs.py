@@ -281,3 +281,16 @@ def test_the_same_cell_twice_in_a_sweep_is_refused(swept, tmp_path):
     assert "\n" not in str(e.value) and not (tmp_path / "s").exists()
     assert cli.preflight(["-m", "mc.seed=1,2", "chain.duration_s=1",
                           f"hydra.sweep.dir={tmp_path / 's'}"]) == 2
+
+
+@pytest.mark.parametrize("marker", ["sweep.json", "multirun.yaml"])
+def test_a_single_run_into_a_sweep_folder_is_refused(marker, tmp_path):
+    """hydra.run.dir naming a sweep's folder would put a run's tables at the sweep's top,
+    after which tacmc.load, gather and report see a run, not the sweep's cells."""
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    (sweep / marker).write_text("{}")
+    with pytest.raises(cli.ConfigError, match=rf"^hydra.run.dir=.*a sweep folder \(it holds "
+                                              rf"{marker}\)") as e:
+        cli.preflight(["chain.duration_s=1", f"hydra.run.dir={sweep}"])
+    assert "\n" not in str(e.value) and sorted(p.name for p in sweep.iterdir()) == [marker]
