@@ -31,6 +31,8 @@ def main(argv=None) -> int:
     ap.add_argument("--weights", help="default: nnkf_weights/<matching>.npz")
     ap.add_argument("--n", type=int, default=256)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--allow-other-setup", action="store_true",
+                    help="run the weights on a setup other than their training one")
     ap.add_argument("overrides", nargs="*")
     a = ap.parse_args(argv)
     tacmc.setup_process()
@@ -39,7 +41,8 @@ def main(argv=None) -> int:
     weights = a.weights or f"nnkf_weights/{a.matching}.npz"
     res = {}
     for name in ("kf", "nnkf"):
-        opts = {"weights": weights} if name == "nnkf" else {}
+        opts = {"weights": weights, "allow_other_setup": a.allow_other_setup} \
+            if name == "nnkf" else {}
         st = replace(study, filter=replace(study.filter, name=name, options=opts))
         res[name] = engine.run(st, a.n, seed=a.seed, progress=False)
     kf, nn = (train_nnkf.final_rms(res[k]) for k in ("kf", "nnkf"))

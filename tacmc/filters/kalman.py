@@ -77,7 +77,7 @@ def fading_factor(s: KfState, phi, qd, z, h, r, innov_cov, k, forgetting,
     hqr = h @ qd @ h.T + r
     m_mat = h @ phi @ s.p @ phi.T @ h.T
     s_mat = _sym(m_mat + hqr)
-    nis = jnp.trace(linalg.cho_solve(linalg.cholesky(s_mat), c)) / z.shape[0]
+    nis = jnp.trace(linalg.cho_solve_unrolled(linalg.cholesky_unrolled(s_mat), c)) / z.shape[0]
     tr_m = jnp.trace(m_mat)
     ratio = jnp.where(tr_m > 0, jnp.trace(c - hqr) / jnp.where(tr_m > 0, tr_m, 1.0), 1.0)
     lam = jnp.where(nis > threshold, jnp.clip(ratio, 1.0, max_factor), 1.0)

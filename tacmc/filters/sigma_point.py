@@ -218,12 +218,12 @@ def update(s: FactoredState, z, hx, r, sp: SigmaPoints, c=None) -> tuple[Factore
         p_zz = p_zz + hc + hc.T
         p_xz = p_xz + c
     p_zz = _sym(p_zz)
-    chol = linalg.cholesky(p_zz)
-    k = linalg.cho_solve(chol, p_xz.T).T
+    chol = linalg.cholesky_unrolled(p_zz)  # m × m: elementwise, no LAPACK call
+    k = linalg.cho_solve_unrolled(chol, p_xz.T).T
     nu = z - z_bar
     x = s.x + k @ nu
     p = _sym(s.p - k @ p_zz @ k.T)
-    w = linalg.solve_lower(chol, nu)
+    w = linalg.solve_lower_unrolled(chol, nu)
     ok = jnp.all(jnp.isfinite(pts))  # a P whose Cholesky failed gives NaN points
     return guard(s, jnp.where(ok, x, jnp.nan), p), w @ w
 
