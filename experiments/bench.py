@@ -44,7 +44,7 @@ Cases (every timed case runs in its own spawned Python process, so that its peak
   ``engine.run`` does) and from one thread per device, alternately, outputs compared bit
   for bit; prints when the serial dispatch loop returns (at once = asynchronous).
 * **stacking** — a scan stacking small outputs at doubling lengths stays linear
-  (DESIGN.md §5: quadratic in jaxlib ≥ 0.11.1).
+  (jax-ml/jax#40101: quadratic in jaxlib ≥ 0.11.1).
 
 Every timed region reports wall and CPU seconds (``time.process_time``, all threads) and
 the 1-min load average around it: on a shared machine CPU seconds are the steadier figure.

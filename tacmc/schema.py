@@ -67,7 +67,7 @@ class MotionConfig:
 
 @dataclass
 class ErrorFactorConfig:
-    """Error factors of the slave relative to the master (DESIGN.md §1.2)."""
+    """Error factors of the slave relative to the master (docs/guide.md, configuration)."""
 
     nominal_mounting_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 60.0])
     mu_arcmin: list[float] = field(default_factory=lambda: [20.0, 40.0, 10.0])

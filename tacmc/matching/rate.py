@@ -31,7 +31,6 @@ e⁺_{k−1} = Φ⁻¹(e⁻_k − w_k) (:func:`delayed_state`).
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 from tacmc.frames.rotation import attitude_error, exp_so3, quat_to_dcm, right_jacobian, skew

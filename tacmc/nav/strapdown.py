@@ -12,7 +12,7 @@ m/s, body axes) and those of the previous interval (the "one-plus-previous sampl
 
 Earth and transport rates and gravity are taken at the interval's midpoint, extrapolated
 from the previous step's velocity change. Without the second-order velocity terms a swaying
-IMU shows a rectified vertical drift of mm/s over 600 s (DESIGN.md §3). The cubic rotation
+IMU shows a rectified vertical drift of mm/s over 600 s (docs/validation.md). The cubic rotation
 term (1/6) Δθ×(Δθ×Δv) is the leading part of ½∫α×(α×f)dt that the classical two-sample
 formulas drop: under rotation at rate ω their residual is −(1/6)h³ ω×(ω×f) per step, a
 rectified 5e-6 m/s² (2.7 mm/s after 600 s) upward for the paper's sway at 100 Hz.

@@ -1,5 +1,5 @@
-"""Tidy tables of one run (DESIGN.md §6): quantity names, column sets, the realisations and
-timeseries tables built from the engine's NumPy arrays (SI units: rad, m/s, s).
+"""Tidy tables of one run (docs/guide.md, "Output tables"): quantity names, column sets,
+the realisations and timeseries tables built from the engine's NumPy arrays (SI units: rad, m/s, s).
 
 * **realisations** — one row per realisation × estimated quantity: final error, final filter
   σ, convergence time (NaN = never), diverged flag, seed, plus one column per config key of

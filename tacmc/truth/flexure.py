@@ -1,4 +1,5 @@
-"""Ship flexure θ(t): an independent second-order Gauss–Markov process per axis (DESIGN.md §3).
+"""Ship flexure θ(t): an independent second-order Gauss–Markov process per axis
+(docs/conventions.md §4; the model and its exact discretisation below).
 
 θ (rad) is the small flexure rotation of the slave mounting, **expressed in slave axes**
 (three components, one per slave axis); θ̇ (rad/s) is its rate in the same axes, the term

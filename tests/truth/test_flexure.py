@@ -1,4 +1,4 @@
-"""Flexure: exact 2nd-order Gauss–Markov discretisation (DESIGN.md §3)."""
+"""Flexure: exact 2nd-order Gauss–Markov discretisation (tacmc.truth.flexure)."""
 
 import math
 
@@ -82,7 +82,7 @@ def test_discretise_matches_van_loan(tau, dt, doublings):
 
 @pytest.mark.parametrize("tau,dt", [(0.4, 0.01), (60.0, 0.01), (60.0, 1.0), (2.0, 0.93)])
 def test_design_integral_form_matches(tau, dt):
-    """Q_d = q [[I₂, I₁−βI₂], [I₁−βI₂, I₀−2βI₁+β²I₂]] (DESIGN.md) with the safe I_k."""
+    """Q_d = q [[I₂, I₁−βI₂], [I₁−βI₂, I₀−2βI₁+β²I₂]] (tacmc.truth.flexure) with the safe I_k."""
     sigma = 2e-3
     b = 2.146 / tau
     q = 4.0 * b**3 * sigma**2
@@ -138,7 +138,7 @@ def test_autocorrelation_formula():
 
 
 def test_euler_is_wrong_where_exact_is_right():
-    """DESIGN.md §3: Euler (Φ ≈ I + AT, Q ≈ G q Gᵀ T) overstates the per-step θ̇ noise
+    """Euler (Φ ≈ I + AT, Q ≈ G q Gᵀ T) overstates the per-step θ̇ noise
     Q_d[1,1] by ≈11 % at 100 Hz for τ = 0.4 s (21× at 1 s steps), and its stationary
     Var θ̇ is ≈8.5 % high; the exact discretisation reproduces β²σ²."""
     tau, sigma = 0.4, 1e-3
