@@ -185,7 +185,7 @@ def worker_stages(a: dict) -> dict:
 
     from tacmc import chain
     from tacmc import schema as config
-    from tacmc.mc import batch
+    from tacmc.mc import batch, engine
 
     ch = chain.build(config.ChainConfig(duration_s=a["duration_s"]))
     devices, groups = _device_groups(a["n"])
@@ -193,7 +193,10 @@ def worker_stages(a: dict) -> dict:
     out = {}
     for stage in a["stages"]:
         fn = _stage_fn(ch, stage)
-        jitted = jax.jit(lambda k, ids, fn=fn: batch.map_blocks(fn, k, ids))
+        # as many blocks at a time as the study's chunk program advances together
+        work = engine.work_blocks(len(groups[0]))
+        jitted = jax.jit(lambda k, ids, fn=fn, work=work: batch.map_blocks(fn, k, ids,
+                                                                           work=work))
         args = [(jax.device_put(base, d), jax.device_put(jnp.asarray(g, jnp.int64), d))
                 for d, g in zip(devices, groups, strict=True)]
         t0 = time.perf_counter()

@@ -35,8 +35,10 @@ def blocks_for(indices, block: int = BLOCK) -> np.ndarray:
     return np.unique(idx // block)
 
 
-def map_blocks(fn, base_key, block_ids, block: int = BLOCK):
-    """Apply ``fn(key) -> pytree`` to every realisation of the given blocks.
+def map_blocks(fn, base_key, block_ids, block: int = BLOCK, work: int = 1):
+    """Apply ``fn(key) -> pytree`` to every realisation of the given blocks, ``work`` blocks
+    at a time (one vmap of ``work × block`` lanes, as the engine's chunk program advances
+    them: :data:`tacmc.mc.engine.WORK_BLOCKS`).
 
     Returns the stacked outputs with a leading axis of ``len(block_ids) * block``
     realisations, ordered by block then lane, and the realisation indices of those rows.
@@ -46,7 +48,8 @@ def map_blocks(fn, base_key, block_ids, block: int = BLOCK):
     if block_ids.shape[0] == 1:
         # XLA inlines a loop of trip count 1 and fuses it differently, which changes the
         # last bits: always map over at least two blocks (the extra one is dropped)
-        out = map_blocks(fn, base_key, jnp.concatenate([block_ids, block_ids + 1]), block)
+        out = map_blocks(fn, base_key, jnp.concatenate([block_ids, block_ids + 1]), block,
+                         work)
         return jax.tree.map(lambda x: x[:block], out)
     lanes = jnp.arange(block, dtype=jnp.int64)
 
@@ -54,7 +57,7 @@ def map_blocks(fn, base_key, block_ids, block: int = BLOCK):
         keys = jax.vmap(lambda j: realisation_key(base_key, b * block + j))(lanes)
         return jax.vmap(fn)(keys)
 
-    out = jax.lax.map(one_block, block_ids)
+    out = jax.lax.map(one_block, block_ids, batch_size=work if work > 1 else None)
     return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
 
 
