@@ -76,13 +76,19 @@ class Result:
 
 def load(path) -> Result:
     """The results at ``path``: a run directory, a sweep (multirun) directory, or a dataset
-    written by ``python -m tacmc.gather``. Only complete runs are read."""
-    from tacmc.report.analysis import _collect
+    written by ``python -m tacmc.gather``. Only complete runs are read; in a sweep folder,
+    only the cells of its latest sweep (those its ``sweep.json`` lists: an earlier sweep's
+    cells left there are left out, said in a warning)."""
+    import warnings
+
+    from tacmc.report.analysis import _collect, left_out_line
 
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such run, sweep or dataset directory")
     c = _collect([path])
+    if c.left_out:
+        warnings.warn(f"tacmc.load: left out {left_out_line(c.left_out)}", stacklevel=2)
     return Result(path, c.real, c.ts, c.provenance)
 
 

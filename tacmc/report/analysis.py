@@ -116,6 +116,9 @@ class _Collected(NamedTuple):
     runs: list  # run keys (the ``run_dir`` values), in order
     provenance: dict  # run key -> provenance dict
     labels: dict  # run key -> label for the report, or None (label relative to the root)
+    # complete cells found below a sweep folder that its latest sweep's record (sweep.json)
+    # does not list — those of an earlier sweep into the same folder — left out: (sweep, cell)
+    left_out: tuple = ()
 
 
 def _collect(paths, verify: bool = True) -> _Collected:
@@ -129,6 +132,15 @@ def _collect(paths, verify: bool = True) -> _Collected:
     datasets = [p for p in paths if gather.is_dataset(p)]
     others = [p for p in paths if not gather.is_dataset(p)]
     runs = find_runs(others, verify=verify) if others else []
+    left_out = []
+    for p in others:  # a sweep folder: only the cells of its latest sweep
+        latest = gather.read_sweep_cells(p)
+        if latest is None:
+            continue
+        latest, root = set(latest), Path(p).resolve()
+        stale = [d for d in runs if root in d.resolve().parents and d.resolve() not in latest]
+        left_out += [(Path(p), d) for d in stale]
+        runs = [d for d in runs if d not in stale]
     reals, tss = [], []
     if runs:
         real, ts = _load_runs(runs)
@@ -158,12 +170,24 @@ def _collect(paths, verify: bool = True) -> _Collected:
             df["run_dir"] = [str(base / r) for r in df["run_dir"]]
             out.append(df)
     if not keys:
-        raise ValueError(f"no complete run found in {[str(p) for p in paths]}")
+        more = (f" ({len(left_out)} complete cell(s) of an earlier sweep left out: "
+                f"{left_out_line(left_out)})" if left_out else "")
+        raise ValueError(f"no complete run found in {[str(p) for p in paths]}{more}")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)  # all-NA columns in concat
         real = pd.concat(reals, ignore_index=True)
         ts = pd.concat(tss, ignore_index=True)
-    return _Collected(real, ts, keys, provs, labels)
+    return _Collected(real, ts, keys, provs, labels, tuple(left_out))
+
+
+def left_out_line(left_out) -> str:
+    """One line naming the cells :func:`_collect` left out and why."""
+    by_sweep: dict = {}
+    for sweep, d in left_out:
+        by_sweep.setdefault(str(sweep), []).append(os.path.relpath(d, sweep))
+    return "; ".join(f"{len(c)} cell(s) under {sw} that its sweep.json (the latest sweep "
+                     f"into it) does not list: {', '.join(sorted(c)[:10])}"
+                     + (" ..." if len(c) > 10 else "") for sw, c in by_sweep.items())
 
 
 def load(paths, verify: bool = True) -> tuple:
@@ -836,9 +860,11 @@ def write_report(
     by: Sequence[str] | None = None,
     unit: str = "arcmin",
     rate_unit: str = "arcsec/s",
+    collected: _Collected | None = None,
 ) -> Path:
     """Write ``report.md`` and ``report.html`` (with the PNGs they show) into ``out_dir``;
-    returns the path of ``report.md``.
+    returns the path of ``report.md``. ``collected``: the runs of ``paths`` as
+    :func:`_collect` read them, where the caller has them already.
 
     ``report.html`` is one self-contained page (figures embedded, CSS inline, no script):
     first the comparison table, one row per cell (:func:`cell_summary`), then the small
@@ -847,7 +873,7 @@ def write_report(
     """
     from tacmc.report import html as H
 
-    col = _collect(paths)
+    col = collected if collected is not None else _collect(paths)
     real, ts = col.real, col.ts
     runs = [Path(k) for k in col.runs]
     if by is None:
@@ -905,6 +931,7 @@ def write_report(
         "",
         f"Generated {now} from {len(runs)} run(s) under `{where}`.",
         "",
+        *([f"Left out: {left_out_line(col.left_out)}.", ""] if col.left_out else []),
         f"Cells compared by: {by_s}. The same report as one page: "
         f"[{HTML_FILE}]({HTML_FILE}).",
         "",
@@ -962,6 +989,8 @@ def write_report(
         f"<code>{H.esc(where)}</code>; cells compared by "
         + (", ".join(f"<code>{H.esc(c)}</code>" for c in by) if by
            else "nothing (one cell)") + f"; {n_all} realisations in all.</p>",
+        *([f'<p class="meta">Left out: {H.esc(left_out_line(col.left_out))}.</p>']
+          if col.left_out else []),
         "<h2>Comparison</h2>",
         f"<p>One row per cell. Per μ, θ, φ axis: the final ensemble RMS error (bold) over the "
         f"filter σ (RMS over realisations) at the last stored time, in {H.esc(unit)}; a cell "
@@ -1019,9 +1048,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = Path(args.out) if args.out else Path(args.paths[0]) / "report"
     by = [c.strip() for c in args.by.split(",") if c.strip()] if args.by is not None else None
     try:
-        path = write_report(args.paths, out, by=by, unit=args.unit, rate_unit=args.rate_unit)
+        col = _collect(args.paths)
+        path = write_report(args.paths, out, by=by, unit=args.unit, rate_unit=args.rate_unit,
+                            collected=col)
     except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
+    if col.left_out:
+        print(f"tacmc.report: left out {left_out_line(col.left_out)}", file=sys.stderr)
     print(path)
     return 0

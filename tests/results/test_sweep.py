@@ -283,6 +283,20 @@ def test_a_reused_sweep_folder_gathers_only_the_cells_of_the_sweep_that_ran(tmp_
     assert len(err) == 1 and "latest sweep" in err[0] and err[0].endswith(": 1"), err
     data = gather.read_dataset(sweep / "dataset", "realisations")
     assert sorted(set(data["seed"])) == [2, 3] and len(data) == 2 * 2 * N_Q
+    # the loader and the report read the sweep folder as its latest sweep, and say what
+    # they left out (the earlier sweep's cell 1)
+    import tacmc
+    from tacmc import report
+
+    with pytest.warns(UserWarning, match=r"left out 1 cell\(s\) under .*sweep.json.*: 1$"):
+        loaded = tacmc.load(sweep)
+    assert sorted(set(loaded.realisations["seed"])) == [3]
+    capsys.readouterr()
+    assert report.main([str(sweep), "--out", str(tmp_path / "rep")]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("tacmc.report: left out 1 cell(s)"), err
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "Left out: 1 cell(s) under" in md and "from 1 run(s)" in md
 
 
 
