@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import io
+import json
 import math
 import os
 import sys
@@ -854,6 +855,31 @@ def _cells_caption(group: str, unit: str, rate_unit: str) -> str:
             "upper half of the ±σ envelope; honest filters keep the two together.")
 
 
+REPORT_MARKER = ".tacmc-report.json"  # says a folder is a report's (what, when, from where)
+
+
+def check_report_dir(out_dir) -> None:
+    """A report writes only into a new or empty folder or a report's own (its marker, or
+    nothing but a report's files): never over files of someone else's. ValueError in one
+    line naming the folder and a file that is not a report's."""
+    out_dir = Path(out_dir)
+    if not out_dir.exists():
+        return
+    if not out_dir.is_dir():
+        raise ValueError(f"--out {out_dir}: not a folder")
+    if (out_dir / REPORT_MARKER).is_file():
+        return
+    from tacmc.results.lock import LOCK_FILE, OWNER_FILE
+
+    ours = {REPORT_FILE, HTML_FILE, LOCK_FILE, OWNER_FILE}
+    other = sorted(p.name for p in out_dir.iterdir()
+                   if p.name not in ours and not (p.is_file() and p.suffix == ".png"))
+    if other:
+        raise ValueError(f"--out {out_dir}: a folder that is not a tacmc report's (it holds "
+                         f"{other[0]}{' and more' if len(other) > 1 else ''}); nothing was "
+                         "written: give --out a new folder or a report's")
+
+
 def write_report(
     paths,
     out_dir,
@@ -866,6 +892,41 @@ def write_report(
     returns the path of ``report.md``. ``collected``: the runs of ``paths`` as
     :func:`_collect` read them, where the caller has them already.
 
+    The folder must be new, empty or a report's (:func:`check_report_dir`), and is written
+    under its lock (:func:`tacmc.results.lock.cell_lock`): a second report into it while one
+    is being written is refused (ValueError), touching nothing; the finished folder holds
+    :data:`REPORT_MARKER`.
+    """
+    from tacmc.results.lock import CellBusy, cell_lock
+
+    out_dir = Path(out_dir)
+    check_report_dir(out_dir)
+    col = collected if collected is not None else _collect(paths)
+    try:
+        with cell_lock(out_dir):
+            check_report_dir(out_dir)  # as it is now that it is ours
+            # an earlier report's files go first: no figure of it is left beside this one's
+            for old in [*out_dir.glob("*.png"), out_dir / REPORT_FILE, out_dir / HTML_FILE,
+                        out_dir / REPORT_MARKER]:
+                old.unlink(missing_ok=True)
+            path = _write_report(paths, out_dir, by, unit, rate_unit, col)
+            with R._atomic_file(out_dir / REPORT_MARKER) as f:
+                f.write((json.dumps({"kind": "tacmc report", "report": REPORT_FILE,
+                                     "paths": [str(p) for p in _as_list(paths)]},
+                                    indent=1) + "\n").encode())
+            return path
+    except CellBusy as e:
+        who = e.owner.get("command", "a report that has just started") if e.owner else \
+            "a report that has just started"
+        raise ValueError(f"--out {out_dir}: another report is being written there ({who}); "
+                         "nothing was done: wait for it, or give --out another folder"
+                         ) from None
+
+
+def _write_report(paths, out_dir: Path, by, unit: str, rate_unit: str,
+                  col: _Collected) -> Path:
+    """:func:`write_report`'s work, under the folder's lock.
+
     ``report.html`` is one self-contained page (figures embedded, CSS inline, no script):
     first the comparison table, one row per cell (:func:`cell_summary`), then the small
     multiples (:func:`plot_cells`), then the long tables. ``by`` defaults to every config
@@ -873,7 +934,6 @@ def write_report(
     """
     from tacmc.report import html as H
 
-    col = collected if collected is not None else _collect(paths)
     real, ts = col.real, col.ts
     runs = [Path(k) for k in col.runs]
     if by is None:

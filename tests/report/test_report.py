@@ -430,3 +430,36 @@ def test_report_html_in_headless_chromium(multirun, tmp_path, capsys):
     assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     w, h = struct.unpack(">II", shot.read_bytes()[16:24])
     assert (w, h) == (SHOT_WIDTH, height)
+
+
+def test_a_report_writes_only_into_a_report_folder_and_one_at_a_time(tmp_path):
+    """--out naming a user's folder (a file that is not a report's) is refused and left as
+    it was; a second report while one holds the folder's lock is refused, touching
+    nothing; a report again into a report's folder replaces it, leaving none of the earlier
+    report's figures beside the new one's."""
+    from tacmc.results.lock import cell_lock
+
+    run = tmp_path / "run"
+    _make_run(run, {"filter": "kf"}, nees=False)
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("mine")
+    (mine / "report.md").write_text("my own report")
+    with pytest.raises(ValueError, match=r"^--out .*mine: a folder that is not a tacmc "
+                                         r"report's \(it holds notes.txt\)"):
+        report.write_report(run, mine)
+    assert (mine / "report.md").read_text() == "my own report"
+    assert sorted(p.name for p in mine.iterdir()) == ["notes.txt", "report.md"]
+    out = tmp_path / "rep"
+    report.write_report(run, out)
+    assert (out / report.REPORT_MARKER).is_file()
+    (out / "envelope_stale.png").write_bytes(b"\x89PNG old")
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    with cell_lock(out):
+        with pytest.raises(ValueError, match=r"another report is being written there"):
+            report.write_report(run, out)
+        assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()
+                and not p.name.startswith(".tacmc.lock")} == \
+            {k: v for k, v in before.items() if not k.startswith(".tacmc.lock")}
+    report.write_report(run, out)
+    assert not (out / "envelope_stale.png").exists()
