@@ -1062,8 +1062,49 @@ def failure_line(exc: BaseException) -> str:
             "cells are kept; HYDRA_FULL_ERROR=1 shows the traceback)")
 
 
+HELP = """\
+usage: python -m tacmc [KEY=VALUE ...]             one study cell
+       python -m tacmc -m KEY=A,B [KEY=C,D ...]    a sweep: every combination, one cell each
+
+Monte Carlo of shipboard INS transfer alignment: the ship's sway and flexure, the master's
+and the slave's IMUs with every error factor, both strapdowns, the matching scheme and the
+alignment filter, for many realisations at once. Without overrides it runs the default
+study (the paper's moored case over a fleet of installations, velocity + angular-rate
+matching, the Kalman filter, 256 realisations x 600 s) and prints the final errors of mu
+and theta in arcmin.
+
+Overrides are Hydra's KEY=VALUE (groups: scenario, sensors, master, installation, filter,
+matching, model, tuning, mc), e.g.
+  python -m tacmc installation=paper mc.n_realisations=1000
+  python -m tacmc -m filter=kf,ukf matching=vel_rate,vel_att
+Every key, with units and defaults: docs/guide.md ("Configuration reference").
+
+Results: one cell's tables (realisations.parquet, timeseries.parquet, manifest.json) in
+hydra.run.dir (default outputs/DATE/TIME); a sweep's cells below hydra.sweep.dir (default
+multirun/DATE/TIME), gathered into SWEEP_DIR/dataset. A complete cell is not computed
+again; an interrupted one is.
+
+The other commands:
+  python -m tacmc.report DIR [DIR ...] [--out OUT]   report.md and report.html over results
+  python -m tacmc.gather SWEEP_DIR [--out DIR]       one dataset of a sweep's cells
+  python -m tacmc.analysis covariance|budget|observability|sensitivity|optimise [KEY=VALUE ...]
+  python -m tacmc.cli.train_nnkf [--out FILE.npz] [KEY=VALUE ...]   the NN-aided KF's weights
+
+Exit status: 0 done (or every cell already complete); 1 a failure (said in one line);
+2 a bad configuration or environment variable (nothing computed, nothing written); 3 the
+results cannot be written; 4 the cell folder is held by another run; 130 interrupted
+(Ctrl-C); 128 + N stopped by signal N (SIGTERM: 143). Complete cells are always kept.
+
+Hydra's own options: --hydra-help; the composed configuration: --cfg job.
+"""
+
+
 def entry(argv: list | None = None) -> None:
-    """``python -m tacmc``: preflight, then Hydra."""
+    """``python -m tacmc``: preflight, then Hydra (``--help``/``-h``: tacmc's own page)."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    if "--help" in args or "-h" in args:
+        print(HELP, end="")
+        sys.exit(0)
     logging.getLogger("jax").setLevel(logging.WARNING)
     import tacmc
 

@@ -378,3 +378,18 @@ def test_a_dropped_ctrl_c_still_stops_the_run_at_the_next_chunk(monkeypatch):
         assert reported == [other]
     finally:
         process._STOP.clear()
+
+
+@pytest.mark.parametrize("flag", ["--help", "-h"])
+def test_help_is_tacmcs_own_page(flag, tmp_path):
+    """What the command does, the other commands, where results go and the exit statuses;
+    not Hydra's generic page; nothing written."""
+    p = subprocess.run([sys.executable, "-m", "tacmc", flag], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    out = p.stdout
+    assert "powered by Hydra" not in out and out.startswith("usage: python -m tacmc")
+    for says in ("python -m tacmc.report", "python -m tacmc.gather", "python -m tacmc.analysis",
+                 "python -m tacmc.cli.train_nnkf", "hydra.run.dir", "Exit status", "--hydra-help"):
+        assert says in out, says
+    assert list(tmp_path.iterdir()) == []
