@@ -117,8 +117,9 @@ class _Collected(NamedTuple):
     runs: list  # run keys (the ``run_dir`` values), in order
     provenance: dict  # run key -> provenance dict
     labels: dict  # run key -> label for the report, or None (label relative to the root)
-    # complete cells found below a sweep folder that its latest sweep's record (sweep.json)
-    # does not list — those of an earlier sweep into the same folder — left out: (sweep, cell)
+    # folders left out, (folder, why): incomplete runs (no manifest, or one that does not
+    # match its files), and complete cells below a sweep folder that its latest sweep's record
+    # (sweep.json) does not list — those of an earlier sweep into the same folder
     left_out: tuple = ()
 
 
@@ -132,15 +133,15 @@ def _collect(paths, verify: bool = True) -> _Collected:
         raise ValueError("paths: no run, multirun or dataset directory given")
     datasets = [p for p in paths if gather.is_dataset(p)]
     others = [p for p in paths if not gather.is_dataset(p)]
-    runs = find_runs(others, verify=verify) if others else []
-    left_out = []
+    runs, left_out = R.scan_runs(others, verify=verify) if others else ([], [])
     for p in others:  # a sweep folder: only the cells of its latest sweep
         latest = gather.read_sweep_cells(p)
         if latest is None:
             continue
         latest, root = set(latest), Path(p).resolve()
         stale = [d for d in runs if root in d.resolve().parents and d.resolve() not in latest]
-        left_out += [(Path(p), d) for d in stale]
+        left_out += [(d, f"a cell of an earlier sweep into {p}: its sweep.json (the latest "
+                         "sweep's record) does not list it") for d in stale]
         runs = [d for d in runs if d not in stale]
     reals, tss = [], []
     if runs:
@@ -182,13 +183,12 @@ def _collect(paths, verify: bool = True) -> _Collected:
 
 
 def left_out_line(left_out) -> str:
-    """One line naming the cells :func:`_collect` left out and why."""
-    by_sweep: dict = {}
-    for sweep, d in left_out:
-        by_sweep.setdefault(str(sweep), []).append(os.path.relpath(d, sweep))
-    return "; ".join(f"{len(c)} cell(s) under {sw} that its sweep.json (the latest sweep "
-                     f"into it) does not list: {', '.join(sorted(c)[:10])}"
-                     + (" ..." if len(c) > 10 else "") for sw, c in by_sweep.items())
+    """One line naming the folders :func:`_collect` left out, grouped by why."""
+    by_why: dict = {}
+    for d, why in left_out:
+        by_why.setdefault(why, []).append(str(d))
+    return "; ".join(f"{len(c)} folder(s), {why}: {', '.join(c[:10])}"
+                     + (" ..." if len(c) > 10 else "") for why, c in by_why.items())
 
 
 def load(paths, verify: bool = True) -> tuple:
@@ -196,6 +196,9 @@ def load(paths, verify: bool = True) -> tuple:
     and of every gathered dataset among them, concatenated; each table keeps its cell
     (config) columns and gains ``run_dir``."""
     c = _collect(paths, verify=verify)
+    if c.left_out:
+        warnings.warn(f"tacmc.report.load: left out {left_out_line(c.left_out)}",
+                      stacklevel=2)
     return c.real, c.ts
 
 
@@ -902,6 +905,8 @@ def write_report(
     out_dir = Path(out_dir)
     check_report_dir(out_dir)
     col = collected if collected is not None else _collect(paths)
+    if collected is None and col.left_out:  # the caller that read them says it otherwise
+        warnings.warn(f"tacmc.report: left out {left_out_line(col.left_out)}", stacklevel=2)
     try:
         with cell_lock(out_dir):
             check_report_dir(out_dir)  # as it is now that it is ours

@@ -32,6 +32,7 @@ from tacmc.results.storage import (  # noqa: F401
     _atomic_file,
     complete_for,
     find_runs,
+    scan_runs,
     git_revision,
     is_complete,
     is_run_dir,

@@ -406,18 +406,18 @@ def _as_list(paths) -> list:
     return [Path(p) for p in paths]
 
 
-def find_runs(paths, verify: bool = True) -> list:
-    """Complete run directories at or below ``paths`` (a run dir, a multirun dir, or a list).
-
-    A directory with a ``manifest.json`` is a run and is not searched further; any other
-    directory is searched recursively (Hydra multirun layout). Incomplete runs are skipped
-    with a warning. Raises FileNotFoundError for a missing path and ValueError if no complete
-    run is found.
-    """
+def scan_runs(paths, verify: bool = True) -> tuple[list, list]:
+    """(complete run directories, skipped) at or below ``paths`` (a run dir, a multirun
+    dir, or a list); ``skipped``: ``(directory, reason)`` of every folder that holds a run's
+    table or manifest but is not a complete run (its manifest missing, or not matching its
+    files). A directory with a ``manifest.json`` is a run and is not searched further; any
+    other directory is searched recursively (Hydra multirun layout). Raises
+    FileNotFoundError for a missing path."""
     paths = _as_list(paths)
     if not paths:
         raise ValueError("paths: no run or multirun directory given")
     runs: list[Path] = []
+    skipped: list = []
     for p in paths:
         if not p.is_dir():
             raise FileNotFoundError(f"{p}: no such run or multirun directory")
@@ -425,19 +425,35 @@ def find_runs(paths, verify: bool = True) -> list:
             candidates = [p]
         else:
             candidates = sorted((m.parent for m in p.rglob(MANIFEST_FILE)), key=_natural_key)
+            tables = {t.parent for name in (REALISATIONS_FILE, TIMESERIES_FILE)
+                      for t in p.rglob(name)}
+            runs_above = set(candidates)
+            skipped += [(d, "incomplete: no manifest.json (a run stopped before it finished)")
+                        for d in sorted(tables - runs_above, key=_natural_key)
+                        if not any(a in runs_above for a in d.parents)]
         for d in candidates:
             if is_complete(d, verify_hash=verify):
                 runs.append(d)
             else:
-                warnings.warn(
-                    f"{d}: incomplete run skipped (manifest does not match files)", stacklevel=2
-                )
+                skipped.append((d, "incomplete: its manifest does not match its files "
+                                   "(corrupt or half-written)"))
     seen, unique = set(), []
     for d in runs:
         key = d.resolve()
         if key not in seen:
             seen.add(key)
             unique.append(d)
-    if not unique:
-        raise ValueError(f"no complete run found in {[str(p) for p in paths]}")
-    return unique
+    return unique, skipped
+
+
+def find_runs(paths, verify: bool = True) -> list:
+    """Complete run directories at or below ``paths`` (a run dir, a multirun dir, or a list):
+    :func:`scan_runs`, each skipped folder said in a warning. Raises FileNotFoundError for
+    a missing path and ValueError if no complete run is found.
+    """
+    runs, skipped = scan_runs(paths, verify)
+    for d, why in skipped:
+        warnings.warn(f"{d}: run skipped ({why})", stacklevel=2)
+    if not runs:
+        raise ValueError(f"no complete run found in {[str(p) for p in _as_list(paths)]}")
+    return runs

@@ -236,10 +236,11 @@ def test_write_report_over_multirun(multirun, tmp_path):
 
 def test_main_cli(multirun, tmp_path, capsys):
     out = tmp_path / "cli"
-    with pytest.warns(UserWarning):
-        rc = report.main([str(multirun), "--out", str(out), "--by", "filter,matching"])
+    rc = report.main([str(multirun), "--out", str(out), "--by", "filter,matching"])
     assert rc == 0
-    assert capsys.readouterr().out.strip() == str(out / "report.md")
+    said = capsys.readouterr()
+    assert said.out.strip() == str(out / "report.md")
+    assert said.err.startswith("tacmc.report: left out 1 folder(s), incomplete")
     text = (out / "report.md").read_text()
     assert "| filter | matching | quantity |" in text
     assert report.main([str(tmp_path / "missing")]) == 1
@@ -463,3 +464,21 @@ def test_a_report_writes_only_into_a_report_folder_and_one_at_a_time(tmp_path):
             {k: v for k, v in before.items() if not k.startswith(".tacmc.lock")}
     report.write_report(run, out)
     assert not (out / "envelope_stale.png").exists()
+
+
+def test_the_report_names_every_folder_it_left_out(multirun, tmp_path, capsys):
+    """A half-written cell (its manifest not matching its files) and one stopped before its
+    manifest are named with the reason on the report's page and on stderr, and the count
+    says how many runs the report is from."""
+    root = multirun / "2024-05-01" / "12-00-00"
+    _make_run(root / "3", {"scenario": "paper", "matching": "vel_att",
+                           "lever_arm_compensation": True, "filter": "fmkf"}, seed=3)
+    (root / "3" / R.MANIFEST_FILE).unlink()
+    assert report.main([str(multirun), "--out", str(tmp_path / "rep")]) == 0
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and err[0].startswith("tacmc.report: left out "), err
+    line = err[0]
+    assert "manifest does not match its files" in line and line.count("12-00-00/2") == 1
+    assert "no manifest.json" in line and "12-00-00/3" in line
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "from 2 run(s)" in md and "Left out: " in md and "no manifest.json" in md

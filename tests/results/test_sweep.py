@@ -288,15 +288,17 @@ def test_a_reused_sweep_folder_gathers_only_the_cells_of_the_sweep_that_ran(tmp_
     import tacmc
     from tacmc import report
 
-    with pytest.warns(UserWarning, match=r"left out 1 cell\(s\) under .*sweep.json.*: 1$"):
+    with pytest.warns(UserWarning, match=r"left out 1 folder\(s\), a cell of an earlier sweep "
+                                         r"into .*sweep.json.*: .*sweep/1$"):
         loaded = tacmc.load(sweep)
     assert sorted(set(loaded.realisations["seed"])) == [3]
     capsys.readouterr()
     assert report.main([str(sweep), "--out", str(tmp_path / "rep")]) == 0
     err = capsys.readouterr().err.splitlines()
-    assert len(err) == 1 and err[0].startswith("tacmc.report: left out 1 cell(s)"), err
+    assert len(err) == 1 and err[0].startswith("tacmc.report: left out 1 folder(s), a cell "
+                                               "of an earlier sweep"), err
     md = (tmp_path / "rep" / "report.md").read_text()
-    assert "Left out: 1 cell(s) under" in md and "from 1 run(s)" in md
+    assert "Left out: 1 folder(s), a cell of an earlier sweep" in md and "from 1 run(s)" in md
 
 
 
