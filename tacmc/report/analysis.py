@@ -40,7 +40,7 @@ from tacmc.report.honesty import (
     cell_settling,
     honesty_verdict,
 )
-from tacmc.results.storage import _as_list, find_runs
+from tacmc.results.storage import _as_list, find_runs  # noqa: F401  (tacmc.report.find_runs)
 from tacmc.units import ARCMIN, ARCSEC, DEG, MRAD
 
 ANGLE_UNITS = {"arcmin": ARCMIN, "arcsec": ARCSEC, "deg": DEG, "mrad": MRAD, "rad": 1.0}

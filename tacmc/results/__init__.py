@@ -32,7 +32,6 @@ from tacmc.results.storage import (  # noqa: F401
     _atomic_file,
     complete_for,
     find_runs,
-    scan_runs,
     git_revision,
     is_complete,
     is_run_dir,
@@ -42,6 +41,7 @@ from tacmc.results.storage import (  # noqa: F401
     read_provenance,
     read_run,
     remove_partial,
+    scan_runs,
     write_parquet_atomic,
     write_run,
 )
