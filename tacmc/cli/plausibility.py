@@ -37,6 +37,15 @@ REFUSE_ARM_M = 1.0e4
 WARN_SWAY_DEG = 45.0  # pitch / roll / yaw sway amplitude beyond capsizing
 WARN_HEAVE_M = 30.0
 WARN_SPEED_MPS = 30.0  # about 58 kn
+# the work of a cell: µs per realisation and IMU step on one core (the default chain in the
+# study, docs/speed.md: 0.6–0.8) and per sway harmonic of each axis in that step (its sine,
+# cosine and their derivatives: a few multiply-adds each); said above WARN_CORE_HOURS per
+# core of this machine; the sway parameters (amplitude, frequency, phase of every harmonic
+# of every realisation, float64, held for the whole run) refused beyond MEMORY_SHARE of it
+CORE_US_PER_STEP = 0.8
+CORE_US_PER_HARMONIC = 0.01
+WARN_CORE_HOURS = 2.0
+MEMORY_SHARE = 0.5
 
 
 def _scheme_channels(f) -> list:
@@ -181,6 +190,7 @@ def check(app) -> list:
             "whose change the increment row measures; the filter is the one without it "
             "(filter.rate_h=nominal uses both rows, with φ 1.3–1.8× overconfident)")
 
+    warnings += _work(app)
     m = ch.motion
     if ch.motion.sway == "sinusoid" and max(abs(float(a)) for a in m.sway_amp_deg) > WARN_SWAY_DEG:
         warnings.append(f"chain.motion.sway_amp_deg={_vec(m.sway_amp_deg)}: sway beyond "
@@ -192,3 +202,47 @@ def check(app) -> list:
         warnings.append(f"chain.motion.speed_mps={m.speed_mps:g}: faster than any ship "
                         f"({WARN_SPEED_MPS:g} m/s)")
     return warnings
+
+
+def _physical_memory() -> float:
+    """Bytes of physical memory (inf where the system does not say)."""
+    import os
+
+    try:
+        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
+        return math.inf
+
+
+def _work(app) -> list:
+    """The cell's size against this machine: its sway parameters refused where they would
+    not fit in memory (ConfigError naming the key), a warning with the estimated time where
+    the IMU loop alone takes hours (realisations × duration × IMU rate steps)."""
+    from tacmc.process import _host_cpus
+
+    ch, n = app.chain, int(app.mc.n_realisations)
+    m = ch.motion
+    harmonics = 3 * (int(m.sway_components) if m.sway == "spectrum" else 1)
+    sway_bytes = n * harmonics * 3 * 8.0
+    memory = _physical_memory()
+    if sway_bytes > MEMORY_SHARE * memory:
+        raise ConfigError(
+            f"chain.motion.sway_components={m.sway_components}: the sway's parameters of "
+            f"{n} realisations (mc.n_realisations) take {sway_bytes / 2**30:.3g} GiB, more "
+            f"than {MEMORY_SHARE:.0%} of this machine's {memory / 2**30:.3g} GiB; allowed: "
+            "fewer components (a ship's sway spectrum needs tens) or fewer realisations "
+            "per run")
+    steps = n * float(ch.duration_s) * float(ch.sensors.imu_rate_hz)
+    core_s = steps * (CORE_US_PER_STEP + harmonics * CORE_US_PER_HARMONIC) * 1e-6
+    cores = max(_host_cpus(), 1)
+    hours = core_s / cores / 3600.0
+    if hours > WARN_CORE_HOURS:
+        return [f"mc.n_realisations={n} × chain.duration_s={ch.duration_s:g} × "
+                f"chain.sensors.imu_rate_hz={ch.sensors.imu_rate_hz:g}"
+                + (f" with chain.motion.sway_components={m.sway_components}"
+                   if m.sway == "spectrum" else "")
+                + f": {steps:.3g} realisation-steps of the IMU loop, about {hours:.3g} h on "
+                f"the {cores} core(s) here (at {CORE_US_PER_STEP:g} µs per realisation-step "
+                "and core, the default chain); it runs, and a complete cell is kept if it "
+                "is stopped"]
+    return []

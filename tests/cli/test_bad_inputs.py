@@ -294,3 +294,24 @@ def test_a_single_run_into_a_sweep_folder_is_refused(marker, tmp_path):
                                               rf"{marker}\)") as e:
         cli.preflight(["chain.duration_s=1", f"hydra.run.dir={sweep}"])
     assert "\n" not in str(e.value) and sorted(p.name for p in sweep.iterdir()) == [marker]
+
+
+def test_the_preflight_bounds_the_work_and_the_sway_memory(tmp_path):
+    """A sway spectrum of 10⁷ components per axis would need its parameters in memory for
+    every realisation (172 GiB at 256): refused naming the key; an IMU loop of hours is
+    said with its estimate before it runs (it used to start and sit at 0 %)."""
+    with pytest.raises(cli.ConfigError, match=r"^chain.motion.sway_components=10000000: the "
+                                              r"sway's parameters of 256 realisations"):
+        cli.preflight(["chain.motion.sway=spectrum", "chain.motion.sway_components=10000000",
+                       f"hydra.run.dir={tmp_path / 'r'}"])
+    said = []
+    # 1024 × 6000 s × 100 kHz: 6e11 realisation-steps, hours on any machine of < 60 cores
+    assert cli.preflight(["chain.sensors.imu_rate_hz=100000", "mc.n_realisations=1024",
+                          "chain.duration_s=6000", f"hydra.run.dir={tmp_path / 'r'}"],
+                         warn=said.append) == 1
+    hours = [w for w in said if "realisation-steps of the IMU loop" in w]
+    assert len(hours) == 1 and "chain.sensors.imu_rate_hz=100000" in hours[0], said
+    assert not (tmp_path / "r").exists()
+    said.clear()
+    cli.preflight([f"hydra.run.dir={tmp_path / 'r'}"], warn=said.append)  # the default
+    assert not any("IMU loop" in w for w in said), said
