@@ -198,7 +198,13 @@ def with_model(overrides: list) -> list:
     docs/analysis.md publishes (``installation=fleet`` is analysed too: μ's spread enters
     as its initial covariance)."""
     named = {o.partition("=")[0].lstrip("+~") for o in overrides}
-    return [*overrides, *(d for d in PAPER_CASE if d.partition("=")[0] not in named)]
+    added = [d for d in PAPER_CASE if d.partition("=")[0] not in named]
+    if added:
+        print(f"tacmc.analysis: analysing with {' '.join(added)} (not the command line's "
+              "default: model=honest, its increment rate row and master-bias states, is "
+              "outside the truth model; installation=paper is the case docs/analysis.md "
+              "publishes); name model= and installation= to choose", file=sys.stderr)
+    return [*overrides, *added]
 
 
 def main(argv=None) -> None:
@@ -212,7 +218,7 @@ def main(argv=None) -> None:
             cli.entry()
             return
         argv = [analysis, *args]
-    sys.argv = [sys.argv[0], *with_model(_parse(argv))]
+    rest = _parse(argv)
     import tacmc
 
     try:
@@ -220,6 +226,7 @@ def main(argv=None) -> None:
     except ConfigError as e:
         print(f"tacmc.analysis: bad configuration: {e}", file=sys.stderr)
         sys.exit(2)
+    sys.argv = [sys.argv[0], *with_model(rest)]
     job()
 
 

@@ -386,3 +386,17 @@ def test_report_section_plots_observability_of_a_run_without_covariance(tmp_path
     pngs = list((tmp_path / "report").glob("observability_*.png"))
     assert len(pngs) == 1 and pngs[0].stat().st_size > 1000
     assert any("observability" in line for line in md)
+
+
+def test_the_analysis_says_which_study_it_analyses_when_the_model_is_not_named(capsys):
+    """With no model= or installation= the analysis takes the paper's case, not the command
+    line's default study: one line on stderr says so and names the keys."""
+    from tacmc.analysis.__main__ import with_model
+
+    assert with_model([]) == ["model=rigid", "installation=paper"]
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "model=rigid installation=paper" in err[0]
+    assert "model=honest" in err[0] and "outside the truth model" in err[0]
+    assert with_model(["model=integrated", "installation=fleet"]) == [
+        "model=integrated", "installation=fleet"]
+    assert capsys.readouterr().err == ""
