@@ -1116,6 +1116,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         col = _collect(args.paths)
         path = write_report(args.paths, out, by=by, unit=args.unit, rate_unit=args.rate_unit,
                             collected=col)
+    except KeyboardInterrupt:
+        print(f"tacmc.report: interrupted: the report in {out} is not complete (no "
+              f"{REPORT_MARKER}); run the same command again", file=sys.stderr)
+        return 130
     except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

@@ -396,6 +396,11 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     try:
         out = gather(a.sweep_dir, a.out)
+    except KeyboardInterrupt:  # the dataset is built beside its place: nothing was replaced
+        print(f"tacmc.gather: interrupted: {a.out or Path(a.sweep_dir) / DATASET_DIR} is as "
+              "it was (the dataset is built beside it and renamed into place); run the same "
+              "command again", file=sys.stderr)
+        return 130
     except (UnsafeOutput, ValueError, FileNotFoundError) as e:  # what the user asked for
         print(f"tacmc.gather: {e}", file=sys.stderr)
         return 2

@@ -482,3 +482,24 @@ def test_the_report_names_every_folder_it_left_out(multirun, tmp_path, capsys):
     assert "no manifest.json" in line and "12-00-00/3" in line
     md = (tmp_path / "rep" / "report.md").read_text()
     assert "from 2 run(s)" in md and "Left out: " in md and "no manifest.json" in md
+
+
+def test_ctrl_c_during_a_report_or_a_gather_is_one_line(multirun, tmp_path, capsys,
+                                                         monkeypatch):
+    """Ctrl-C while the report writes (or while gather builds the dataset): exit 130, one
+    line saying what state the output is in, no traceback; gather replaced nothing."""
+    import tacmc.report.analysis as A
+    from tacmc.results import dataset
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(A, "_write_report", interrupted)
+    assert report.main([str(multirun), "--out", str(tmp_path / "rep")]) == 130
+    err = [ln for ln in capsys.readouterr().err.splitlines() if "interrupted" in ln]
+    assert len(err) == 1 and "run the same command again" in err[0]
+    monkeypatch.setattr(dataset, "_select", interrupted)
+    assert dataset.main([str(multirun)]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("tacmc.gather: interrupted"), err
+    assert not (multirun / "dataset").exists()
