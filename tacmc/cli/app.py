@@ -902,9 +902,12 @@ def preflight(argv: list, warn=None) -> int:
         args = get_args_parser().parse_args(argv)
     except SystemExit:  # argparse's own error: let Hydra print it
         return 0
-    if (args.help or args.hydra_help or args.info or args.cfg or args.shell_completion
+    if (args.help or args.hydra_help or args.info or args.shell_completion
             or args.experimental_rerun):
         return 0
+    # --cfg prints the configuration the run would take: validated as the run's, so that it
+    # never shows one the run would refuse; no output folder is made or checked
+    printing = bool(args.cfg)
     mode = RunMode.MULTIRUN if args.multirun else RunMode.RUN
     GlobalHydra.instance().clear()
     try:
@@ -932,11 +935,13 @@ def preflight(argv: list, warn=None) -> int:
         if OmegaConf.get_type(master) is not AppConfig:
             raise _not_schema(args.config_name or "config")
         if mode == RunMode.RUN:
-            _check_output_dir("hydra.run.dir", str(master.hydra.run.dir))
-            refuse_sweep_folder("hydra.run.dir", str(master.hydra.run.dir))
+            if not printing:
+                _check_output_dir("hydra.run.dir", str(master.hydra.run.dir))
+                refuse_sweep_folder("hydra.run.dir", str(master.hydra.run.dir))
             cells = [([], master)]
         else:
-            _check_output_dir("hydra.sweep.dir", str(master.hydra.sweep.dir))
+            if not printing:
+                _check_output_dir("hydra.sweep.dir", str(master.hydra.sweep.dir))
             try:
                 cells = sweep_cells(loader, parser, master)
             except ConfigError as e:
@@ -974,7 +979,7 @@ def preflight(argv: list, warn=None) -> int:
                         "same study (the same configuration): a sweep computes each cell "
                         "once; allowed: values that differ between the cells")
                 same[whole] = i
-        if mode == RunMode.MULTIRUN:
+        if mode == RunMode.MULTIRUN and not printing:
             if dir_error is not None:
                 raise dir_error
             check_cell_dirs(master, cells, dirs)

@@ -251,7 +251,8 @@ def test_good_sweep_passes_the_preflight():
     assert cli.preflight(["-m", "matching=vel_rate,vel_att",
                           "filter.lever_arm_compensation=true,false",
                           "hydra/launcher=tacmc_local"]) == 4
-    assert cli.preflight(["--cfg", "job"]) == 0  # Hydra's own commands are left to Hydra
+    assert cli.preflight(["--info"]) == 0  # Hydra's own commands are left to Hydra
+    assert cli.preflight(["--cfg", "job"]) == 1  # validated as the run it prints
 
 
 def test_sweep_cells_nested_in_one_another_are_refused(tmp_path):
@@ -315,3 +316,14 @@ def test_the_preflight_bounds_the_work_and_the_sway_memory(tmp_path):
     said.clear()
     cli.preflight([f"hydra.run.dir={tmp_path / 'r'}"], warn=said.append)  # the default
     assert not any("IMU loop" in w for w in said), said
+
+
+def test_cfg_job_is_validated_as_the_run_is(tmp_path):
+    """--cfg job printed a configuration the run would refuse (a NaN duration) with exit 0:
+    it is validated as the run's, and makes no output folder."""
+    with pytest.raises(cli.ConfigError, match=r"^chain.duration_s=nan: must be a finite"):
+        cli.preflight(["--cfg", "job", "chain.duration_s=nan",
+                       f"hydra.run.dir={tmp_path / 'r'}"])
+    assert cli.preflight(["--cfg", "job", "mc.n_realisations=3",
+                          f"hydra.run.dir={tmp_path / 'r'}"]) == 1
+    assert not (tmp_path / "r").exists()
