@@ -20,6 +20,7 @@ line (:func:`other_code_note`).
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import hashlib
@@ -471,7 +472,7 @@ def main(cfg) -> None:
     from tacmc.results.lock import CellBusy, cell_lock
 
     try:
-        with cell_lock(out_dir):
+        with contextlib.nullcontext() if out_dir.resolve() in _HELD else cell_lock(out_dir):
             _run_cell(app, study, out_dir, swept)
     except CellBusy as e:
         print(f"tacmc: {e}", file=sys.stderr)
@@ -745,6 +746,10 @@ def check_cell_dirs(master: DictConfig, cells: list, dirs: list) -> None:
 # The cell directories the preflight computed for the command this process runs, for the
 # sweep callback (tacmc.cli.sweep) to take instead of composing every cell once more.
 _PLANNED: dict = {}
+# the run directory of a single run, as the preflight resolved it, where it is fixed (no
+# ${now:}): the command line holds its lock before Hydra writes its records there
+_RUN_DIR: list = []
+_HELD: set = set()  # the run folders whose lock this process's entry point holds
 
 
 def overrides_of(master: DictConfig, which: str = "task") -> list:
@@ -935,9 +940,13 @@ def preflight(argv: list, warn=None) -> int:
         if OmegaConf.get_type(master) is not AppConfig:
             raise _not_schema(args.config_name or "config")
         if mode == RunMode.RUN:
+            _RUN_DIR.clear()
             if not printing:
                 _check_output_dir("hydra.run.dir", str(master.hydra.run.dir))
                 refuse_sweep_folder("hydra.run.dir", str(master.hydra.run.dir))
+                raw = str(OmegaConf.to_container(master.hydra.run, resolve=False)["dir"])
+                if "${now:" not in raw:
+                    _RUN_DIR.append(Path(os.path.abspath(str(master.hydra.run.dir))))
             cells = [([], master)]
         else:
             if not printing:
@@ -1137,8 +1146,22 @@ def entry(argv: list | None = None) -> None:
         interrupted = ("tacmc: interrupted: complete cells are kept (each with its "
                        "manifest.json); the cell that was running wrote no partial table; run "
                        "the same command again to finish")
+        from tacmc.results.lock import CellBusy, cell_lock
+
+        held = contextlib.ExitStack()
+        if _RUN_DIR:  # a fixed run folder: its lock before Hydra writes anything there
+            try:
+                held.enter_context(cell_lock(_RUN_DIR[0]))
+                _HELD.add(_RUN_DIR[0].resolve())
+            except CellBusy as e:
+                print(f"tacmc: {e}", file=sys.stderr)
+                sys.exit(BUSY_EXIT)
+            except OSError as e:
+                print(f"tacmc: cannot write the results: {e}", file=sys.stderr)
+                sys.exit(3)
         try:
-            main()
+            with held:
+                main()
             if _TERMINATED:
                 _stopped_by(*_TERMINATED[0])
             if process.stop_requested():

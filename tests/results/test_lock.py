@@ -87,3 +87,29 @@ def test_a_run_into_a_folder_another_run_holds_stops_with_one_line(tmp_path):
     assert "Traceback" not in p.stderr
     assert other.exists()  # the other run's temp file is not taken for debris
     assert not (d / results.MANIFEST_FILE).exists() and not (d / results.REALISATIONS_FILE).exists()
+
+
+def test_a_refused_run_leaves_the_folders_records_as_they_were(tmp_path):
+    """The run stopped by the lock (exit 4) used to let Hydra rewrite the folder's
+    .hydra/config.yaml and overrides.yaml and append to its log first: a complete cell's
+    own record then described a run that never happened. The lock is now taken before
+    Hydra writes anything: every file of the folder is byte-identical afterwards."""
+    d = tmp_path / "run"
+    p = subprocess.run([sys.executable, "-m", "tacmc", *SMALL, f"hydra.run.dir={d}"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    before = {f.relative_to(d): f.read_bytes() for f in d.rglob("*") if f.is_file()}
+    assert any(str(f).startswith(".hydra") for f in before)
+    holder = _hold(d)
+    try:
+        p = subprocess.run([sys.executable, "-m", "tacmc", *SMALL, "mc.seed=5",
+                            f"hydra.run.dir={d}"], cwd=tmp_path, capture_output=True,
+                           text=True, timeout=300)
+    finally:
+        holder.kill()
+        holder.wait()
+    assert p.returncode == 4, p.stderr[-2000:]
+    after = {f.relative_to(d): f.read_bytes() for f in d.rglob("*") if f.is_file()}
+    ignore = {lock.LOCK_FILE, lock.OWNER_FILE}  # the holder's own record
+    assert {k: v for k, v in after.items() if str(k) not in ignore} == \
+        {k: v for k, v in before.items() if str(k) not in ignore}
