@@ -418,6 +418,10 @@ def writable_target(out: Path) -> None:
                           "in .npz")
     if out.suffix != ".npz":
         raise ConfigError(f"--out={str(out)!r}: a weights file ends in .npz")
+    blocker = next((a for a in out.parents if a.exists()), None)
+    if blocker is not None and not blocker.is_dir():
+        raise ConfigError(f"--out={str(out)!r}: cannot write there ({blocker} is a file, not "
+                          "a folder)")
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".probe")
