@@ -150,8 +150,8 @@ def _own_schedule_file(tmp_path, study, rec, frame):
     params = train.init_params(lay.n, 4)
     path = tmp_path / "own.npz"
     train.save(path, params, train.feature_stats(rec.feat), schedule,
-               {"identity": nnkf.identity(study), "trained_duration_s": study.chain.duration_s,
-                "frame": frame})
+               {"identity": nnkf.identity(study), "setup": nnkf.setup(study),
+                "trained_duration_s": study.chain.duration_s, "frame": frame})
     return path, schedule, params
 
 
