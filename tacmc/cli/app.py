@@ -474,15 +474,23 @@ def main(cfg) -> None:
     try:
         with contextlib.nullcontext() if out_dir.resolve() in _HELD else cell_lock(out_dir):
             _run_cell(app, study, out_dir, swept)
-    except CellBusy as e:
-        print(f"tacmc: {e}", file=sys.stderr)
-        sys.exit(BUSY_EXIT)
-    except OSError as e:
-        print(f"tacmc: cannot write the results: {e}", file=sys.stderr)
-        sys.exit(3)
+    except (CellBusy, OSError) as e:
+        _cannot_write(e)
 
 
 BUSY_EXIT = 4  # exit status of a run that found its cell folder held by another run
+
+
+def _cannot_write(e: Exception):
+    """Exit for a cell folder this run cannot have: held by another run (one line naming
+    it, :data:`BUSY_EXIT`) or not writable (one line, 3)."""
+    from tacmc.results.lock import CellBusy
+
+    if isinstance(e, CellBusy):
+        print(f"tacmc: {e}", file=sys.stderr)
+        sys.exit(BUSY_EXIT)
+    print(f"tacmc: cannot write the results: {e}", file=sys.stderr)
+    sys.exit(3)
 
 
 def _run_cell(app: AppConfig, study: Study, out_dir: Path, swept: dict) -> None:
@@ -1153,12 +1161,8 @@ def entry(argv: list | None = None) -> None:
             try:
                 held.enter_context(cell_lock(_RUN_DIR[0]))
                 _HELD.add(_RUN_DIR[0].resolve())
-            except CellBusy as e:
-                print(f"tacmc: {e}", file=sys.stderr)
-                sys.exit(BUSY_EXIT)
-            except OSError as e:
-                print(f"tacmc: cannot write the results: {e}", file=sys.stderr)
-                sys.exit(3)
+            except (CellBusy, OSError) as e:
+                _cannot_write(e)
         try:
             with held:
                 main()
