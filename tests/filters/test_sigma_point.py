@@ -131,11 +131,12 @@ def _reference_update(s, z, hx, r, sp):
     p_zz = (dz.T * sp.wc) @ dz + r
     p_zz = 0.5 * (p_zz + p_zz.T)
     p_xz = (dx.T * sp.wc) @ dz
-    chol = linalg.cholesky(p_zz)
-    k = linalg.cho_solve(chol, p_xz.T).T
+    # the m × m innovation covariance factorised and solved unrolled, as the filter does
+    chol = linalg.cholesky_unrolled(p_zz)
+    k = linalg.cho_solve_unrolled(chol, p_xz.T).T
     nu = z - z_bar
     p = p0 - k @ p_zz @ k.T
-    w = linalg.solve_lower(chol, nu)
+    w = linalg.solve_lower_unrolled(chol, nu)
     x = jnp.where(jnp.all(jnp.isfinite(pts)), x0 + k @ nu, jnp.nan)
     return _reference_guard(s, x, 0.5 * (p + p.T)), w @ w
 
