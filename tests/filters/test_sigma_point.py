@@ -264,8 +264,9 @@ def _factorisations(jaxpr, in_cond=False, out=None):
 
 def test_an_unscented_epoch_factors_its_covariance_twice():
     """One vmapped predict + update: P⁻ and P⁺ factored once each (the checks; the points
-    take the kept factors), the innovation covariance once, the lifted P only inside a
-    cond (twice: the predict's and the update's points)."""
+    take the kept factors), the lifted P only inside a cond (twice: the predict's and the
+    update's points); the m × m innovation covariance is factorised unrolled (no LAPACK
+    factorisation)."""
     n, m = 9, 4
     x, p, div, fx, qd, z, hx, r, _ = _lanes(n, m, np.random.default_rng(3))
     sp = sigma_point.simplex(n)
@@ -276,7 +277,7 @@ def test_an_unscented_epoch_factors_its_covariance_twice():
 
     closed = jax.make_jaxpr(jax.vmap(step))(x, p, z)
     always, in_cond = _factorisations(closed.jaxpr)
-    assert sorted(always) == [m, n, n, n]  # P₀ (init), P⁻, P⁺; P_zz
+    assert sorted(always) == [n, n, n]  # P₀ (init), P⁻, P⁺
     assert in_cond == [n, n]
 
 
