@@ -446,6 +446,34 @@ def kf_relative(e, err, tail: int):
     return a / np.sqrt(np.mean(err[:, -tail:] ** 2, axis=(0, 1)))
 
 
+def argument_problem(a) -> tuple | str:
+    """The curriculum's windows (fractions of the run) of the parsed arguments ``a``, or the
+    one line saying what is wrong with them: counts below their bound, a non-finite or
+    negative rate, weight or decay, a tail or window outside (0, 1]."""
+    bounds = {"n": (1, "an integer >= 1"), "hidden": (1, "an integer >= 1"),
+              "batch": (1, "an integer >= 1"), "val": (0, "an integer >= 0"),
+              "eval": (0, "an integer >= 0"), "e2e_steps": (0, "an integer >= 0"),
+              "seed": (0, "an integer >= 0")}
+    for k, (lo, what) in bounds.items():
+        if getattr(a, k) < lo:
+            return f"--{k.replace('_', '-')}={getattr(a, k)}: must be {what}"
+    for k, positive in (("lr", True), ("weight_decay", False), ("worse", False)):
+        v = getattr(a, k)
+        if not math.isfinite(v) or v < 0 or (positive and v == 0):
+            return (f"--{k.replace('_', '-')}={v}: must be a finite number "
+                    f"{'> 0' if positive else '>= 0'}")
+    if not 0 < a.tail <= 1:
+        return f"--tail={a.tail}: must be in (0, 1]"
+    try:
+        windows = tuple(float(w) for w in a.windows.split(","))
+        if not windows or not all(0 < w <= 1 for w in windows) or windows[-1] != 1:
+            raise ValueError
+    except ValueError:
+        return (f"--windows={a.windows!r}: must be fractions in (0, 1], comma-separated, the "
+                "last 1")
+    return windows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tacmc.cli.train_nnkf",
                                  description="Train the NN-aided KF end to end through the "
@@ -476,31 +504,9 @@ def main(argv=None) -> int:
     tr.add_argument("overrides", nargs="*", help="Hydra overrides of the study, as for "
                     "python -m tacmc (the filter is forced to the KF for training)")
     a = ap.parse_args(argv)
-    bounds = {"n": (1, "an integer >= 1"), "hidden": (1, "an integer >= 1"),
-              "batch": (1, "an integer >= 1"), "val": (0, "an integer >= 0"),
-              "eval": (0, "an integer >= 0"), "e2e_steps": (0, "an integer >= 0"),
-              "seed": (0, "an integer >= 0")}
-    for k, (lo, what) in bounds.items():
-        if getattr(a, k) < lo:
-            print(f"tacmc.cli.train_nnkf: --{k.replace('_', '-')}={getattr(a, k)}: must be "
-                  f"{what}", file=sys.stderr)
-            return 2
-    for k, positive in (("lr", True), ("weight_decay", False), ("worse", False)):
-        v = getattr(a, k)
-        if not math.isfinite(v) or v < 0 or (positive and v == 0):
-            print(f"tacmc.cli.train_nnkf: --{k.replace('_', '-')}={v}: must be a finite "
-                  f"number {'> 0' if positive else '>= 0'}", file=sys.stderr)
-            return 2
-    if not 0 < a.tail <= 1:
-        print(f"tacmc.cli.train_nnkf: --tail={a.tail}: must be in (0, 1]", file=sys.stderr)
-        return 2
-    try:
-        windows = tuple(float(w) for w in a.windows.split(","))
-        if not windows or not all(0 < w <= 1 for w in windows) or windows[-1] != 1:
-            raise ValueError
-    except ValueError:
-        print(f"tacmc.cli.train_nnkf: --windows={a.windows!r}: must be fractions in (0, 1], "
-              "comma-separated, the last 1", file=sys.stderr)
+    windows = argument_problem(a)
+    if isinstance(windows, str):
+        print(f"tacmc.cli.train_nnkf: {windows}", file=sys.stderr)
         return 2
     try:
         app, study = compose_study(a.overrides + ["filter=kf"])

@@ -50,6 +50,11 @@ class Step(NamedTuple):
     posterior: Any  # state after the update
 
 
+def carries_factor(state) -> bool:
+    """Whether a filter's state carries ``chol``, the Cholesky factor of its ``p``."""
+    return "chol" in getattr(type(state), "_fields", ())
+
+
 class Built(NamedTuple):
     """A filter closed over one study: pure functions of its state."""
 

@@ -257,7 +257,7 @@ def build(study: Study, record=None):
         gain = filt.gain(res.prior, e) if record is not None else None
         c_meas = c  # the chain as the epoch's measurements saw it, before the feedback
         # a state that carries the factor of its P (tacmc.filters.base): kept with P below
-        factored = "chol" in getattr(type(res.posterior), "_fields", ())
+        factored = base.carries_factor(res.posterior)
         if latency:  # the first master windows reach before t = 0, where it sent nothing
             s = jax.tree.map(lambda a, b: jnp.where(out.t > skip_until, a, b), res.posterior,
                              res.prior)
@@ -314,7 +314,7 @@ def build(study: Study, record=None):
         is marked diverged from here on; eᵀP⁻¹e, NaN for a diverged realisation. Returns
         (the filter carry with the flag, NEES)."""
         s = fcar.state
-        chol = s.chol if "chol" in getattr(type(s), "_fields", ()) else linalg.cholesky(s.p)
+        chol = s.chol if base.carries_factor(s) else linalg.cholesky(s.p)
         diverged = s.diverged | ~kalman.healthy_factor(s.x, chol)
         ne = jnp.where(diverged, jnp.nan, kalman.nees_factor(err, chol))
         return fcar._replace(state=s._replace(diverged=diverged)), ne
